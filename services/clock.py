@@ -1,0 +1,61 @@
+"""Time as a dependency: services ask a Clock, never the wall clock directly.
+
+SimClock is virtual time advanced by the lockstep driver; WallClock is real time at 1x measured from the run's
+start. Both report seconds since the start of the run; on the wire times are integer nanoseconds.
+"""
+import asyncio
+import time
+
+
+def to_ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+def from_ns(ns: int) -> float:
+    return ns * 1e-9
+
+
+class SimClock:
+    """Virtual time; `advance_to` is called by whoever owns the lockstep schedule."""
+
+    kind = "sim"
+
+    def __init__(self, t0: float = 0.0):
+        self._t = t0
+
+    def now(self) -> float:
+        return self._t
+
+    def advance_to(self, t: float) -> None:
+        if t < self._t:
+            raise ValueError(f"sim clock cannot go back from {self._t} to {t}")
+        self._t = t
+
+    async def sleep_until(self, t: float) -> None:
+        # In lockstep nobody waits for time: the schedule moves it.
+        self.advance_to(max(t, self._t))
+
+
+class WallClock:
+    """Real time at 1x since `start()`; the only place the project reads the wall clock."""
+
+    kind = "wall"
+
+    def __init__(self):
+        self._t0 = time.monotonic()
+
+    def start(self, at_monotonic: float | None = None) -> None:
+        self._t0 = time.monotonic() if at_monotonic is None else at_monotonic
+
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    async def sleep_until(self, t: float) -> None:
+        delay = t - self.now()
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+
+def wall_seconds() -> float:
+    """Monotonic wall time for measuring how long a run took (not for the run's own clock)."""
+    return time.perf_counter()
