@@ -1,0 +1,170 @@
+"""The one definition of every message type: wire codec (JSON), validation and JSON Schema.
+
+Each type is a msgspec Struct. `encode` gives the wire bytes (the logger writes those same bytes to MCAP),
+`decode(kind, data)` validates and raises MessageError with the reason, `json_schema(kind)` is what the logger
+registers as the channel's `jsonschema`. Floats must be finite: JSON has no NaN, and a NaN command must never fly.
+"""
+from __future__ import annotations
+
+import math
+
+import msgspec
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+
+class _Msg(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    stamp_ns: int  # sender's time in the run clock, ns
+    seq: int  # sender's sequence number on this key, from 0
+
+    def __post_init__(self):
+        if self.seq < 0:
+            raise ValueError(f"seq must be >= 0, got {self.seq}")
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"field {name!r} must be finite, got {value}")
+
+
+class Pose(_Msg, tag="pose"):
+    """True plant state at stamp: world position (NED, m), body velocity (m/s), Euler angles (rad), body rates."""
+
+    x: float
+    y: float
+    z: float
+    u: float
+    v: float
+    w: float
+    phi: float
+    theta: float
+    psi: float
+    p: float
+    q: float
+    r: float
+
+
+class Cmd(_Msg, tag="cmd"):
+    """Actuator command (rad): lateral and longitudinal cyclic, collective, pedal."""
+
+    lat: float
+    lon: float
+    col: float
+    ped: float
+
+
+class Gps(_Msg, tag="gps"):
+    """GPS fix: world position (NED, m) and velocity (m/s) measured at stamp."""
+
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+
+
+class Ref(_Msg, tag="ref"):
+    """Ground -> helicopter: the desired path at stamp plus the RCT compensation C_N and its rate (eq. 16)."""
+
+    x_d: float
+    y_d: float
+    z_d: float
+    vx_d: float
+    vy_d: float
+    cn_x: float = 0.0
+    cn_y: float = 0.0
+    cn_dot_x: float = 0.0
+    cn_dot_y: float = 0.0
+
+
+class LinkStats(_Msg, tag="link_stats"):
+    """Per-direction link statistics, cumulative since the start of the run."""
+
+    direction: str
+    sent: int
+    delivered: int
+    dropped: int
+    duplicated: int
+    reordered: int
+    mean_delay_s: float
+    hist_edges_s: list[float]
+    hist_counts: list[int]
+
+
+class Status(_Msg, tag="status"):
+    """Control plane: a service's state ('ready', 'running', 'done', 'error') and a message."""
+
+    service: str
+    state: str
+    message: str = ""
+    t: float = 0.0  # the service's run time at this status (progress)
+
+
+KINDS: dict[str, type[_Msg]] = {
+    "pose": Pose,
+    "cmd": Cmd,
+    "gps": Gps,
+    "ref": Ref,
+    "link_stats": LinkStats,
+    "status": Status,
+}
+
+_encoder = msgspec.json.Encoder()
+_decoders = {kind: msgspec.json.Decoder(cls) for kind, cls in KINDS.items()}
+
+
+def encode(msg: _Msg) -> bytes:
+    return _encoder.encode(msg)
+
+
+def decode(kind: str, data: bytes | bytearray | memoryview) -> _Msg:
+    try:
+        decoder = _decoders[kind]
+    except KeyError:
+        raise MessageError(f"unknown message kind {kind!r}") from None
+    try:
+        return decoder.decode(data)
+    except (msgspec.ValidationError, msgspec.DecodeError, ValueError) as exc:
+        raise MessageError(f"bad {kind} message: {exc}") from None
+
+
+def json_schema(kind: str) -> dict:
+    """JSON Schema of one message kind, self-contained (no $ref), for MCAP channels."""
+    cls = KINDS[kind]
+    schema = msgspec.json.schema(cls)
+    defs = schema.pop("$defs", {})
+    if "$ref" in schema:
+        schema = defs[schema["$ref"].split("/")[-1]]
+    schema = dict(schema)
+    schema["title"] = f"rotorlink.{cls.__name__}"
+    return schema
+
+
+# Key suffix (after rotorlink/<run>/) -> message kind.
+KEY_KINDS: dict[str, str] = {
+    "heli/pose": "pose",
+    "heli/cmd": "cmd",
+    "air/gps": "gps",
+    "ground/gps": "gps",
+    "ground/ref": "ref",
+    "air/ref": "ref",
+    "link/up/stats": "link_stats",
+    "link/down/stats": "link_stats",
+}
+
+
+def key(run: str, suffix: str) -> str:
+    return f"rotorlink/{run}/{suffix}"
+
+
+def kind_for_key(full_key: str) -> str | None:
+    """Message kind of a full key expression, or None when the key is not one of the run's data keys."""
+    parts = full_key.split("/", 2)
+    if len(parts) < 3 or parts[0] != "rotorlink":
+        return None
+    suffix = parts[2]
+    if suffix.startswith("ctl/"):
+        return "status"
+    return KEY_KINDS.get(suffix)
