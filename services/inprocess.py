@@ -1,0 +1,131 @@
+"""The in-process loop: the plant, onboard, ground and link cores composed in one process.
+
+It is the correctness reference for the mesh (which must reproduce it to 1e-9 m) and its performance baseline.
+Per control tick k (t_k = k dt), in this order:
+  1. the plant's pose at t_k;
+  2. every link delivery that becomes visible at tick k is handed to its receiver (ground: GPS, onboard: path);
+  3. the ground sends its path sample + compensation for t_k down the link;
+  4. the onboard computes the command from the pose and the freshest path it holds, and sends a GPS fix up;
+  5. the plant flies one tick with that command.
+Steps 2-4 commute: a message sent at t_k is never visible before t_{k+1} (docs/conventions.md).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from services import messages
+from services.clock import wall_seconds
+from services.ground.core import GroundCore
+from services.link import visible_tick
+from services.link.netem import Link
+from services.metrics import tracking_error
+from services.onboard.controller import OnboardController
+from services.onboard.core import OnboardCore
+from services.options import RunOptions
+from services.plant.core import PlantCore
+from services.plant.model import Helicopter, world_velocity
+from services.seeding import rng
+
+SERIES = ("t", "x_d", "y_d", "z_d", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
+          "lat", "lon", "col", "ped", "cn_x", "cn_y")
+
+
+class LinkPath:
+    """One direction of the link in the in-process loop: the link core plus what becomes visible at which tick."""
+
+    def __init__(self, link: Link, dt: float):
+        self.link = link
+        self.dt = dt
+        self._pending: dict[int, list] = {}
+
+    def send(self, msg, t_s: float) -> None:
+        nbytes = len(messages.encode(msg))
+        for t_d in self.link.send(t_s, nbytes):
+            self._pending.setdefault(visible_tick(t_d, t_s, self.dt), []).append(msg)
+
+    def due(self, k: int):
+        return self._pending.pop(k, ())
+
+
+def make_cores(opts: RunOptions):
+    """The cores of one run, built the same way by the in-process loop and by each mesh service."""
+    heli = Helicopter(opts.plant, opts.plant_dt)
+    plant = PlantCore(heli, opts.disturbance, opts.seed, opts.dt)
+    onboard = OnboardCore(OnboardController(heli, opts.dt, opts.onboard), opts.gps_every)
+    rct = None
+    if opts.controller == "rct":
+        from dataclasses import replace
+
+        from services.ground.rct import RCT, configure_torch
+
+        configure_torch()
+        rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)
+    ground = GroundCore(opts.path, opts.dt, rct)
+    return plant, onboard, ground
+
+
+def make_links(opts: RunOptions):
+    up = Link(opts.link.up, rng(opts.seed, "link-up"))
+    down = Link(opts.link.down, rng(opts.seed, "link-down"))
+    return up, down
+
+
+def run(opts: RunOptions) -> tuple[dict, dict]:
+    """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
+    plant, onboard, ground = make_cores(opts)
+    link_up, link_down = make_links(opts)
+    up, down = LinkPath(link_up, opts.dt), LinkPath(link_down, opts.dt)
+    path = opts.path
+    n = opts.n_ticks
+    data = np.empty((n, len(SERIES)))
+    dt = opts.dt
+    t0 = wall_seconds()
+    for k in range(n):
+        t = k * dt
+        pose = plant.pose()
+        for msg in up.due(k):
+            ground.on_gps(msg)
+        for msg in down.due(k):
+            onboard.on_ref(msg)
+        down.send(ground.tick(k), t)
+        cmd, gps = onboard.tick(k, pose)
+        if gps is not None:
+            up.send(gps, t)
+        s = plant.state
+        (xd, yd, zd), _, _ = path.sample(t)
+        ref = onboard.ref
+        data[k] = (t, xd, yd, zd, s[0], s[1], s[2], *world_velocity(s), s[6], s[7], s[8], s[9], s[10], s[11],
+                   cmd.lat, cmd.lon, cmd.col, cmd.ped, ref.cn_x, ref.cn_y)
+        plant.advance(cmd)
+    wall = wall_seconds() - t0
+    series = {name: data[:, i].copy() for i, name in enumerate(SERIES)}
+    summary = make_summary(opts, series, wall, "in-process")
+    summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}
+    if ground.rct is not None:
+        summary["rct"] = {"fixes_used": ground.fixes_used, "diverged": bool(ground.rct.diverged)}
+    return summary, series
+
+
+def make_summary(opts: RunOptions, series: dict, wall_s: float, mode: str) -> dict:
+    desired = np.column_stack([series["x_d"], series["y_d"]])
+    actual = np.column_stack([series["x"], series["y"]])
+    sim_s = len(series["t"]) * opts.dt
+    return {
+        "scenario": opts.scenario,
+        "controller": opts.controller,
+        "delay_s": delay_s(opts),
+        "seed": opts.seed,
+        "mode": mode,
+        "clock": opts.clock,
+        "sim_s": sim_s,
+        "wall_s": wall_s,
+        "speed_factor": sim_s / wall_s if wall_s > 0 else None,
+        "error_cm": tracking_error(desired, actual),
+        "options": opts.to_tree(),
+    }
+
+
+def delay_s(opts: RunOptions):
+    """The fixed link delay: one number when both directions agree, else {"up": .., "down": ..}."""
+    up, down = opts.link.up.delay, opts.link.down.delay
+    return up if up == down else {"up": up, "down": down}

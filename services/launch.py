@@ -1,0 +1,121 @@
+"""`python -m services.launch {step,circle} [options]`: fly a scenario, print a summary, write the run dir.
+
+Without --in-process the services run as separate processes on a Zenoh peer mesh (services.mesh_run);
+--in-process composes the same cores in one loop (the reference). Every option can come from a TOML file
+(--config); command-line flags win over it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from services.options import OptionError, build, load_toml, merge, parse_value, set_path
+
+LINK_FLAGS = {  # flag -> link parameter applied to both directions
+    "delay": float, "jitter": float, "loss": float, "duplicate": float, "reorder": float,
+    "distribution": str, "rate": float,
+}
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m services.launch", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="step or circle")
+    p.add_argument("--controller", help="pd (LQR + position P) or rct (pd + ground neural compensation)")
+    p.add_argument("--seed", type=int, help="seed of every random source (default 0)")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's length)")
+    p.add_argument("--out", help="run directory (default runs/<scenario>-<controller>-<time>/)")
+    p.add_argument("--in-process", action="store_true", help="run the cores in one process (reference loop)")
+    p.add_argument("--clock", help="sim (virtual time, lockstep, default) or wall (1x real time); mesh only")
+    p.add_argument("--config", help="TOML file with any of the options below")
+    p.add_argument("--link-config", help="TOML file with the [link] table only (netem-style parameters)")
+    p.add_argument("--no-disturbance", action="store_true", help="switch the engine-vibration disturbance off")
+    for name, kind in LINK_FLAGS.items():
+        p.add_argument(f"--{name}", type=kind, help=f"link {name} for both directions (see README, Link)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any option by its dotted name, e.g. --set rct.lr=0.005 --set link.up.delay=0.5")
+    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    return p
+
+
+def options_from_args(args):
+    tree = {}
+    if args.config:
+        tree = merge(tree, load_toml(args.config))
+    if args.link_config:
+        tree = merge(tree, {"link": load_toml(args.link_config)})
+    tree["scenario"] = args.scenario
+    for name in ("controller", "seed", "duration", "out", "clock"):
+        value = getattr(args, name)
+        if value is not None:
+            tree[name] = value
+    if args.in_process:
+        tree["mode"] = "in-process"
+    else:
+        tree.setdefault("mode", "mesh")
+    if args.no_disturbance:
+        set_path(tree, "disturbance.enabled", False)
+    for name in LINK_FLAGS:
+        value = getattr(args, name)
+        if value is not None:
+            set_path(tree, f"link.{name}", value)
+    for item in args.set:
+        if "=" not in item:
+            raise OptionError(f"--set {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        set_path(tree, k.strip(), parse_value(v.strip()))
+    return build(tree)
+
+
+def default_out(opts) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return os.path.join("runs", f"{opts.scenario}-{opts.controller}-{stamp}")
+
+
+def write_run(out: str, summary: dict, series: dict) -> None:
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    np.savez(os.path.join(out, "timeseries.npz"), **series)
+
+
+def print_summary(summary: dict, out: str) -> None:
+    e = summary["error_cm"]
+    print(f"{summary['scenario']} / {summary['controller']} / delay {summary['delay_s']} s / seed {summary['seed']}"
+          f" / {summary['mode']} ({summary['clock']} clock)")
+    print(f"  simulated {summary['sim_s']:.1f} s in {summary['wall_s']:.2f} s wall"
+          f" ({summary['speed_factor']:.0f}x real time)")
+    print("  tracking error   rms [cm]   max [cm]")
+    for axis in "xy":
+        print(f"    {axis}            {e[axis]['rms']:8.2f}   {e[axis]['max']:8.2f}")
+    print(f"  wrote {out}/summary.json, {out}/timeseries.npz")
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        opts = options_from_args(args)
+    except OptionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = opts.out or default_out(opts)
+    if opts.mode == "in-process":
+        from services.inprocess import run
+
+        summary, series = run(opts)
+    else:
+        from services.mesh_run import run_mesh
+
+        summary, series = run_mesh(opts, out, quiet=args.quiet)
+    write_run(out, summary, series)
+    print_summary(summary, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,94 @@
+"""Onboard controller: LQR velocity loop + position P loop (eqs. 13-14) = the paper's PD, with eq. (16).
+
+Per horizontal axis the position loop turns the (compensated) position error into a velocity reference,
+    v_ref = v_d + C_N_dot + kp (x_d + C_N - x),
+so the LQR's velocity feedback is the kD e_dot term and kp times its velocity gain is the kP e term of (14);
+C_N and its rate enter exactly as eq. (16) says (zero when no compensation has been received).
+Altitude and heading are held by simple PD loops on collective and pedal, with gains set from the same linear
+model (natural frequencies below). All outputs are saturated to the actuator limits.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from services.plant.model import Helicopter, world_velocity
+
+from .linear import Design, design
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    kp: float = 1.0  # position loop gain, 1/s (xcell-model §7)
+    v_max: float = 1.0  # m/s, bound on the velocity reference (protects against large errors)
+    alt_wn: float = 2.0  # rad/s, altitude hold natural frequency (damping 1)
+    yaw_wn: float = 4.0  # rad/s, heading hold natural frequency (damping 1)
+
+    def __post_init__(self):
+        for name in ("kp", "v_max", "alt_wn", "yaw_wn"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"controller option {name} must be a positive number, got {value!r}")
+
+
+class Reference:
+    """What the onboard flies to: the desired path sample and the compensation (mutable, reused)."""
+
+    __slots__ = ("x_d", "y_d", "z_d", "vx_d", "vy_d", "cn_x", "cn_y", "cn_dot_x", "cn_dot_y")
+
+    def __init__(self, x_d=0.0, y_d=0.0, z_d=0.0, vx_d=0.0, vy_d=0.0,
+                 cn_x=0.0, cn_y=0.0, cn_dot_x=0.0, cn_dot_y=0.0):
+        self.x_d, self.y_d, self.z_d, self.vx_d, self.vy_d = x_d, y_d, z_d, vx_d, vy_d
+        self.cn_x, self.cn_y, self.cn_dot_x, self.cn_dot_y = cn_x, cn_y, cn_dot_x, cn_dot_y
+
+
+class OnboardController:
+    def __init__(self, heli: Helicopter | None = None, dt: float = 0.02,
+                 config: ControllerConfig | None = None, lin: Design | None = None):
+        self.heli = heli or Helicopter()
+        self.config = config or ControllerConfig()
+        self.design = lin or design(self.heli, dt)
+        d = self.design
+        self.dt = dt
+        self._K = [[float(v) for v in row] for row in d.K]
+        self._trim_x = [d.trim_state[i] for i in (7, 6, 10, 9, 3, 4)]
+        self._trim_u = tuple(float(v) for v in d.trim_controls)
+        # Collective and pedal control effectiveness on w' and r' from the full linear model.
+        b_col = float(d.B_full[5, 2])
+        b_ped = float(d.B_full[11, 3])
+        wn = self.config.alt_wn
+        self._kz, self._kvz = wn * wn / b_col, 2.0 * wn / b_col
+        wn = self.config.yaw_wn
+        self._kpsi, self._kr = wn * wn / b_ped, 2.0 * wn / b_ped
+        self._limits = self.heli.limits
+
+    def command(self, s, ref: Reference):
+        """Controls (lat, lon, col, ped), saturated, for plant state `s` and reference `ref`."""
+        cfg = self.config
+        kp = cfg.kp
+        psi = s[8]
+        vN, vE, vD = world_velocity(s)
+        vrn = ref.vx_d + ref.cn_dot_x + kp * (ref.x_d + ref.cn_x - s[0])
+        vre = ref.vy_d + ref.cn_dot_y + kp * (ref.y_d + ref.cn_y - s[1])
+        speed = math.hypot(vrn, vre)
+        if speed > cfg.v_max:
+            vrn, vre = vrn * cfg.v_max / speed, vre * cfg.v_max / speed
+        cp, sp = math.cos(psi), math.sin(psi)
+        u_ref = cp * vrn + sp * vre
+        v_ref = -sp * vrn + cp * vre
+        t = self._trim_x
+        dx = (s[7] - t[0], s[6] - t[1], s[10] - t[2], s[9] - t[3], s[3] - t[4] - u_ref, s[4] - t[5] - v_ref)
+        k0, k1 = self._K
+        lat = self._trim_u[0] - sum(k * e for k, e in zip(k0, dx))
+        lon = self._trim_u[1] - sum(k * e for k, e in zip(k1, dx))
+        # Altitude (z down) and heading: w' = b_col dcol, r' = b_ped dped.
+        col = self._trim_u[2] - self._kz * (s[2] - ref.z_d) - self._kvz * vD
+        dpsi = (psi + math.pi) % (2.0 * math.pi) - math.pi
+        ped = self._trim_u[3] - self._kpsi * dpsi - self._kr * s[11]
+        lim = self._limits
+        return (_clip(lat, lim[0]), _clip(lon, lim[1]), _clip(col, lim[2]), _clip(ped, lim[3]))
+
+
+def _clip(value, limit):
+    return -limit if value < -limit else limit if value > limit else value
+

@@ -1,0 +1,115 @@
+"""Linear model at hover (the paper's missing eq. 10) and the LQR velocity controller.
+
+A (6x6), B (6x2) for x = [theta phi q p u v], u = [lat lon] come from a central-difference Jacobian of the
+nonlinear plant at its hover trim. The LQR is designed in DISCRETE time for the zero-order-hold model at the
+control rate (the controller runs at 50 Hz, so the discrete design is the one the loop actually executes):
+K = dlqr(Ad, Bd, Q, R) with Q = diag(1, 1, 0.1, 0.1, 1, 1), R = 10 I (xcell-model §7). Run
+`python -m services.onboard.linear` to print A, B, the eigenvalues and the gains.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from services.plant.model import N_STATE, Helicopter
+
+# Indices of the paper's 6-state model in the 12-state plant, and of its two inputs in the 4 controls.
+LQR_STATES = (7, 6, 10, 9, 3, 4)  # theta phi q p u v
+LQR_INPUTS = (0, 1)  # lat lon
+Q_DEFAULT = (1.0, 1.0, 0.1, 0.1, 1.0, 1.0)
+R_DEFAULT = 10.0
+
+
+def jacobians(heli: Helicopter, state, controls, eps: float = 1e-6):
+    """Central-difference Jacobians (12x12, 12x4) of the plant derivative at (state, controls)."""
+    x0 = np.asarray(state, dtype=float)
+    u0 = np.asarray(controls, dtype=float)
+    A = np.zeros((N_STATE, N_STATE))
+    B = np.zeros((N_STATE, len(u0)))
+    for i in range(N_STATE):
+        dx = np.zeros(N_STATE)
+        dx[i] = eps
+        A[:, i] = (np.array(heli.derivative(x0 + dx, u0)) - np.array(heli.derivative(x0 - dx, u0))) / (2 * eps)
+    for j in range(len(u0)):
+        du = np.zeros(len(u0))
+        du[j] = eps
+        B[:, j] = (np.array(heli.derivative(x0, u0 + du)) - np.array(heli.derivative(x0, u0 - du))) / (2 * eps)
+    return A, B
+
+
+@dataclass
+class Design:
+    """Everything the onboard controller needs from the linear design."""
+
+    dt: float
+    trim_state: list
+    trim_controls: tuple
+    A_full: np.ndarray
+    B_full: np.ndarray
+    A: np.ndarray  # 6x6, x = [theta phi q p u v]
+    B: np.ndarray  # 6x2, u = [lat lon]
+    K: np.ndarray  # 2x6 discrete LQR gain, u = -K x
+    Q: np.ndarray
+    R: np.ndarray
+
+    @property
+    def closed_loop_eigs(self) -> np.ndarray:
+        """Continuous-equivalent closed-loop eigenvalues log(z)/dt of the discrete loop."""
+        sysd = control.c2d(control.ss(self.A, self.B, np.eye(6), 0), self.dt, "zoh")
+        z = np.linalg.eigvals(sysd.A - sysd.B @ self.K)
+        return np.log(z.astype(complex)) / self.dt
+
+
+def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DEFAULT) -> Design:
+    heli = heli or Helicopter()
+    q = np.asarray(q, dtype=float)
+    if q.shape != (6,) or np.any(q < 0) or not np.all(np.isfinite(q)):
+        raise ValueError(f"LQR Q must be 6 non-negative finite weights, got {q.tolist()}")
+    if not (np.isfinite(r) and r > 0):
+        raise ValueError(f"LQR R must be a positive number, got {r!r}")
+    state, controls = heli.trim()
+    A_full, B_full = jacobians(heli, state, controls)
+    idx = np.array(LQR_STATES)
+    A = A_full[np.ix_(idx, idx)]
+    B = B_full[np.ix_(idx, np.array(LQR_INPUTS))]
+    Q = np.diag(q)
+    R = r * np.eye(2)
+    sysd = control.c2d(control.ss(A, B, np.eye(6), 0), dt, "zoh")
+    K, _, _ = control.dlqr(sysd.A, sysd.B, Q, R)
+    return Design(dt, state, controls, A_full, B_full, A, B, np.asarray(K), Q, R)
+
+
+# The derived hover model of xcell-model.md §3, for the cross-check.
+REFERENCE_A = np.array([
+    [0, 0, 1, 0, 0, 0],
+    [0, 0, 0, 1, 0, 0],
+    [0, 0, -18.58, -1.02, 0, 0],
+    [0, 0, 1.99, -36.13, 0, 0],
+    [-9.81, 0, 0.889, 0.049, -0.033, 0],
+    [0, 9.81, 0.049, -0.889, 0, -0.073],
+])
+REFERENCE_B = np.array([
+    [0, 0], [0, 0], [-24.47, 202.04], [-392.86, -47.58], [1.171, -9.668], [-9.668, -1.171],
+])
+
+
+def main(argv=None) -> int:
+    np.set_printoptions(precision=4, suppress=True, linewidth=120)
+    d = design()
+    names = "theta phi q p u v".split()
+    print("hover trim: state phi=%.5f theta=%.5f rad; controls lat=%.5f lon=%.5f col=%.5f ped=%.5f rad"
+          % (d.trim_state[6], d.trim_state[7], *d.trim_controls))
+    print("\nA (x = [%s])\n%s" % (" ".join(names), d.A))
+    print("\nB (u = [lat lon])\n%s" % d.B)
+    print("\neig(A) =", np.sort_complex(np.linalg.eigvals(d.A)))
+    print("\nreference A (xcell-model.md §3)\n%s\nreference B\n%s" % (REFERENCE_A, REFERENCE_B))
+    print("\ndiscrete LQR at %.0f Hz, Q = diag%s, R = %g I" % (1 / d.dt, tuple(float(v) for v in np.diag(d.Q)), d.R[0, 0]))
+    print("K =\n%s" % d.K)
+    print("closed-loop eigenvalues (continuous equivalent) =", np.sort_complex(d.closed_loop_eigs))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,176 @@
+"""Run options: one tree of settings from defaults, a TOML file (--config), and the command line.
+
+Top-level keys are the run's own (scenario, controller, seed, ...); tables configure the cores:
+[plant] (XCellParams), [disturbance], [onboard] (ControllerConfig), [rct], [link] with optional [link.up] and
+[link.down]. Any leaf can be set on the command line with `--set table.key=value` (value in TOML syntax).
+Every error names the offending key.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+
+from services.ground.rct import RCTConfig
+from services.ground.trajectory import SCENARIOS
+from services.link.config import LinkPair
+from services.onboard.controller import ControllerConfig
+from services.plant.disturbance import DisturbanceConfig
+from services.plant.params import XCellParams
+
+CONTROLLERS = ("pd", "rct")
+CLOCKS = ("sim", "wall")
+TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig}
+
+
+class OptionError(ValueError):
+    """A bad option; the message names it."""
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    scenario: str
+    controller: str = "pd"
+    seed: int = 0
+    duration: float | None = None  # s; None = the scenario's own length
+    out: str | None = None
+    mode: str = "in-process"
+    clock: str = "sim"
+    dt: float = 0.02  # control period (50 Hz)
+    plant_dt: float = 0.01  # RK4 step (Gavrilets' own)
+    gps_every: int = 1  # GPS fix sent to the ground every N control ticks
+    plant: XCellParams = field(default_factory=XCellParams)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    onboard: ControllerConfig = field(default_factory=ControllerConfig)
+    rct: RCTConfig = field(default_factory=RCTConfig)
+    link: LinkPair = field(default_factory=LinkPair)
+
+    def __post_init__(self):
+        if self.scenario not in SCENARIOS:
+            raise OptionError(f"scenario: unknown {self.scenario!r}; choose one of {', '.join(SCENARIOS)}")
+        if self.controller not in CONTROLLERS:
+            raise OptionError(f"controller: unknown {self.controller!r}; choose one of {', '.join(CONTROLLERS)}")
+        if self.clock not in CLOCKS:
+            raise OptionError(f"clock: unknown {self.clock!r}; choose one of {', '.join(CLOCKS)}")
+        if self.mode not in ("in-process", "mesh"):
+            raise OptionError(f"mode: unknown {self.mode!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
+            raise OptionError(f"seed: must be a non-negative integer, got {self.seed!r}")
+        if self.duration is not None:
+            if not _positive(self.duration):
+                raise OptionError(f"duration: must be a positive number of seconds, got {self.duration!r}")
+        for name in ("dt", "plant_dt"):
+            if not _positive(getattr(self, name)):
+                raise OptionError(f"{name}: must be a positive number of seconds, got {getattr(self, name)!r}")
+        n = round(self.dt / self.plant_dt)
+        if n < 1 or abs(n * self.plant_dt - self.dt) > 1e-12 or self.plant_dt > 0.05:
+            raise OptionError(f"plant_dt: {self.plant_dt} must divide dt = {self.dt} and be <= 0.05 s")
+        if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:
+            raise OptionError(f"gps_every: must be an integer >= 1, got {self.gps_every!r}")
+
+    @property
+    def path(self):
+        return SCENARIOS[self.scenario]()
+
+    @property
+    def run_seconds(self) -> float:
+        return self.duration if self.duration is not None else self.path.duration
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.run_seconds / self.dt))
+
+    def to_tree(self) -> dict:
+        """Plain nested dict of every option (for summary.json and MCAP metadata)."""
+        tree = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, LinkPair):
+                tree[f.name] = {"up": value.up.to_dict(), "down": value.down.to_dict()}
+            elif dataclasses.is_dataclass(value):
+                tree[f.name] = dataclasses.asdict(value)
+            else:
+                tree[f.name] = value
+        return tree
+
+
+def _positive(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+def load_toml(path: str) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise OptionError(f"config file {path!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise OptionError(f"config file {path!r} is not valid TOML: {exc}") from None
+
+
+def merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def set_path(tree: dict, dotted: str, value) -> None:
+    *parents, leaf = dotted.split(".")
+    node = tree
+    for p in parents:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise OptionError(f"--set {dotted}: {p} is not a table")
+    node[leaf] = value
+
+
+def parse_value(text: str):
+    """A --set value in TOML syntax (1.5, true, "pd", [1, 2]); bare words are strings."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def build(tree: dict) -> RunOptions:
+    """RunOptions from a nested dict; unknown keys and bad values raise OptionError naming them."""
+    top = {f.name for f in dataclasses.fields(RunOptions)}
+    unknown = sorted(set(tree) - top)
+    if unknown:
+        raise OptionError(f"unknown option(s): {', '.join(unknown)}")
+    kwargs = {}
+    for name, value in tree.items():
+        if name in TABLES:
+            kwargs[name] = _table(name, TABLES[name], value)
+        elif name == "link":
+            if not isinstance(value, dict):
+                raise OptionError("link: must be a table")
+            try:
+                kwargs[name] = LinkPair.from_dict(value)
+            except (ValueError, TypeError) as exc:
+                raise OptionError(f"link: {exc}") from None
+        else:
+            kwargs[name] = value
+    if "scenario" not in kwargs:
+        raise OptionError("scenario: missing (step or circle)")
+    try:
+        return RunOptions(**kwargs)
+    except OptionError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise OptionError(str(exc)) from None
+
+
+def _table(name: str, cls, value) -> object:
+    if not isinstance(value, dict):
+        raise OptionError(f"{name}: must be a table")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise OptionError(f"{name}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    try:
+        return cls(**value)
+    except (ValueError, TypeError) as exc:
+        raise OptionError(f"{name}: {exc}") from None

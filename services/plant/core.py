@@ -1,0 +1,40 @@
+"""The plant service's core: state, disturbance, one control tick at a time."""
+from __future__ import annotations
+
+from services.clock import to_ns
+from services.messages import Cmd, Pose
+
+from .disturbance import Disturbance, DisturbanceConfig
+from .model import Helicopter
+
+
+class PlantCore:
+    def __init__(self, heli: Helicopter, dist: DisturbanceConfig, seed: int, dt: float):
+        n = round(dt / heli.dt)
+        if n < 1 or abs(n * heli.dt - dt) > 1e-12:
+            raise ValueError(f"control period {dt} s must be a whole number of plant steps of {heli.dt} s")
+        self.heli = heli
+        self.dt = dt
+        self._substeps = n
+        self.disturbance = Disturbance(dist, seed, heli.dt)
+        self.state, self.trim_controls = heli.trim()
+        self.k = 0
+        self._seq = 0
+
+    def pose(self) -> Pose:
+        s = self.state
+        msg = Pose(stamp_ns=to_ns(self.k * self.dt), seq=self._seq, x=s[0], y=s[1], z=s[2], u=s[3], v=s[4],
+                   w=s[5], phi=s[6], theta=s[7], psi=s[8], p=s[9], q=s[10], r=s[11])
+        self._seq += 1
+        return msg
+
+    def advance(self, cmd: Cmd) -> None:
+        """Fly one control tick with `cmd` held (zero-order hold), plant steps of heli.dt."""
+        controls = (cmd.lat, cmd.lon, cmd.col, cmd.ped)
+        s = self.state
+        h = self.heli.dt
+        t0 = self.k * self.dt
+        for i in range(self._substeps):
+            s = self.heli.step(s, controls, self.disturbance.sample(t0 + i * h))
+        self.state = s
+        self.k += 1
