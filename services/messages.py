@@ -7,6 +7,7 @@ registers as the channel's `jsonschema`. Floats must be finite: JSON has no NaN,
 from __future__ import annotations
 
 import math
+import operator
 
 import msgspec
 
@@ -22,10 +23,25 @@ class _Msg(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     def __post_init__(self):
         if self.seq < 0:
             raise ValueError(f"seq must be >= 0, got {self.seq}")
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if isinstance(value, float) and not math.isfinite(value):
-                raise ValueError(f"field {name!r} must be finite, got {value}")
+        # One C-level sum over the float fields: non-finite iff some field is (this runs for every message).
+        getter = _FLOAT_GETTERS.get(type(self)) or _float_getter(type(self))
+        if getter is not _NO_FLOATS and not math.isfinite(sum(getter(msgspec.structs.astuple(self)))):
+            for name in self.__struct_fields__:
+                value = getattr(self, name)
+                if isinstance(value, float) and not math.isfinite(value):
+                    raise ValueError(f"field {name!r} must be finite, got {value}")
+
+
+_FLOAT_GETTERS: dict = {}
+_NO_FLOATS = object()
+
+
+def _float_getter(cls):
+    hints = msgspec.structs.fields(cls)
+    idx = [i for i, f in enumerate(hints) if f.type is float]
+    getter = operator.itemgetter(*idx, *idx[:1]) if idx else _NO_FLOATS  # at least two items: always a tuple
+    _FLOAT_GETTERS[cls] = getter
+    return getter
 
 
 class Pose(_Msg, tag="pose"):

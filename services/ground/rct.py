@@ -1,0 +1,384 @@
+"""Reference compensation technique (RCT): the ground station's on-line neural compensator (Eom & Jung 2005, §4).
+
+The onboard controller applies eq. (16) per horizontal axis, u = kp (e + C_N) + kd (ė + Ċ_N), i.e. it flies the
+reference x_d + C_N with velocity reference v_d + Ċ_N. The network, fed with the (normalised) desired path, learns
+on-line to minimise E = ½ vᵀv with the training signal v = kp e + kd ė (eq. 17, m/s), by the gradient of eq. (21),
+
+    ∂E/∂w = −v (kp ∂C_N/∂w + kd ∂Ċ_N/∂w)         (the paper prints kp twice; the second is kd)
+
+where Ċ_N = (∂C_N/∂input)·(d input/dt) is the derivative of the output along the path (d input/dt from v_d, a_d).
+Forward pass, path derivative and weight gradient are written analytically (no autograd on the hot path: ~4x faster).
+
+What the network really does (xcell-model.md §7): its inputs barely change along a slow path, so it cannot store a
+time-varying disturbance as a function of them; the on-line update acts as adaptive integral action on v. With the
+NLMS step, g = kp C_N + kd Ċ_N moves by exactly lr·v per update (decoupled form), i.e. an integral gain of
+lr/(dt·update_every) per second.
+
+Pure core: no I/O, no clock, no global RNG. Call `configure_torch()` once at service start-up.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from services.seeding import rng
+
+log = logging.getLogger(__name__)
+
+FORMS = ("decoupled", "coupled")
+ACTIVATIONS = ("tanh", "sigmoid", "relu")
+ON_DIVERGE = ("zero", "reinit")
+_DT = torch.float64
+
+
+def configure_torch() -> None:
+    """Use one intra-op thread. For nets this small the thread hand-off costs more than the maths, and a single
+    thread keeps reductions in a fixed order, so runs are bitwise reproducible. The ground service calls this once
+    at start-up (it is process-wide)."""
+    torch.set_num_threads(1)
+
+
+@dataclass(frozen=True)
+class RCTConfig:
+    """Defaults reproduce the paper's setting as far as the text allows (choices from xcell-model.md §6-7).
+
+    form: "decoupled" = one net per axis (Jung's RCT papers; each net sees its own axis' x_d, v_d and emits one
+        output); "coupled" = one net with all 4 inputs and 2 outputs.
+    hidden: hidden units per net (10, the prototype's; the paper's Fig. 6 is lost).
+    activation: hidden nonlinearity; output layer is linear.
+    lr: learning rate. With `normalised` it is the NLMS step: each update moves kp C_N + kd Ċ_N by lr·v. At 50 Hz,
+        0.01 is an adaptive integral gain of 0.5 /s, the prototype's (0.005 at 100 Hz). On the full plant it meets
+        the paper's circle figures with no delay and stays stable with 1 s each way; 0.02 oscillates at 1 s
+        (README, Results).
+    normalised: divide the gradient step by (eps + ||∂g/∂w||²) (NLMS). Without it the effective gain depends on the
+        weights; the prototype found plain descent fragile.
+    eps: NLMS regulariser (the b2 term alone already gives ||∂g/∂w||² >= kp²).
+    update_every: update the weights on every N-th `step` call (calls 0, N, 2N, ...); other calls only predict.
+    pos_scale (m), vel_scale (m/s): input normalisation; 1 m and 0.1 m/s fit the paper's 1.5 m circle and
+        0.1 m/s step.
+    kp (1/s): onboard position-loop gain (the onboard's value must be passed in); kd: weight of ė in v (1, so v is
+        the velocity-command error in m/s).
+    max_output (m): clamp on |C_N| per axis; max_rate (m/s): clamp on |Ċ_N| per axis.
+    init_scale: hidden-layer weights ~ U(-1,1)·init_scale/sqrt(fan_in), biases ~ U(-1,1)·init_scale; the output
+        layer starts at zero so the compensation starts at exactly zero (no kick to the reference at switch-on).
+    max_input: inputs (xd, vd, ad, e, ė) with |value| above this (or non-finite) are rejected.
+    diverge_factor: raw |C_N| > diverge_factor·max_output (or |Ċ_N| > diverge_factor·max_rate) counts as divergence.
+    on_diverge: "zero" = latch off: return zeros and stop learning until `reset()` (safe: plain PD);
+        "reinit" = re-draw the weights from the seeded generator and keep learning.
+    """
+
+    form: str = "decoupled"
+    hidden: int = 10
+    activation: str = "tanh"
+    lr: float = 0.01
+    normalised: bool = True
+    eps: float = 1e-6
+    update_every: int = 1
+    pos_scale: float = 1.0
+    vel_scale: float = 0.1
+    kp: float = 1.0
+    kd: float = 1.0
+    max_output: float = 1.0
+    max_rate: float = 0.5
+    init_scale: float = 1.0
+    max_input: float = 1e4
+    diverge_factor: float = 10.0
+    on_diverge: str = "zero"
+
+    def __post_init__(self):
+        def bad(name, what):
+            raise ValueError(f"RCTConfig.{name} must be {what}, got {getattr(self, name)!r}")
+
+        for name, allowed in (("form", FORMS), ("activation", ACTIVATIONS), ("on_diverge", ON_DIVERGE)):
+            if getattr(self, name) not in allowed:
+                bad(name, f"one of {allowed}")
+        if not isinstance(self.normalised, (bool, np.bool_)):
+            bad("normalised", "a bool")
+        for name in ("hidden", "update_every"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 1:
+                bad(name, "an integer >= 1")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type != "float":
+                continue
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                bad(f.name, "a real number")
+            if not math.isfinite(v):
+                bad(f.name, "finite")
+            if f.name == "kd":
+                if v < 0:
+                    bad(f.name, ">= 0")
+            elif v <= 0:
+                bad(f.name, "> 0")
+        if self.diverge_factor < 1:
+            bad("diverge_factor", ">= 1")
+
+
+class RCT:
+    """On-line RCT compensator for the two horizontal axes. Deterministic given (config, seed); float64, CPU.
+
+    Nets are stored batched: N nets with I inputs, H hidden units, O outputs (decoupled: N=2, I=2, O=1; coupled:
+    N=1, I=4, O=2). All weights live in one (N, P) tensor so one finiteness check and one add cover them.
+    """
+
+    def __init__(self, config: RCTConfig, seed: int):
+        if not isinstance(config, RCTConfig):
+            raise ValueError(f"config must be an RCTConfig, got {type(config).__name__}")
+        self.config = c = config
+        self.seed = seed
+        # Own stream per the project's seeding convention, turned into a torch.Generator (no global RNG).
+        torch_seed = int(rng(seed, "ground/rct").integers(0, 2**63 - 1))
+        self._gen = torch.Generator().manual_seed(torch_seed)
+
+        decoupled = c.form == "decoupled"
+        N, I, O, H = (2, 2, 1, c.hidden) if decoupled else (1, 4, 2, c.hidden)
+        self._dims = (N, I, O, H)
+        # Biases are folded in as an extra input fixed at 1 (derivative 0), so one matmul per layer and the bias
+        # gradients come out of the same outer products. Layout per net: [W1|b1] (H, I+1), then [W2|b2] (O, H+1).
+        nA = H * (I + 1)
+        self._theta = torch.zeros(N, nA + O * (H + 1), dtype=_DT)
+        self._A1 = self._theta[:, :nA].view(N, H, I + 1)
+        self._A2 = self._theta[:, nA:].view(N, O, H + 1)
+        assert self._A1.data_ptr() == self._theta.data_ptr()  # views, not copies
+
+        # raw = [xd(2), vd(2), ad(2), e(2), edot(2), 1, 0]; X2[n, i] = [net input i, its time derivative].
+        ps, vs = 1.0 / c.pos_scale, 1.0 / c.vel_scale
+        if decoupled:  # net n sees axis n: [xd_n/ps, vd_n/vs], derivative [vd_n/ps, ad_n/vs]
+            idx = [[[0, 2], [2, 4], [10, 11]], [[1, 3], [3, 5], [10, 11]]]
+            scl = [[[ps, ps], [vs, vs], [1, 1]]] * 2
+        else:  # one net: [xd_x, xd_y]/ps, [vd_x, vd_y]/vs
+            idx = [[[0, 2], [1, 3], [2, 4], [3, 5], [10, 11]]]
+            scl = [[[ps, ps], [ps, ps], [vs, vs], [vs, vs], [1, 1]]]
+        self._idx = np.array(idx)
+        self._scl = np.array(scl, dtype=np.float64)
+        self._eyeO = torch.eye(O, dtype=_DT).view(1, O, O, 1)
+        self._kpkd = torch.tensor([c.kp, c.kd], dtype=_DT)
+        self._W2v = self._A2[..., :H]
+        self._HH = torch.zeros(N, H + 1, 2, dtype=_DT)
+        self._HH[:, H, 0] = 1.0
+        self._h, self._hd = self._HH[:, :H, 0], self._HH[:, :H, 1]
+        self._onesH = torch.ones(N, H, dtype=_DT)
+        self._K = torch.zeros(N, H, 2, dtype=_DT)
+        self._K0, self._K1 = self._K[..., 0], self._K[..., 1]
+        self._lim_out = c.diverge_factor * c.max_output
+        self._lim_rate = c.diverge_factor * c.max_rate
+
+        self.calls = 0
+        self.updates = 0
+        self.divergence_count = 0
+        self.rejected_count = 0
+        self.last_message: str | None = None
+        self._diverged = False
+        self._latched_off = False
+        self._last_v = np.zeros(2)
+        self._last_out = (np.zeros(2), np.zeros(2))
+        self._init_weights()
+
+    # ---------------------------------------------------------------- public API
+
+    def step(self, xd, vd, ad, e, edot) -> tuple[np.ndarray, np.ndarray]:
+        """One ground tick: learn from the latest errors, then return (C_N, Ċ_N) at the current path point.
+
+        xd, vd, ad: desired position (m), velocity (m/s), acceleration (m/s²) of the path now, [x, y].
+        e = x_d - x, edot = v_d - v from the latest fix (the caller compares the fix with the path at the fix's stamp).
+        Returns two float64 arrays of length 2 (clamped to max_output / max_rate; never NaN).
+
+        The gradient is taken at the current path point, not at the fix's: the inputs move slowly, and the caller
+        keeps one path lookup. Guards: bad inputs -> `rejected_count`, weights untouched (see `_reject`);
+        non-finite weights or exploding outputs -> `diverged`, zeros, then per `on_diverge`.
+        """
+        c = self.config
+        k = self.calls
+        self.calls += 1
+        raw = np.empty(12)
+        raw[10:] = 1.0, 0.0
+        try:
+            if not len(xd) == len(vd) == len(ad) == len(e) == len(edot) == 2:  # no silent broadcasting
+                raise ValueError("every argument must have length 2")
+            raw[0:2], raw[2:4], raw[4:6], raw[6:8], raw[8:10] = xd, vd, ad, e, edot
+        except (ValueError, TypeError) as exc:
+            return self._reject(f"malformed input ({exc})", path_ok=False)
+        bad = ~(np.abs(raw[:10]) <= c.max_input)  # catches nan too
+        if bad.any():
+            names = ("xd", "xd", "vd", "vd", "ad", "ad", "e", "e", "edot", "edot")
+            which = sorted({names[i] for i in np.flatnonzero(bad)})
+            return self._reject(f"non-finite or out-of-range input {which}: {raw[:10][bad].tolist()}",
+                                path_ok=not bad[:6].any(), raw=raw)
+        if self._latched_off:
+            return np.zeros(2), np.zeros(2)
+
+        v = c.kp * raw[6:8] + c.kd * raw[8:10]
+        self._last_v = v
+        X2 = torch.from_numpy(raw[self._idx] * self._scl)
+        fw = self._forward(X2)
+        if k % c.update_every == 0:
+            self._update(X2, fw, v)
+            if not math.isfinite(self._theta.sum().item()):  # nan/inf propagate through the sum
+                return self._diverge("non-finite weights after update")
+            fw = self._forward(X2)
+        return self._output(fw[-1])
+
+    def predict(self, xd, vd, ad) -> tuple[np.ndarray, np.ndarray]:
+        """(C_N, Ċ_N) at a path point without learning (e.g. ticks with no new fix). Same clamps as `step`."""
+        raw = np.zeros(12)
+        raw[10] = 1.0
+        try:
+            if not len(xd) == len(vd) == len(ad) == 2:
+                raise ValueError("every argument must have length 2")
+            raw[0:2], raw[2:4], raw[4:6] = xd, vd, ad
+        except (ValueError, TypeError) as exc:
+            return self._reject(f"malformed input ({exc})", path_ok=False)
+        if not (np.abs(raw[:6]) <= self.config.max_input).all():
+            return self._reject(f"non-finite or out-of-range path input: {raw[:6].tolist()}", path_ok=False)
+        if self._latched_off:
+            return np.zeros(2), np.zeros(2)
+        return self._output(self._forward(torch.from_numpy(raw[self._idx] * self._scl))[-1])
+
+    def reset(self) -> None:
+        """Re-draw the weights (continuing the seeded stream) and re-enable learning. Counters are kept."""
+        self._init_weights()
+        self._diverged = False
+        self._latched_off = False
+        self._last_out = (np.zeros(2), np.zeros(2))
+
+    @property
+    def training_signal(self) -> float:
+        """|v| (Euclidean, m/s) of the last accepted step; 0 before the first."""
+        return float(np.hypot(*self._last_v))
+
+    @property
+    def last_v(self) -> np.ndarray:
+        return self._last_v.copy()
+
+    @property
+    def diverged(self) -> bool:
+        """True once a divergence happened (sticky until `reset()`)."""
+        return self._diverged
+
+    @property
+    def active(self) -> bool:
+        """False while latched off after a divergence (on_diverge="zero")."""
+        return not self._latched_off
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Copies of the weights: W1 (N,H,I), b1 (N,H), W2 (N,O,H), b2 (N,O)."""
+        A1, A2 = self._A1, self._A2
+        return {"W1": A1[..., :-1].clone(), "b1": A1[..., -1].clone(), "W2": A2[..., :-1].clone(),
+                "b2": A2[..., -1].clone()}
+
+    def load_state_dict(self, sd: dict) -> None:
+        A1, A2 = self._A1, self._A2
+        for name, dst in (("W1", A1[..., :-1]), ("b1", A1[..., -1]), ("W2", A2[..., :-1]), ("b2", A2[..., -1])):
+            dst.copy_(torch.as_tensor(sd[name], dtype=_DT))
+
+    def weights(self) -> np.ndarray:
+        """All weights as one flat float64 array (copy)."""
+        return self._theta.numpy().ravel().copy()
+
+    # ---------------------------------------------------------------- internals
+
+    def _init_weights(self) -> None:
+        N, I, O, H = self._dims
+        s, g = self.config.init_scale, self._gen
+        self._A1[..., :-1].copy_((torch.rand(N, H, I, generator=g, dtype=_DT) * 2 - 1) * (s / math.sqrt(I)))
+        self._A1[..., -1].copy_((torch.rand(N, H, generator=g, dtype=_DT) * 2 - 1) * s)
+        self._A2.zero_()
+
+    def _forward(self, X2):
+        """X2 (N, I+1, 2) = [input, d input/dt]. Returns what the update needs and Y (N, O, 2) = [C_N, Ċ_N].
+        Writes into persistent buffers (fewer allocations: per-op overhead dominates at this size)."""
+        Z = torch.bmm(self._A1, X2)  # (N,H,2): [z, ż = W1 ẋ]
+        z, s = Z[..., 0], Z[..., 1]
+        h = self._h
+        a = self.config.activation
+        if a == "tanh":
+            torch.tanh(z, out=h)
+            d1 = torch.addcmul(self._onesH, h, h, value=-1.0)
+        elif a == "sigmoid":
+            torch.sigmoid(z, out=h)
+            d1 = torch.addcmul(h, h, h, value=-1.0)
+        else:
+            torch.clamp(z, min=0.0, out=h)
+            d1 = (z > 0).to(_DT)
+        torch.mul(d1, s, out=self._hd)  # ḣ = σ'(z) ż
+        Y = torch.bmm(self._A2, self._HH)  # HH = [[h, ḣ], [1, 0]]: last row feeds b2
+        return h, d1, s, Y
+
+    def _update(self, X2, fw, v: np.ndarray) -> None:
+        c = self.config
+        N, I, O, H = self._dims
+        h, d1, s, Y = fw
+        # Anti-windup: an output sitting at its clamp is not pushed further out (an update moves it along v).
+        y = Y[..., 0].reshape(2).numpy()
+        wind = (np.abs(y) >= c.max_output) & (v * y > 0)
+        if wind.any():
+            v = np.where(wind, 0.0, v)
+        # J[n, o, :] = ∂g_o/∂θ_n with g = kp C_N + kd Ċ_N, analytically. Per hidden unit, ∂g/∂z = W2 (kp σ' + kd σ'' ż)
+        # and ∂g/∂ż = W2 kd σ'; K holds those two factors without W2, so ∂g/∂[W1|b1] = W2 ⊗ (K @ X2ᵀ).
+        K0 = self._K0
+        a = c.activation
+        if a == "tanh":  # σ'' = −2 h σ'
+            torch.mul(h, s, out=K0).mul_(-2.0 * c.kd).add_(c.kp).mul_(d1)
+        elif a == "sigmoid":  # σ'' = (1 − 2h) σ'
+            torch.mul(h, -2.0, out=K0).add_(1.0).mul_(s).mul_(c.kd).add_(c.kp).mul_(d1)
+        else:  # σ'' = 0
+            torch.mul(d1, c.kp, out=K0)
+        torch.mul(d1, c.kd, out=self._K1)
+        M = torch.bmm(self._K, X2.transpose(1, 2))  # (N,H,I+1)
+        JA1 = self._W2v.unsqueeze(3) * M.unsqueeze(1)  # (N,O,H,I+1)
+        r = torch.matmul(self._HH, self._kpkd)  # (N,H+1): ∂g/∂[W2|b2] = kp h + kd ḣ (and kp for b2)
+        JA2 = r.view(N, 1, H + 1) if O == 1 else (self._eyeO * r.view(N, 1, 1, H + 1)).reshape(N, O, O * (H + 1))
+        J = torch.cat((JA1.reshape(N, O, H * (I + 1)), JA2), 2)
+        vv = v.reshape(N, O)
+        if c.normalised:  # NLMS: per net, divide by eps + ||J||_F²
+            vv = vv * (c.lr / (c.eps + J.square().sum((1, 2)).numpy()))[:, None]
+        else:
+            vv = vv * c.lr
+        self._theta.add_(torch.bmm(torch.from_numpy(vv).view(N, 1, O), J).view(N, -1))  # −lr ∂E/∂θ (eq. 21)
+        self.updates += 1
+
+    def _output(self, Y):
+        c = self.config
+        out = Y.reshape(2, 2).numpy()  # rows = axes x, y; cols = C_N, Ċ_N
+        y, yd = out[:, 0], out[:, 1]
+        if not (np.isfinite(out).all() and (np.abs(y) <= self._lim_out).all()
+                and (np.abs(yd) <= self._lim_rate).all()):
+            return self._diverge(f"output exploded or non-finite (C_N={y.tolist()}, dC_N={yd.tolist()})")
+        m, mr = c.max_output, c.max_rate
+        cn = np.minimum(np.maximum(y, -m), m)
+        cnd = np.where(np.abs(y) >= m, 0.0, np.minimum(np.maximum(yd, -mr), mr))
+        self._last_out = (cn, cnd)
+        return cn.copy(), cnd.copy()
+
+    def _diverge(self, why: str):
+        c = self.config
+        self._diverged = True
+        self.divergence_count += 1
+        action = ("compensation latched to zero until reset()" if c.on_diverge == "zero"
+                  else "weights re-initialised, compensation zero this tick")
+        self.last_message = (f"RCT diverged (event {self.divergence_count}, call {self.calls - 1}): {why}; "
+                             f"lr={c.lr:g} normalised={c.normalised}; {action}")
+        if self.divergence_count <= 10 or self.divergence_count % 1000 == 0:  # rate-limited: may repeat at 50 Hz
+            log.error(self.last_message)
+        if c.on_diverge == "zero":
+            self._latched_off = True
+        else:
+            self._init_weights()
+        self._last_out = (np.zeros(2), np.zeros(2))
+        return np.zeros(2), np.zeros(2)
+
+    def _reject(self, why: str, path_ok: bool, raw=None):
+        """Bad inputs never touch the weights. Bad e/ė only: skip learning but still predict at the (good) path.
+        Bad path: hold the last returned output (zeros if none) to avoid a jump in the reference."""
+        self.rejected_count += 1
+        self.last_message = f"RCT rejected input (count {self.rejected_count}, call {self.calls - 1}): {why}"
+        if self.rejected_count <= 10 or self.rejected_count % 1000 == 0:
+            log.warning(self.last_message)
+        if path_ok and raw is not None:
+            return self.predict(raw[0:2], raw[2:4], raw[4:6])
+        return self._last_out[0].copy(), self._last_out[1].copy()
