@@ -1,0 +1,296 @@
+"""One zenoh session per service, usable from asyncio.
+
+- `Node` is an async context manager that always closes its session (also on exceptions and cancellation, and
+  from an atexit hook as a last resort): an unclosed session with a callback subscriber hangs the process at exit.
+- `Pub.put(msg, t_appear_ns)` sends `messages.encode(msg)` with the 8-byte little-endian signed ns attachment.
+- `Subscription` bridges zenoh's callback thread to asyncio cheaply: the callback decodes the sample, appends the
+  item to a deque and wakes the loop (`call_soon_threadsafe`) only when the consumer is parked waiting. Under load
+  the consumer drains the deque without any cross-thread wake-up.
+- Bad payloads (garbage, truncated, wrong schema, unknown key, bad attachment) are counted per key in
+  `node.bad_counts`, logged (first time per key, then at most every `BAD_LOG_PERIOD_S`) and dropped.
+- `barrier()` is the start-up handshake that beats the discovery race.
+"""
+from __future__ import annotations
+
+import asyncio
+import atexit
+import collections
+import logging
+import struct
+import threading
+import time
+import weakref
+from typing import Any, Callable, Iterable, NamedTuple
+
+import zenoh
+
+from services import messages
+
+log = logging.getLogger("rotorlink.mesh")
+
+_T = struct.Struct("<q")
+BAD_LOG_PERIOD_S = 10.0
+_open_sessions: "weakref.WeakSet[Node]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_leftovers() -> None:  # last resort against the hang at exit
+    for node in list(_open_sessions):
+        node.close()
+
+
+class Received(NamedTuple):
+    key: str
+    msg: Any  # decoded message (None when the subscription was made with decode=False)
+    t_ns: int  # time the message appeared on the mesh (attachment)
+    raw: bytes
+
+
+class Pub:
+    """A declared publisher on one key."""
+
+    def __init__(self, zpub: zenoh.Publisher, key: str):
+        self._z = zpub
+        self.key = key
+
+    def put(self, msg, t_appear_ns: int) -> None:
+        self._z.put(messages.encode(msg), attachment=_T.pack(t_appear_ns))
+
+    def put_raw(self, data: bytes, t_ns: int | None) -> None:
+        """Send bytes as they are (replay, tests); `t_ns=None` sends no attachment."""
+        self._z.put(data, attachment=None if t_ns is None else _T.pack(t_ns))
+
+    @property
+    def matching(self) -> bool:
+        """True when at least one subscriber somewhere matches this key."""
+        return self._z.matching_status.matching
+
+
+class Subscription:
+    """Async receiver of one subscriber: `await sub.recv()`, `async for item in sub`, `sub.drain()`."""
+
+    def __init__(self, node: "Node", key_expr: str, decode: bool):
+        self._node = node
+        self.key_expr = key_expr
+        self._decode = decode
+        self._q: collections.deque[Received] = collections.deque()
+        self._waiter: asyncio.Future | None = None
+        self._loop = node._loop
+        self.received = 0
+        self.wakeups = 0  # cross-thread wake-ups actually issued (for benchmarks)
+        self._z = None
+
+    # --- zenoh thread -------------------------------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            raw = sample.payload.to_bytes()
+            att = sample.attachment
+            att = att.to_bytes() if att is not None else b""
+            if len(att) != 8:
+                self._node._bad(key, f"attachment must be 8 bytes (int64 LE ns), got {len(att)}")
+                return
+            msg = None
+            if self._decode:
+                kind = messages.kind_for_key(key)
+                if kind is None:
+                    self._node._bad(key, "no message kind for this key")
+                    return
+                try:
+                    msg = messages.decode(kind, raw)
+                except messages.MessageError as exc:
+                    self._node._bad(key, str(exc))
+                    return
+            self._q.append(Received(key, msg, _T.unpack(att)[0], raw))
+            self.received += 1
+            waiter = self._waiter
+            if waiter is not None:
+                self._waiter = None
+                self.wakeups += 1
+                self._loop.call_soon_threadsafe(_wake, waiter)
+        except Exception as exc:  # zenoh would print and swallow it
+            self._node._callback_error(exc)
+
+    # --- asyncio side -------------------------------------------------------------------------------------
+    async def recv(self) -> Received:
+        q = self._q
+        while True:
+            if q:
+                return q.popleft()
+            fut = self._loop.create_future()
+            self._waiter = fut  # publish the waiter first, then re-check: no lost wake-up
+            if q:
+                self._waiter = None
+                return q.popleft()
+            try:
+                await fut
+            finally:
+                self._waiter = None
+
+    async def recv_timeout(self, timeout: float) -> Received | None:
+        """Next item, or None after `timeout` seconds."""
+        if self._q:
+            return self._q.popleft()
+        try:
+            return await asyncio.wait_for(self.recv(), timeout)
+        except asyncio.TimeoutError:
+            return None
+
+    def drain(self) -> list[Received]:
+        """Everything already received, without waiting."""
+        out = []
+        q = self._q
+        while q:
+            out.append(q.popleft())
+        return out
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self) -> Received:
+        return await self.recv()
+
+
+def _wake(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+class Node:
+    """Owns one zenoh session. Use `async with Node(cfg, name=...) as node:`."""
+
+    def __init__(self, config: zenoh.Config, *, name: str = "node"):
+        self.name = name
+        self._config = config
+        self._session: zenoh.Session | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._lock = threading.Lock()
+        self.bad_counts: dict[str, int] = {}
+        self.callback_errors = 0
+        self._bad_logged: dict[str, float] = {}
+        self._tasks: set[asyncio.Task] = set()
+        self._ctl_pubs: dict[str, Pub] = {}
+        self._ctl_seq: dict[str, int] = {}
+
+    # --- lifecycle ----------------------------------------------------------------------------------------
+    async def __aenter__(self) -> "Node":
+        self.open()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        for task in list(self._tasks):
+            task.cancel()
+        self.close()
+
+    def open(self) -> "Node":
+        self._loop = asyncio.get_running_loop()
+        self._session = zenoh.open(self._config)
+        _open_sessions.add(self)
+        return self
+
+    def close(self) -> None:
+        """Idempotent; safe from finally blocks and signal-driven shutdown."""
+        session, self._session = self._session, None
+        if session is not None:
+            _open_sessions.discard(self)
+            try:
+                session.close()
+            except Exception as exc:  # closing must never mask the original error
+                log.warning("%s: error closing zenoh session: %s", self.name, exc)
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError(f"node {self.name!r} is not open")
+        return self._session
+
+    # --- pub/sub ------------------------------------------------------------------------------------------
+    def publisher(self, key: str, *, express: bool = True,
+                  congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK) -> Pub:
+        z = self.session.declare_publisher(key, congestion_control=congestion_control, express=express)
+        return Pub(z, key)
+
+    def subscribe(self, key_expr: str, *, decode: bool = True) -> Subscription:
+        sub = Subscription(self, key_expr, decode)
+        sub._z = self.session.declare_subscriber(key_expr, sub._on_sample)
+        return sub
+
+    async def wait_matching(self, pubs: Pub | Iterable[Pub], timeout: float) -> None:
+        """Wait until every publisher has a matching subscriber; TimeoutError names the unmatched keys."""
+        pubs = [pubs] if isinstance(pubs, Pub) else list(pubs)
+        deadline = time.monotonic() + timeout
+        delay = 0.001
+        while True:
+            missing = [p.key for p in pubs if not p.matching]
+            if not missing:
+                return
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"{self.name}: no subscriber matched {missing} within {timeout:g} s")
+            await asyncio.sleep(delay)
+            delay = min(delay * 2, 0.02)
+
+    # --- control plane ------------------------------------------------------------------------------------
+    def status(self, run: str, me: str, state: str, message: str = "", t: float = 0.0, stamp_ns: int = 0) -> None:
+        """Publish a Status on rotorlink/<run>/ctl/<me> (one seq counter per node and key)."""
+        key = messages.key(run, f"ctl/{me}")
+        pub = self._ctl_pubs.get(key)
+        if pub is None:
+            pub = self._ctl_pubs[key] = self.publisher(key)
+        seq = self._ctl_seq.get(key, 0)
+        self._ctl_seq[key] = seq + 1
+        pub.put(messages.Status(stamp_ns=stamp_ns, seq=seq, service=me, state=state, message=message, t=t),
+                stamp_ns)
+
+    async def barrier(self, run: str, me: str, expected: Iterable[str], timeout: float, *,
+                      publishers: Iterable[Pub] = (), period: float = 0.05) -> None:
+        """Ready/go handshake: returns once `me` has seen 'ready' from every expected service and every one of
+        `publishers` matches a subscriber. Publishes 'ready' (with the set of services it has seen) every `period`
+        until released; afterwards a background task answers any peer whose ready does not list `me` yet, so late
+        joiners are released too. TimeoutError names who is missing."""
+        from services.mesh.barrier import run_barrier  # small module, kept apart for readability
+
+        await run_barrier(self, run, me, set(expected), timeout, list(publishers), period)
+
+    def spawn(self, coro) -> asyncio.Task:
+        """A background task owned by the node, cancelled when the node closes."""
+        task = asyncio.ensure_future(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        return task
+
+    # --- error accounting (any thread) --------------------------------------------------------------------
+    def _bad(self, key: str, reason: str) -> None:
+        with self._lock:
+            n = self.bad_counts[key] = self.bad_counts.get(key, 0) + 1
+            now = time.monotonic()
+            last = self._bad_logged.get(key)
+            if last is not None and now - last < BAD_LOG_PERIOD_S:
+                return
+            self._bad_logged[key] = now
+        log.warning("%s: dropped bad payload on %s (%d so far): %s", self.name, key, n, reason)
+
+    def _callback_error(self, exc: BaseException) -> None:
+        with self._lock:
+            self.callback_errors += 1
+            n = self.callback_errors
+        if n == 1 or n % 1000 == 0:
+            log.error("%s: error in zenoh callback (%d so far): %r", self.name, n, exc)
+
+
+def run_service(main: Callable[[], Any]) -> Any:
+    """`asyncio.run(main())` with SIGTERM turned into cancellation, so every Node closes before exit."""
+    import signal
+
+    async def runner():
+        task = asyncio.current_task()
+        loop = asyncio.get_running_loop()
+        try:
+            loop.add_signal_handler(signal.SIGTERM, task.cancel)
+        except (NotImplementedError, RuntimeError):
+            pass
+        return await main()
+
+    return asyncio.run(runner())

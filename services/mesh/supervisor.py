@@ -1,0 +1,171 @@
+"""Start service processes, watch them with asyncio, and never leave one behind.
+
+Each child runs `[sys.executable, "-m", module, *args]` in its own session (process group), with stdout and
+stderr to `<run_dir>/<name>.out.log` / `<name>.err.log`. On Linux the child gets PR_SET_PDEATHSIG=SIGKILL so it
+dies if the launcher is SIGKILLed (the signal follows the launcher's *thread* that spawned it: start children
+from the main/event-loop thread). `await sup.wait()` returns when all exit 0; the first non-zero exit or death by
+signal stops the others (SIGTERM to the group, SIGKILL after `grace` s) and raises ChildFailed with the service
+name, status and last stderr lines. Cancellation (Ctrl-C in asyncio.run) stops everything too; `stop_all()` is
+synchronous and idempotent for finally blocks.
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+TAIL_LINES = 20
+
+
+def _describe(returncode: int) -> str:
+    if returncode < 0:
+        try:
+            return f"killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"killed by signal {-returncode}"
+    return f"exit code {returncode}"
+
+
+class ChildFailed(RuntimeError):
+    def __init__(self, name: str, returncode: int, tail: str, log_path: str):
+        self.name, self.returncode, self.tail, self.log_path = name, returncode, tail, log_path
+        super().__init__(f"service {name!r} failed ({_describe(returncode)}); last stderr lines "
+                         f"({log_path}):\n{tail}")
+
+
+def _preexec(parent_pid: int):
+    def fn():
+        if sys.platform.startswith("linux"):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+            if os.getppid() != parent_pid:  # the launcher died before prctl took effect
+                os._exit(1)
+    return fn
+
+
+def tail(path: str, n: int = TAIL_LINES) -> str:
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 64 * 1024))
+            lines = collections.deque(f.read().decode(errors="replace").splitlines(), maxlen=n)
+    except OSError:
+        return ""
+    return "\n".join(lines)
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    err_log: str
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+
+class Supervisor:
+    def __init__(self, run_dir: str | os.PathLike, *, grace: float = 3.0):
+        self.run_dir = os.fspath(run_dir)
+        self.grace = grace
+        self.children: dict[str, Child] = {}
+        os.makedirs(self.run_dir, exist_ok=True)
+
+    def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
+              cwd: str | None = None) -> Child:
+        if name in self.children:
+            raise ValueError(f"service {name!r} already started")
+        out_log = os.path.join(self.run_dir, f"{name}.out.log")
+        err_log = os.path.join(self.run_dir, f"{name}.err.log")
+        with open(out_log, "wb") as out, open(err_log, "wb") as err:
+            proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
+                                    stdout=out, stderr=err, start_new_session=True, env=env, cwd=cwd,
+                                    preexec_fn=_preexec(os.getpid()))
+        child = self.children[name] = Child(name, proc, err_log)
+        return child
+
+    async def wait(self) -> None:
+        """Return when every child exited 0; raise ChildFailed for the first that did not."""
+        loop = asyncio.get_running_loop()
+        pending = {c.name: loop.create_task(self._wait_one(c), name=f"wait-{c.name}") for c in self.children.values()}
+        try:
+            while pending:
+                done, _ = await asyncio.wait(pending.values(), return_when=asyncio.FIRST_COMPLETED)
+                for task in done:
+                    child = task.result()
+                    del pending[child.name]
+                    if child.proc.returncode != 0:
+                        raise ChildFailed(child.name, child.proc.returncode, tail(child.err_log), child.err_log)
+        finally:
+            for task in pending.values():
+                task.cancel()
+            self.stop_all()
+
+    async def _wait_one(self, child: Child) -> Child:
+        proc = child.proc
+        try:
+            fd = os.pidfd_open(proc.pid)
+        except (AttributeError, OSError):
+            fd = None
+        if fd is None:
+            while proc.poll() is None:
+                await asyncio.sleep(0.05)
+            return child
+        loop = asyncio.get_running_loop()
+        exited = loop.create_future()
+        loop.add_reader(fd, lambda: exited.done() or exited.set_result(None))
+        try:
+            if proc.poll() is None:
+                await exited
+            proc.wait()
+        finally:
+            loop.remove_reader(fd)
+            os.close(fd)
+        return child
+
+    def stop_all(self, grace: float | None = None) -> None:
+        """SIGTERM every live child's process group, SIGKILL what is left after `grace` s, reap all. Idempotent."""
+        grace = self.grace if grace is None else grace
+        live = [c for c in self.children.values() if c.proc.poll() is None]
+        for c in live:
+            _killpg(c.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for c in live:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for c in live:
+            _killpg(c.proc.pid, signal.SIGKILL)  # also any grandchildren left in the group
+            c.proc.wait()
+
+    def status(self) -> dict[str, str]:
+        return {n: ("running" if c.proc.poll() is None else _describe(c.proc.returncode))
+                for n, c in self.children.items()}
+
+    async def __aenter__(self) -> "Supervisor":
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        self.stop_all()
+
+    def __enter__(self) -> "Supervisor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop_all()
+
+
+def _killpg(pgid: int, sig: int) -> None:
+    try:
+        os.killpg(pgid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass

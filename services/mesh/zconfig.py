@@ -1,0 +1,114 @@
+"""Zenoh configuration of one service: peer mode, no multicast scouting, explicit endpoints.
+
+`build_config` is the only place a `zenoh.Config` is made. A user config file (json5) may be merged
+underneath; the keys set here always win, and multicast scouting is forced off whatever the file says
+(it would send traffic to the local network).
+
+`lowlatency=True` sets `transport/unicast/lowlatency: true` together with `transport/unicast/qos/enabled: false`
+(zenoh refuses lowlatency with QoS on). Measured in bench/bench_hop.py: it saves ~10-20 % per hop. With
+QoS off, priorities are not honoured on the wire; nothing in rotorlink relies on them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from typing import Sequence
+
+import zenoh
+
+UNIX_PREFIX = "unixsock-stream/"
+TCP_PREFIX = "tcp/"
+MAX_UNIX_PATH = 107  # sun_path is 108 bytes including the terminating NUL
+
+
+def validate_endpoint(endpoint: str) -> str:
+    """Return `endpoint` if it is `tcp/HOST:PORT` or `unixsock-stream/PATH`; raise ValueError naming it otherwise."""
+    ep = endpoint.strip()
+    if ep.startswith(UNIX_PREFIX):
+        path = ep[len(UNIX_PREFIX):]
+        if not path:
+            raise ValueError(f"invalid endpoint {endpoint!r}: empty unix socket path")
+        if len(os.fsencode(path)) > MAX_UNIX_PATH:
+            raise ValueError(f"invalid endpoint {endpoint!r}: unix socket path longer than {MAX_UNIX_PATH} bytes")
+        return ep
+    if ep.startswith(TCP_PREFIX):
+        hostport = ep[len(TCP_PREFIX):]
+        host, sep, port = hostport.rpartition(":")
+        if not sep or not host:
+            raise ValueError(f"invalid endpoint {endpoint!r}: expected tcp/HOST:PORT")
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise ValueError(f"invalid endpoint {endpoint!r}: port {port!r} is not an integer in 0..65535")
+        return ep
+    raise ValueError(f"invalid endpoint {endpoint!r}: expected tcp/HOST:PORT or unixsock-stream/PATH")
+
+
+def build_config(
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    *,
+    lowlatency: bool = True,
+    config_file: str | os.PathLike | None = None,
+    connect_retry_ms: tuple[int, int] = (50, 1000),
+    extra: dict | None = None,
+) -> zenoh.Config:
+    """A peer-mode config. `extra` maps config paths to JSON-able values applied last (e.g. for benchmarks)."""
+    listen = [validate_endpoint(e) for e in listen]
+    connect = [validate_endpoint(e) for e in connect]
+    overlap = set(listen) & set(connect)
+    if overlap:
+        raise ValueError(f"a session must not listen and connect on the same endpoint: {sorted(overlap)}")
+    cfg = zenoh.Config.from_file(os.fspath(config_file)) if config_file else zenoh.Config()
+    settings: dict = {
+        "mode": "peer",
+        "scouting/multicast/enabled": False,
+        "listen/endpoints": listen,
+        "connect/endpoints": connect,
+        # Peers start in any order: retry a missing listener quickly instead of the default 1 s..4 s backoff.
+        "connect/retry": {"period_init_ms": connect_retry_ms[0], "period_max_ms": connect_retry_ms[1],
+                          "period_increase_factor": 2},
+        "transport/unicast/lowlatency": bool(lowlatency),
+        "transport/unicast/qos/enabled": not lowlatency,
+    }
+    settings.update(extra or {})
+    for path, value in settings.items():
+        cfg.insert_json5(path, json.dumps(value))
+    return cfg
+
+
+def _endpoint_arg(value: str) -> str:
+    try:
+        return validate_endpoint(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add --listen/--connect ENDPOINT (repeatable) and --zenoh-config FILE to a service's parser."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--listen", metavar="ENDPOINT", action="append", default=[], type=_endpoint_arg,
+                   help="endpoint to listen on (tcp/HOST:PORT or unixsock-stream/PATH); repeatable")
+    g.add_argument("--connect", metavar="ENDPOINT", action="append", default=[], type=_endpoint_arg,
+                   help="endpoint of a peer to connect to; repeatable")
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="zenoh json5 config merged underneath the service's settings")
+    g.add_argument("--no-lowlatency", dest="lowlatency", action="store_false",
+                   help="use the default zenoh transport (QoS on) instead of lowlatency")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    if args.zenoh_config and not os.path.isfile(args.zenoh_config):
+        raise ValueError(f"--zenoh-config {args.zenoh_config!r}: no such file")
+    return build_config(args.listen, args.connect, lowlatency=getattr(args, "lowlatency", True),
+                        config_file=args.zenoh_config)
+
+
+def endpoint_args(listen: Sequence[str], connect: Sequence[str]) -> list[str]:
+    """The command-line arguments that reproduce these endpoints for a child service."""
+    out: list[str] = []
+    for e in listen:
+        out += ["--listen", e]
+    for e in connect:
+        out += ["--connect", e]
+    return out

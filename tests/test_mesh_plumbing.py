@@ -1,0 +1,320 @@
+"""Zenoh plumbing: real processes over peer mode (scouting off, unix sockets), bad payloads, supervisor, exits."""
+import argparse
+import asyncio
+import logging
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from services import messages as m
+from services.mesh import ChildFailed, Node, Supervisor, add_zenoh_args, build_config, unix_mesh
+from services.mesh.topology import tcp_mesh
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+pytestmark = pytest.mark.timeout(20)
+
+
+def alive(pid: int) -> bool:
+    """psutil-free: a pid is alive if it exists and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def wait_dead(pid: int, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not alive(pid):
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def sockdir():
+    import tempfile, shutil
+    d = tempfile.mkdtemp(prefix="rlt-", dir="/tmp")
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def cmd(seq):
+    return m.Cmd(stamp_ns=seq, seq=seq, lat=0.0, lon=0.0, col=0.0, ped=0.0)
+
+
+# --- two real processes --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("order", [("plant", "onboard"), ("onboard", "plant")])
+def test_two_processes_exchange_typed_messages_first_not_lost(tmp_path, order):
+    topo = unix_mesh(tmp_path, list(order))
+    sup = Supervisor(tmp_path / "logs", grace=1.0)
+    try:
+        for name in order:
+            sup.start(name, "tests.helpers.mesh_peer", [name, "-n", "200", *topo[name].args()], cwd=ROOT)
+        asyncio.run(asyncio.wait_for(sup.wait(), 15))
+    finally:
+        sup.stop_all()
+        topo.cleanup()
+    for name in order:
+        assert f"{name} ok 200" in (tmp_path / "logs" / f"{name}.out.log").read_text()
+    assert not any(alive(c.pid) for c in sup.children.values())
+
+
+# --- bad payloads ---------------------------------------------------------------------------------------------
+
+def test_bad_payloads_are_counted_and_dropped(sockdir, caplog):
+    ep = f"unixsock-stream/{sockdir}/a.sock"
+    run = "bad"
+    cmd_key, unknown_key = m.key(run, "heli/cmd"), m.key(run, "heli/nope")
+
+    async def scenario():
+        async with Node(build_config([ep], []), name="rx") as rx, \
+                Node(build_config([], [ep]), name="tx") as tx:
+            sub = rx.subscribe(m.key(run, "**"))
+            pub, other = tx.publisher(cmd_key), tx.publisher(unknown_key)
+            await tx.wait_matching([pub, other], 5)
+            good0 = m.encode(cmd(0))
+            pub.put(cmd(0), 10)
+            pub.put_raw(b"\xff\x00 garbage", 11)
+            pub.put_raw(good0[:-7], 12)  # truncated JSON
+            pub.put_raw(m.encode(m.Pose(stamp_ns=0, seq=0, **{f: 0.0 for f in "x y z u v w phi theta psi p q r".split()})), 13)
+            pub.put_raw(b'{"stamp_ns":0,"seq":-1,"lat":0,"lon":0,"col":0,"ped":0}', 14)  # fails validation
+            pub.put_raw(good0, None)  # no attachment
+            other.put(cmd(5), 15)  # key with no message kind
+            pub.put(cmd(1), 16)
+            got = [await sub.recv_timeout(5) for _ in range(2)]
+            await asyncio.sleep(0.1)  # anything else would have arrived by now
+            return got, sub.drain(), dict(rx.bad_counts), rx.callback_errors
+
+    with caplog.at_level(logging.WARNING, logger="rotorlink.mesh"):
+        got, rest, bad, errors = asyncio.run(scenario())
+    assert [(g.msg, g.t_ns) for g in got] == [(cmd(0), 10), (cmd(1), 16)]
+    assert got[0].raw == m.encode(cmd(0)) and got[0].key == cmd_key
+    assert rest == []
+    assert bad == {cmd_key: 5, unknown_key: 1}
+    assert errors == 0
+    warnings = [r.getMessage() for r in caplog.records]
+    assert len(warnings) == 2  # once per key (rate-limited)
+    assert cmd_key in warnings[0] and "bad cmd message" in warnings[0]
+    assert unknown_key in warnings[1] and "no message kind" in warnings[1]
+
+
+# --- barrier ----------------------------------------------------------------------------------------------------
+
+def test_barrier_releases_late_joiner_and_names_missing(tmp_path):
+    names = ["a", "b", "c"]
+    topo = unix_mesh(tmp_path, names)
+    run = "bar"
+
+    async def service(name, delay):
+        await asyncio.sleep(delay)
+        async with Node(build_config(topo[name].listen, topo[name].connect), name=name) as node:
+            sub = node.subscribe(m.key(run, f"air/{name}"))  # noqa: F841 (declared before the barrier)
+            await node.barrier(run, name, names, 8)
+            await asyncio.sleep(0.3)  # keep answering late joiners for a moment
+            return name
+
+    async def lonely():
+        async with Node(build_config([f"unixsock-stream/{topo.sock_dir}/z.sock"], []), name="z") as node:
+            await node.barrier(run, "z", ["z", "ghost"], 0.5)
+
+    async def scenario():
+        return await asyncio.gather(service("a", 0), service("b", 0), service("c", 0.8))
+
+    try:
+        assert asyncio.run(scenario()) == names
+        with pytest.raises(TimeoutError, match="ghost"):
+            asyncio.run(lonely())
+    finally:
+        topo.cleanup()
+
+
+# --- node lifecycle ---------------------------------------------------------------------------------------------
+
+def test_node_closes_on_cancellation(sockdir):
+    holder = {}
+
+    async def service():
+        async with Node(build_config([f"unixsock-stream/{sockdir}/a.sock"], []), name="c") as node:
+            holder["node"] = node
+            await node.subscribe("rotorlink/x/**").recv()
+
+    async def scenario():
+        task = asyncio.create_task(service())
+        await asyncio.sleep(0.2)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(scenario())
+    assert holder["node"]._session is None
+
+
+@pytest.mark.parametrize("extra,code", [([], 0), (["--raise"], 1)])
+def test_process_exits_promptly(sockdir, extra, code):
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "tests.helpers.mesh_peer", "lonely", *extra,
+                           "--listen", f"unixsock-stream/{sockdir}/a.sock"], cwd=ROOT, capture_output=True,
+                          timeout=15)
+    assert proc.returncode == code, proc.stderr.decode()
+    assert time.monotonic() - t0 < 5
+
+
+def test_sigterm_closes_service_cleanly(sockdir):
+    proc = subprocess.Popen([sys.executable, "-m", "tests.helpers.mesh_peer", "onboard", "--timeout", "30",
+                             "--listen", f"unixsock-stream/{sockdir}/a.sock"], cwd=ROOT,
+                            stderr=subprocess.PIPE)
+    try:
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=5)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 1  # CancelledError from run_service, after the session closed
+
+
+# --- config and topology ----------------------------------------------------------------------------------------
+
+def test_endpoint_validation_names_bad_value(capsys):
+    p = add_zenoh_args(argparse.ArgumentParser())
+    a = p.parse_args(["--listen", "tcp/127.0.0.1:7000", "--connect", "unixsock-stream//tmp/a.sock",
+                      "--connect", "tcp/127.0.0.1:7001"])
+    assert a.connect == ["unixsock-stream//tmp/a.sock", "tcp/127.0.0.1:7001"]
+    for bad in ["udp/1.2.3.4:5", "tcp/127.0.0.1:99999", "tcp/localhost", "unixsock-stream/" + "x" * 200]:
+        with pytest.raises(SystemExit):
+            p.parse_args(["--connect", bad])
+        assert repr(bad) in capsys.readouterr().err
+    with pytest.raises(ValueError, match="same endpoint"):
+        build_config(["tcp/127.0.0.1:7000"], ["tcp/127.0.0.1:7000"])
+    cfg = build_config(["tcp/127.0.0.1:7000"], [])
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
+    assert cfg.get_json("mode") == '"peer"'
+
+
+def test_user_config_cannot_enable_multicast(tmp_path):
+    f = tmp_path / "z.json5"
+    f.write_text('{ scouting: { multicast: { enabled: true } }, timestamping: { enabled: { peer: true } } }')
+    cfg = build_config([], [], config_file=f)
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
+    assert "true" in cfg.get_json("timestamping/enabled")  # the file's other settings survive
+
+
+def test_topologies_form_a_chain_without_self_connection(tmp_path):
+    names = ["plant", "onboard", "ground", "link", "logger"]
+    long_dir = tmp_path / ("d" * 90)
+    long_dir.mkdir()
+    for topo in (unix_mesh(tmp_path, names), unix_mesh(long_dir, names), tcp_mesh(names)):
+        try:
+            seen = []
+            for n in names:
+                ep = topo[n]
+                assert len(ep.listen) == 1 and not set(ep.listen) & set(ep.connect)
+                assert ep.connect == seen
+                seen = seen + ep.listen
+                for e in ep.listen:
+                    if e.startswith("unixsock-stream/"):
+                        assert len(e) - len("unixsock-stream/") <= 107
+        finally:
+            topo.cleanup()
+
+
+# --- supervisor -------------------------------------------------------------------------------------------------
+
+def _start_sleepers(sup, **extra):
+    for name, args in {"alpha": [], "beta": ["--ignore-term"], "gamma": [], **extra}.items():
+        sup.start(name, "tests.helpers.sleeper", args, cwd=ROOT)
+
+
+def test_supervisor_reports_killed_child_and_leaves_no_orphan(tmp_path):
+    sup = Supervisor(tmp_path, grace=0.5)
+
+    async def scenario():
+        _start_sleepers(sup)
+        await asyncio.sleep(0.5)
+        os.kill(sup.children["gamma"].pid, signal.SIGKILL)
+        await sup.wait()
+
+    try:
+        with pytest.raises(ChildFailed) as info:
+            asyncio.run(scenario())
+    finally:
+        sup.stop_all()
+    err = info.value
+    assert err.name == "gamma" and err.returncode == -signal.SIGKILL
+    assert "'gamma'" in str(err) and "SIGKILL" in str(err) and "sleeper: last words" in str(err)
+    for c in sup.children.values():
+        assert not alive(c.pid), c.name
+
+
+def test_supervisor_reports_nonzero_exit(tmp_path):
+    sup = Supervisor(tmp_path, grace=0.5)
+    try:
+        _start_sleepers(sup, delta=["--seconds", "0.3", "--code", "3"])
+        with pytest.raises(ChildFailed, match=r"'delta' failed \(exit code 3\)"):
+            asyncio.run(sup.wait())
+    finally:
+        sup.stop_all()
+    assert not any(alive(c.pid) for c in sup.children.values())
+
+
+def test_supervisor_all_ok_and_cancellation(tmp_path):
+    sup = Supervisor(tmp_path / "ok")
+    sup.start("a", "tests.helpers.sleeper", ["--seconds", "0.2"], cwd=ROOT)
+    sup.start("b", "tests.helpers.sleeper", ["--seconds", "0.1"], cwd=ROOT)
+    asyncio.run(sup.wait())
+    assert sup.status() == {"a": "exit code 0", "b": "exit code 0"}
+
+    sup2 = Supervisor(tmp_path / "cancel", grace=0.5)
+
+    async def scenario():
+        _start_sleepers(sup2)
+        task = asyncio.create_task(sup2.wait())
+        await asyncio.sleep(0.5)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(scenario())
+    assert not any(alive(c.pid) for c in sup2.children.values())
+
+
+def test_launcher_sigint_and_sigkill_leave_no_orphans(tmp_path):
+    launcher = textwrap.dedent(f"""
+        import asyncio, sys
+        from services.mesh import Supervisor
+        async def main():
+            sup = Supervisor({str(tmp_path)!r}, grace=0.5)
+            try:
+                for n in ("a", "b"):
+                    print(sup.start(n, "tests.helpers.sleeper", [], cwd={ROOT!r}).pid, flush=True)
+                await sup.wait()
+            finally:
+                sup.stop_all()
+        asyncio.run(main())
+    """)
+    for sig in (signal.SIGINT, signal.SIGKILL):
+        proc = subprocess.Popen([sys.executable, "-c", launcher], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+        try:
+            pids = [int(proc.stdout.readline()) for _ in range(2)]
+            time.sleep(0.3)
+            proc.send_signal(sig)
+            proc.wait(timeout=5)
+            for pid in pids:
+                assert wait_dead(pid), f"orphan {pid} after {sig.name}"
+        finally:
+            proc.kill()
+            proc.wait()
+            proc.stdout.close()
