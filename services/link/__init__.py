@@ -12,3 +12,10 @@ def visible_tick(t_d: float, t_s: float, dt: float) -> int:
     first_after_send = math.floor(t_s / dt + eps) + 1
     first_after_delivery = math.ceil(t_d / dt - eps)
     return max(first_after_send, first_after_delivery)
+
+
+# Re-exports (imported last: netem imports nothing from here, so there is no cycle).
+from .config import LinkConfig, LinkPair  # noqa: E402
+from .netem import HIST_EDGES_S, Link  # noqa: E402
+
+__all__ = ["HIST_EDGES_S", "Link", "LinkConfig", "LinkPair", "visible_tick"]
