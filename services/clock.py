@@ -59,3 +59,8 @@ class WallClock:
 def wall_seconds() -> float:
     """Monotonic wall time for measuring how long a run took (not for the run's own clock)."""
     return time.perf_counter()
+
+
+def wall_stamp() -> str:
+    """Local date-time for naming run directories (never used as the run's clock)."""
+    return time.strftime("%Y%m%d-%H%M%S")

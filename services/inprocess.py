@@ -11,12 +11,14 @@ Steps 2-4 commute: a message sent at t_k is never visible before t_{k+1} (docs/c
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from services import messages
 from services.clock import wall_seconds
 from services.ground.core import GroundCore
-from services.link import visible_tick
+from services.link.delivery import LinkReceiver
 from services.link.netem import Link
 from services.metrics import tracking_error
 from services.onboard.controller import OnboardController
@@ -30,38 +32,28 @@ SERIES = ("t", "x_d", "y_d", "z_d", "x", "y", "z", "vx", "vy", "vz", "phi", "the
           "lat", "lon", "col", "ped", "cn_x", "cn_y")
 
 
-class LinkPath:
-    """One direction of the link in the in-process loop: the link core plus what becomes visible at which tick."""
-
-    def __init__(self, link: Link, dt: float):
-        self.link = link
-        self.dt = dt
-        self._pending: dict[int, list] = {}
-
-    def send(self, msg, t_s: float) -> None:
-        nbytes = len(messages.encode(msg))
-        for t_d in self.link.send(t_s, nbytes):
-            self._pending.setdefault(visible_tick(t_d, t_s, self.dt), []).append(msg)
-
-    def due(self, k: int):
-        return self._pending.pop(k, ())
+def make_plant(opts: RunOptions) -> PlantCore:
+    return PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
 
 
-def make_cores(opts: RunOptions):
-    """The cores of one run, built the same way by the in-process loop and by each mesh service."""
+def make_onboard(opts: RunOptions) -> OnboardCore:
     heli = Helicopter(opts.plant, opts.plant_dt)
-    plant = PlantCore(heli, opts.disturbance, opts.seed, opts.dt)
-    onboard = OnboardCore(OnboardController(heli, opts.dt, opts.onboard), opts.gps_every)
+    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard), opts.gps_every)
+
+
+def make_ground(opts: RunOptions) -> GroundCore:
     rct = None
     if opts.controller == "rct":
-        from dataclasses import replace
-
         from services.ground.rct import RCT, configure_torch
 
         configure_torch()
         rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)
-    ground = GroundCore(opts.path, opts.dt, rct)
-    return plant, onboard, ground
+    return GroundCore(opts.path, opts.dt, rct)
+
+
+def make_cores(opts: RunOptions):
+    """The cores of one run, built the same way by the in-process loop and by each mesh service."""
+    return make_plant(opts), make_onboard(opts), make_ground(opts)
 
 
 def make_links(opts: RunOptions):
@@ -74,7 +66,7 @@ def run(opts: RunOptions) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     plant, onboard, ground = make_cores(opts)
     link_up, link_down = make_links(opts)
-    up, down = LinkPath(link_up, opts.dt), LinkPath(link_down, opts.dt)
+    up, down = LinkReceiver(link_up, opts.dt), LinkReceiver(link_down, opts.dt)
     path = opts.path
     n = opts.n_ticks
     data = np.empty((n, len(SERIES)))
@@ -87,15 +79,16 @@ def run(opts: RunOptions) -> tuple[dict, dict]:
             ground.on_gps(msg)
         for msg in down.due(k):
             onboard.on_ref(msg)
-        down.send(ground.tick(k), t)
+        ref = ground.tick(k)
+        down.arrive(ref, len(messages.encode(ref)))
         cmd, gps = onboard.tick(k, pose)
         if gps is not None:
-            up.send(gps, t)
+            up.arrive(gps, len(messages.encode(gps)))
         s = plant.state
         (xd, yd, zd), _, _ = path.sample(t)
-        ref = onboard.ref
+        applied = onboard.ref
         data[k] = (t, xd, yd, zd, s[0], s[1], s[2], *world_velocity(s), s[6], s[7], s[8], s[9], s[10], s[11],
-                   cmd.lat, cmd.lon, cmd.col, cmd.ped, ref.cn_x, ref.cn_y)
+                   cmd.lat, cmd.lon, cmd.col, cmd.ped, applied.cn_x, applied.cn_y)
         plant.advance(cmd)
     wall = wall_seconds() - t0
     series = {name: data[:, i].copy() for i, name in enumerate(SERIES)}

@@ -10,10 +10,10 @@ import argparse
 import json
 import os
 import sys
-import time
 
 import numpy as np
 
+from services.clock import wall_stamp
 from services.options import OptionError, build, load_toml, merge, parse_value, set_path
 
 LINK_FLAGS = {  # flag -> link parameter applied to both directions
@@ -34,6 +34,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", help="sim (virtual time, lockstep, default) or wall (1x real time); mesh only")
     p.add_argument("--config", help="TOML file with any of the options below")
     p.add_argument("--link-config", help="TOML file with the [link] table only (netem-style parameters)")
+    p.add_argument("--no-logger", action="store_true", help="mesh: do not record the run to MCAP")
     p.add_argument("--no-disturbance", action="store_true", help="switch the engine-vibration disturbance off")
     for name, kind in LINK_FLAGS.items():
         p.add_argument(f"--{name}", type=kind, help=f"link {name} for both directions (see README, Link)")
@@ -58,6 +59,8 @@ def options_from_args(args):
         tree["mode"] = "in-process"
     else:
         tree.setdefault("mode", "mesh")
+    if args.no_logger:
+        tree["logger"] = False
     if args.no_disturbance:
         set_path(tree, "disturbance.enabled", False)
     for name in LINK_FLAGS:
@@ -73,7 +76,7 @@ def options_from_args(args):
 
 
 def default_out(opts) -> str:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
+    stamp = wall_stamp()
     return os.path.join("runs", f"{opts.scenario}-{opts.controller}-{stamp}")
 
 
@@ -109,9 +112,13 @@ def main(argv=None) -> int:
 
         summary, series = run(opts)
     else:
-        from services.mesh_run import run_mesh
+        from services.mesh_run import MeshError, run_mesh
 
-        summary, series = run_mesh(opts, out, quiet=args.quiet)
+        try:
+            summary, series = run_mesh(opts, out, quiet=args.quiet)
+        except MeshError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     write_run(out, summary, series)
     print_summary(summary, out)
     return 0

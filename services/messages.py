@@ -95,6 +95,15 @@ class Ref(_Msg, tag="ref"):
     cn_dot_y: float = 0.0
 
 
+class Lost(_Msg, tag="lost"):
+    """The link's verdict that a sent message was not delivered (loss, queue overflow or outage).
+
+    stamp_ns is the lost message's send time; lost_seq its sequence number on the sent-side key. Receivers in
+    lockstep need it to know that nothing more is coming for that message."""
+
+    lost_seq: int
+
+
 class LinkStats(_Msg, tag="link_stats"):
     """Per-direction link statistics, cumulative since the start of the run."""
 
@@ -123,6 +132,7 @@ KINDS: dict[str, type[_Msg]] = {
     "cmd": Cmd,
     "gps": Gps,
     "ref": Ref,
+    "lost": Lost,
     "link_stats": LinkStats,
     "status": Status,
 }
@@ -166,6 +176,8 @@ KEY_KINDS: dict[str, str] = {
     "ground/gps": "gps",
     "ground/ref": "ref",
     "air/ref": "ref",
+    "ground/gps/lost": "lost",
+    "air/ref/lost": "lost",
     "link/up/stats": "link_stats",
     "link/down/stats": "link_stats",
 }

@@ -12,7 +12,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 
-from services.ground.rct import RCTConfig
+from services.ground.rct_config import RCTConfig
 from services.ground.trajectory import SCENARIOS
 from services.link.config import LinkPair
 from services.onboard.controller import ControllerConfig
@@ -40,6 +40,7 @@ class RunOptions:
     dt: float = 0.02  # control period (50 Hz)
     plant_dt: float = 0.01  # RK4 step (Gavrilets' own)
     gps_every: int = 1  # GPS fix sent to the ground every N control ticks
+    logger: bool = True  # mesh: record every message to DIR/run.mcap
     plant: XCellParams = field(default_factory=XCellParams)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     onboard: ControllerConfig = field(default_factory=ControllerConfig)
@@ -66,6 +67,8 @@ class RunOptions:
         n = round(self.dt / self.plant_dt)
         if n < 1 or abs(n * self.plant_dt - self.dt) > 1e-12 or self.plant_dt > 0.05:
             raise OptionError(f"plant_dt: {self.plant_dt} must divide dt = {self.dt} and be <= 0.05 s")
+        if not isinstance(self.logger, bool):
+            raise OptionError(f"logger: must be true or false, got {self.logger!r}")
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:
             raise OptionError(f"gps_every: must be an integer >= 1, got {self.gps_every!r}")
 

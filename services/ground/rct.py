@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -29,9 +28,7 @@ from services.seeding import rng
 
 log = logging.getLogger(__name__)
 
-FORMS = ("decoupled", "coupled")
-ACTIVATIONS = ("tanh", "sigmoid", "relu")
-ON_DIVERGE = ("zero", "reinit")
+from services.ground.rct_config import ACTIVATIONS, FORMS, ON_DIVERGE, RCTConfig  # noqa: F401 (re-exported)
 _DT = torch.float64
 
 
@@ -40,83 +37,6 @@ def configure_torch() -> None:
     thread keeps reductions in a fixed order, so runs are bitwise reproducible. The ground service calls this once
     at start-up (it is process-wide)."""
     torch.set_num_threads(1)
-
-
-@dataclass(frozen=True)
-class RCTConfig:
-    """Defaults reproduce the paper's setting as far as the text allows (choices from xcell-model.md §6-7).
-
-    form: "decoupled" = one net per axis (Jung's RCT papers; each net sees its own axis' x_d, v_d and emits one
-        output); "coupled" = one net with all 4 inputs and 2 outputs.
-    hidden: hidden units per net (10, the prototype's; the paper's Fig. 6 is lost).
-    activation: hidden nonlinearity; output layer is linear.
-    lr: learning rate. With `normalised` it is the NLMS step: each update moves kp C_N + kd Ċ_N by lr·v. At 50 Hz,
-        0.01 is an adaptive integral gain of 0.5 /s, the prototype's (0.005 at 100 Hz). On the full plant it meets
-        the paper's circle figures with no delay and stays stable with 1 s each way; 0.02 oscillates at 1 s
-        (README, Results).
-    normalised: divide the gradient step by (eps + ||∂g/∂w||²) (NLMS). Without it the effective gain depends on the
-        weights; the prototype found plain descent fragile.
-    eps: NLMS regulariser (the b2 term alone already gives ||∂g/∂w||² >= kp²).
-    update_every: update the weights on every N-th `step` call (calls 0, N, 2N, ...); other calls only predict.
-    pos_scale (m), vel_scale (m/s): input normalisation; 1 m and 0.1 m/s fit the paper's 1.5 m circle and
-        0.1 m/s step.
-    kp (1/s): onboard position-loop gain (the onboard's value must be passed in); kd: weight of ė in v (1, so v is
-        the velocity-command error in m/s).
-    max_output (m): clamp on |C_N| per axis; max_rate (m/s): clamp on |Ċ_N| per axis.
-    init_scale: hidden-layer weights ~ U(-1,1)·init_scale/sqrt(fan_in), biases ~ U(-1,1)·init_scale; the output
-        layer starts at zero so the compensation starts at exactly zero (no kick to the reference at switch-on).
-    max_input: inputs (xd, vd, ad, e, ė) with |value| above this (or non-finite) are rejected.
-    diverge_factor: raw |C_N| > diverge_factor·max_output (or |Ċ_N| > diverge_factor·max_rate) counts as divergence.
-    on_diverge: "zero" = latch off: return zeros and stop learning until `reset()` (safe: plain PD);
-        "reinit" = re-draw the weights from the seeded generator and keep learning.
-    """
-
-    form: str = "decoupled"
-    hidden: int = 10
-    activation: str = "tanh"
-    lr: float = 0.01
-    normalised: bool = True
-    eps: float = 1e-6
-    update_every: int = 1
-    pos_scale: float = 1.0
-    vel_scale: float = 0.1
-    kp: float = 1.0
-    kd: float = 1.0
-    max_output: float = 1.0
-    max_rate: float = 0.5
-    init_scale: float = 1.0
-    max_input: float = 1e4
-    diverge_factor: float = 10.0
-    on_diverge: str = "zero"
-
-    def __post_init__(self):
-        def bad(name, what):
-            raise ValueError(f"RCTConfig.{name} must be {what}, got {getattr(self, name)!r}")
-
-        for name, allowed in (("form", FORMS), ("activation", ACTIVATIONS), ("on_diverge", ON_DIVERGE)):
-            if getattr(self, name) not in allowed:
-                bad(name, f"one of {allowed}")
-        if not isinstance(self.normalised, (bool, np.bool_)):
-            bad("normalised", "a bool")
-        for name in ("hidden", "update_every"):
-            v = getattr(self, name)
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 1:
-                bad(name, "an integer >= 1")
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.type != "float":
-                continue
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
-                bad(f.name, "a real number")
-            if not math.isfinite(v):
-                bad(f.name, "finite")
-            if f.name == "kd":
-                if v < 0:
-                    bad(f.name, ">= 0")
-            elif v <= 0:
-                bad(f.name, "> 0")
-        if self.diverge_factor < 1:
-            bad("diverge_factor", ">= 1")
 
 
 class RCT:

@@ -6,12 +6,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from services.logger import tools
+from services.logger import replay, service, tools
 from services.logger.reader import LogFileError
 
 COMMAND_MODULES = [
     tools,  # info, recover
-    # replay: the lead adds its module here (e.g. services.logger.replay with register(sub)).
+    service,  # record (the logger service)
+    replay,  # replay
 ]
 
 

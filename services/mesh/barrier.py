@@ -10,9 +10,9 @@ released as well.
 from __future__ import annotations
 
 import asyncio
-import time
 
 from services import messages
+from services.clock import wall_seconds
 
 PRESENT = {"ready", "running"}
 
@@ -27,7 +27,7 @@ async def run_barrier(node, run: str, me: str, expected: set[str], timeout: floa
     def announce():
         node.status(run, me, "ready", ",".join(sorted(seen)))
 
-    loop_t = time.monotonic
+    loop_t = wall_seconds
     deadline = loop_t() + timeout
     announce()
     next_announce = loop_t() + period

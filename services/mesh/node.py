@@ -18,17 +18,18 @@ import collections
 import logging
 import struct
 import threading
-import time
 import weakref
 from typing import Any, Callable, Iterable, NamedTuple
 
 import zenoh
 
 from services import messages
+from services.clock import wall_seconds
 
 log = logging.getLogger("rotorlink.mesh")
 
 _T = struct.Struct("<q")
+_T2 = struct.Struct("<qq")
 BAD_LOG_PERIOD_S = 10.0
 _open_sessions: "weakref.WeakSet[Node]" = weakref.WeakSet()
 
@@ -44,6 +45,7 @@ class Received(NamedTuple):
     msg: Any  # decoded message (None when the subscription was made with decode=False)
     t_ns: int  # time the message appeared on the mesh (attachment)
     raw: bytes
+    aux: int = 0  # optional second attachment word (the link puts the copy count of a delivered message there)
 
 
 class Pub:
@@ -53,12 +55,19 @@ class Pub:
         self._z = zpub
         self.key = key
 
-    def put(self, msg, t_appear_ns: int) -> None:
-        self._z.put(messages.encode(msg), attachment=_T.pack(t_appear_ns))
+    def put(self, msg, t_appear_ns: int) -> int:
+        """Publish a message; returns its encoded size."""
+        data = messages.encode(msg)
+        self._z.put(data, attachment=_T.pack(t_appear_ns))
+        return len(data)
 
-    def put_raw(self, data: bytes, t_ns: int | None) -> None:
-        """Send bytes as they are (replay, tests); `t_ns=None` sends no attachment."""
-        self._z.put(data, attachment=None if t_ns is None else _T.pack(t_ns))
+    def put_raw(self, data: bytes, t_ns: int | None, aux: int | None = None) -> None:
+        """Send bytes as they are (link deliveries, replay, tests); `t_ns=None` sends no attachment."""
+        if t_ns is None:
+            att = None
+        else:
+            att = _T.pack(t_ns) if aux is None else _T2.pack(t_ns, aux)
+        self._z.put(data, attachment=att)
 
     @property
     def matching(self) -> bool:
@@ -87,8 +96,12 @@ class Subscription:
             raw = sample.payload.to_bytes()
             att = sample.attachment
             att = att.to_bytes() if att is not None else b""
-            if len(att) != 8:
-                self._node._bad(key, f"attachment must be 8 bytes (int64 LE ns), got {len(att)}")
+            if len(att) == 8:
+                t_ns, aux = _T.unpack(att)[0], 0
+            elif len(att) == 16:
+                t_ns, aux = _T2.unpack(att)
+            else:
+                self._node._bad(key, f"attachment must be 8 or 16 bytes (int64 LE ns [, int64]), got {len(att)}")
                 return
             msg = None
             if self._decode:
@@ -101,7 +114,7 @@ class Subscription:
                 except messages.MessageError as exc:
                     self._node._bad(key, str(exc))
                     return
-            self._q.append(Received(key, msg, _T.unpack(att)[0], raw))
+            self._q.append(Received(key, msg, t_ns, raw, aux))
             self.received += 1
             waiter = self._waiter
             if waiter is not None:
@@ -221,13 +234,13 @@ class Node:
     async def wait_matching(self, pubs: Pub | Iterable[Pub], timeout: float) -> None:
         """Wait until every publisher has a matching subscriber; TimeoutError names the unmatched keys."""
         pubs = [pubs] if isinstance(pubs, Pub) else list(pubs)
-        deadline = time.monotonic() + timeout
+        deadline = wall_seconds() + timeout
         delay = 0.001
         while True:
             missing = [p.key for p in pubs if not p.matching]
             if not missing:
                 return
-            if time.monotonic() >= deadline:
+            if wall_seconds() >= deadline:
                 raise TimeoutError(f"{self.name}: no subscriber matched {missing} within {timeout:g} s")
             await asyncio.sleep(delay)
             delay = min(delay * 2, 0.02)
@@ -265,7 +278,7 @@ class Node:
     def _bad(self, key: str, reason: str) -> None:
         with self._lock:
             n = self.bad_counts[key] = self.bad_counts.get(key, 0) + 1
-            now = time.monotonic()
+            now = wall_seconds()
             last = self._bad_logged.get(key)
             if last is not None and now - last < BAD_LOG_PERIOD_S:
                 return

@@ -17,9 +17,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import dataclass
 from typing import Sequence
+
+from services.clock import wall_seconds
 
 TAIL_LINES = 20
 
@@ -137,10 +138,10 @@ class Supervisor:
         live = [c for c in self.children.values() if c.proc.poll() is None]
         for c in live:
             _killpg(c.proc.pid, signal.SIGTERM)
-        deadline = time.monotonic() + grace
+        deadline = wall_seconds() + grace
         for c in live:
             try:
-                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                c.proc.wait(timeout=max(0.0, deadline - wall_seconds()))
             except subprocess.TimeoutExpired:
                 pass
         for c in live:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from services.plant.model import N_STATE, Helicopter
@@ -57,6 +56,8 @@ class Design:
     @property
     def closed_loop_eigs(self) -> np.ndarray:
         """Continuous-equivalent closed-loop eigenvalues log(z)/dt of the discrete loop."""
+        import control  # imported where used: it takes most of a second to load
+
         sysd = control.c2d(control.ss(self.A, self.B, np.eye(6), 0), self.dt, "zoh")
         z = np.linalg.eigvals(sysd.A - sysd.B @ self.K)
         return np.log(z.astype(complex)) / self.dt
@@ -76,6 +77,8 @@ def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DE
     B = B_full[np.ix_(idx, np.array(LQR_INPUTS))]
     Q = np.diag(q)
     R = r * np.eye(2)
+    import control  # imported where used: it takes most of a second to load
+
     sysd = control.c2d(control.ss(A, B, np.eye(6), 0), dt, "zoh")
     K, _, _ = control.dlqr(sysd.A, sysd.B, Q, R)
     return Design(dt, state, controls, A_full, B_full, A, B, np.asarray(K), Q, R)

@@ -28,6 +28,11 @@ class PlantCore:
         self._seq += 1
         return msg
 
+    def hold_command(self) -> Cmd:
+        """Trim controls: what the plant flies before any command has arrived (wall clock only)."""
+        lat, lon, col, ped = self.trim_controls
+        return Cmd(stamp_ns=0, seq=0, lat=lat, lon=lon, col=col, ped=ped)
+
     def advance(self, cmd: Cmd) -> None:
         """Fly one control tick with `cmd` held (zero-order hold), plant steps of heli.dt."""
         controls = (cmd.lat, cmd.lon, cmd.col, cmd.ped)

@@ -1,0 +1,86 @@
+"""`python -m services.analysis report FILE -o DIR` and `compare A B ... -o DIR` (files or run directories)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from services.analysis.load import load
+from services.analysis.metrics import metrics
+from services.logger.reader import LogFileError
+
+
+def report(path: str, out_dir: str, figures: bool = True) -> dict:
+    """Write DIR/metrics.json (and the PNG figures); returns the metrics."""
+    run = load(path)
+    m = metrics(run)
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "metrics.json"), "w") as f:
+        json.dump(m, f, indent=2)
+    if figures:
+        from services.analysis.figures import report_figures
+
+        m["figures"] = report_figures(run, out_dir, m["error_cm"])
+    return m
+
+
+def _delay(d) -> str:
+    return f"{d:g}" if not isinstance(d, dict) else f"{d['up']:g}/{d['down']:g}"
+
+
+def compare_table(labels: list[str], ms: list[dict]) -> str:
+    rows = ["| run | scenario | controller | delay [s] | x rms [cm] | x max [cm] | y rms [cm] | y max [cm] |",
+            "|---|---|---|---|---:|---:|---:|---:|"]
+    for label, m in zip(labels, ms):
+        e = m["error_cm"]
+        rows.append(f"| {label} | {m['scenario']} | {m['controller']} | {_delay(m['delay_s'])} | "
+                    f"{e['x']['rms']:.2f} | {e['x']['max']:.2f} | {e['y']['rms']:.2f} | {e['y']['max']:.2f} |")
+    return "\n".join(rows) + "\n"
+
+
+def compare(paths: list[str], out_dir: str, figures: bool = True) -> str:
+    runs = [load(p) for p in paths]
+    labels = [r.label for r in runs]
+    if len(set(labels)) < len(labels):  # same file names in different dirs: fall back to the given paths
+        labels = list(paths)
+    table = compare_table(labels, [metrics(r) for r in runs])
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "compare.md"), "w") as f:
+        f.write(table)
+    if figures:
+        from services.analysis.figures import compare_figures
+
+        compare_figures(runs, labels, out_dir)
+    return table
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.analysis", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("report", help="metrics.json and figures of one run log")
+    r.add_argument("file", help="run.mcap or a run directory containing it")
+    r.add_argument("-o", "--out", required=True, help="output directory")
+    r.add_argument("--no-figures", action="store_true")
+    c = sub.add_parser("compare", help="several runs side by side: compare.md and overlaid figures")
+    c.add_argument("files", nargs="+", help="run.mcap files or run directories")
+    c.add_argument("-o", "--out", required=True, help="output directory")
+    c.add_argument("--no-figures", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        if args.command == "report":
+            m = report(args.file, args.out, not args.no_figures)
+            e = m["error_cm"]
+            print(f"{m['scenario']} / {m['controller']} / delay {_delay(m['delay_s'])} s: x rms {e['x']['rms']:.2f} "
+                  f"max {e['x']['max']:.2f} cm, y rms {e['y']['rms']:.2f} max {e['y']['max']:.2f} cm; "
+                  f"wrote {args.out}/metrics.json")
+        else:
+            print(compare(args.files, args.out, not args.no_figures), end="")
+    except LogFileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

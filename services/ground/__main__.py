@@ -1,0 +1,3 @@
+from services.ground.service import main
+
+main()

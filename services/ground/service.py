@@ -1,0 +1,39 @@
+"""Ground station service: every tick, the path sample plus the RCT compensation, sent down the link; GPS fixes
+arrive up the link (emulated here, at its receiving end). With `--controller pd` the compensation is zero.
+
+Lockstep: before tick k it waits for every GPS fix that could be visible at tick k. With a link delay of L ticks
+it may run up to L ticks ahead of the helicopter (conservative lookahead).
+"""
+from services.clock import to_ns
+from services.inprocess import make_ground
+from services.mesh.linkend import LinkEnd
+from services.mesh.shell import main_for, recv
+
+
+async def body(shell):
+    opts = shell.opts
+    ground = make_ground(opts)
+    ref_pub = shell.publisher("ground/ref")
+    up = LinkEnd(shell, "up", "air/gps", "ground/gps")
+    await shell.start()
+    for k in range(opts.n_ticks):
+        t = k * opts.dt
+        if shell.lockstep:
+            sent_by = k - up.lookahead  # fixes sent at ticks <= sent_by may be visible now
+            if sent_by >= 0:
+                await up.wait_through(sent_by // opts.gps_every, recv)
+        else:
+            await shell.clock.sleep_until(t)
+        up.drain()
+        for msg in up.due(k):
+            ground.on_gps(msg)
+        ref_pub.put(ground.tick(k), to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
+    up.publish_stats()
+    extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
+    if ground.rct is not None:
+        extra["rct"] = {"diverged": bool(ground.rct.diverged), "message": ground.rct.last_message}
+    shell.done(extra)
+
+
+def main():
+    main_for("ground", __doc__, body)

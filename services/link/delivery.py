@@ -1,0 +1,71 @@
+"""The receiving end of one link direction, shared by the in-process loop and the mesh services.
+
+The link model runs where the message arrives (as netem on an ingress queue would): `LinkReceiver.arrive` applies
+the seeded link core to each message in the order it was sent, and `Deliveries` holds the copies until the tick at
+which they become visible (visible_tick). Times are integer ns, as on the wire, so the in-process loop and the
+mesh compute from identical numbers.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+
+from services.clock import from_ns, to_ns
+
+from . import visible_tick
+from .config import LinkConfig
+from .netem import Link
+
+
+class Deliveries:
+    """Delivered copies waiting for the tick at which they become visible."""
+
+    def __init__(self, dt: float):
+        self.dt = dt
+        self._heap: list = []
+        self._n = 0  # tie-breaker: heap order never compares messages
+
+    def add(self, msg, t_d_ns: int) -> None:
+        tick = visible_tick(from_ns(t_d_ns), from_ns(msg.stamp_ns), self.dt)
+        heapq.heappush(self._heap, (tick, t_d_ns, self._n, msg))
+        self._n += 1
+
+    def due(self, k: int) -> list:
+        """Messages visible at tick k not handed out before, in delivery order."""
+        out = []
+        h = self._heap
+        while h and h[0][0] <= k:
+            out.append(heapq.heappop(h)[3])
+        return out
+
+
+class LinkReceiver:
+    def __init__(self, link: Link, dt: float):
+        self.link = link
+        self.deliveries = Deliveries(dt)
+        self.arrived_through = -1  # highest sender seq that has arrived (the sender's stream is in order)
+
+    def arrive(self, msg, nbytes: int) -> list[int]:
+        """Apply the link to a message sent at msg.stamp_ns; returns its delivery times in ns ([] = lost)."""
+        copies = [to_ns(t) for t in self.link.send(from_ns(msg.stamp_ns), nbytes)]
+        for t_d_ns in copies:
+            self.deliveries.add(msg, t_d_ns)
+        self.arrived_through = msg.seq
+        return copies
+
+    def due(self, k: int) -> list:
+        return self.deliveries.due(k)
+
+
+def min_latency(config: LinkConfig) -> float:
+    """A delay no message on this link can beat (s): the lockstep's lookahead. Conservative: netem's tables are
+    clipped at 4 sigma, reordering sends some messages at once."""
+    if config.reorder > 0:
+        return 0.0
+    spread = config.jitter if config.distribution == "uniform" else 4.0 * config.jitter
+    return max(0.0, config.delay - spread)
+
+
+def lookahead_ticks(config: LinkConfig, dt: float) -> int:
+    """A message sent at tick j is never visible before tick j + lookahead (at least 1, docs/conventions.md)."""
+    return max(1, math.floor(min_latency(config) / dt + 1e-6))

@@ -1,0 +1,122 @@
+"""`python -m services.logger replay FILE`: republish a recorded run onto the mesh.
+
+Messages go out in recorded log-time order, payload bytes unchanged, attachment = the recorded log_time, spaced
+by the recorded log-time differences divided by --rate (or back to back with --fast). Derived channels
+(`.../foxglove`) are skipped unless named in --topics. --prefix P replaces the leading `rotorlink/<run>` of every
+topic, so a replay can run next to a live run without cross-talk.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+
+from mcap.reader import make_reader
+
+from services.clock import WallClock, to_ns
+from services.logger.reader import LogFileError, _corrupt, check_file, iter_records
+from services.logger.recorder import DERIVED_SUFFIX
+
+YIELD_EVERY = 256  # --fast: let the event loop breathe this often
+
+
+def file_topics(path: str) -> list[str]:
+    check_file(path)
+    with open(path, "rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception as exc:
+            raise _corrupt(path, exc) from None
+    if summary is None:
+        raise LogFileError(f"{path}: MCAP file has no summary (channels unknown)")
+    return sorted({c.topic for c in summary.channels.values()})
+
+
+def select_topics(topics: list[str], wanted: list[str] | None) -> list[str]:
+    """Recorded topics to replay. `wanted` entries match a full topic or its tail after rotorlink/<run>/."""
+    if not wanted:
+        return [t for t in topics if not t.endswith(DERIVED_SUFFIX)]
+    out = [t for t in topics if any(t == w or t.endswith("/" + w.strip("/")) for w in wanted)]
+    missing = [w for w in wanted if not any(t == w or t.endswith("/" + w.strip("/")) for t in topics)]
+    if missing:
+        raise LogFileError(f"topics not in the file: {', '.join(missing)} (it has {', '.join(topics)})")
+    return out
+
+
+def retopic(topic: str, prefix: str | None) -> str:
+    if not prefix:
+        return topic
+    parts = topic.split("/", 2)
+    if len(parts) < 3 or parts[0] != "rotorlink":
+        return prefix.rstrip("/") + "/" + topic
+    return prefix.rstrip("/") + "/" + parts[2]
+
+
+async def replay(args) -> int:
+    from services.mesh import Node, config_from_args
+
+    topics = select_topics(file_topics(args.file), args.topics)
+    start_ns = None if args.start is None else to_ns(args.start)
+    end_ns = None if args.end is None else to_ns(args.end)
+    rate = None if args.fast else args.rate
+    if rate is not None and not rate > 0:
+        raise SystemExit("error: --rate must be > 0")
+    async with Node(config_from_args(args), name="replay") as node:
+        pubs = {t: node.publisher(retopic(t, args.prefix)) for t in topics}
+        try:
+            await node.wait_matching(list(pubs.values()), args.wait)
+        except TimeoutError as exc:
+            print(f"replay: {exc}; replaying anyway", file=sys.stderr)
+        total = 0
+        while True:
+            total += await _one_pass(args.file, topics, pubs, start_ns, end_ns, rate)
+            if not args.loop:
+                break
+        await asyncio.sleep(0.2)  # let the last puts leave before the session closes
+    print(f"replay: sent {total} messages from {args.file}", file=sys.stderr)
+    return 0
+
+
+async def _one_pass(path, topics, pubs, start_ns, end_ns, rate) -> int:
+    clock = WallClock()
+    first = None
+    n = 0
+    for topic, log_ns, _pub, _seq, data in iter_records(path, topics, start_ns, end_ns):
+        if rate is not None:
+            if first is None:
+                first = log_ns
+                clock.start()
+            await clock.sleep_until((log_ns - first) * 1e-9 / rate)
+        elif n % YIELD_EVERY == 0:
+            await asyncio.sleep(0)
+        pubs[topic].put_raw(data, log_ns)
+        n += 1
+    return n
+
+
+def _cmd_replay(args) -> int:
+    from services.mesh import run_service
+
+    check_file(args.file)  # a bad file fails before any zenoh session opens
+    try:
+        return run_service(lambda: replay(args))
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        return 130
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from services.mesh.zconfig import add_zenoh_args
+
+    p = sub.add_parser("replay", help="republish a recorded run onto the mesh with its recorded timing")
+    p.add_argument("file")
+    speed = p.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=float, default=1.0, help="time scale (2 = twice as fast), default 1")
+    speed.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--topics", nargs="+", metavar="T", help="only these topics (full, or e.g. heli/pose)")
+    p.add_argument("--start", type=float, help="from this log time, run seconds")
+    p.add_argument("--end", type=float, help="up to this log time, run seconds (exclusive)")
+    p.add_argument("--loop", action="store_true", help="repeat until interrupted")
+    p.add_argument("--prefix", help="replace the leading rotorlink/<run> of each topic by this")
+    p.add_argument("--wait", type=float, default=3.0, help="wait this long for subscribers to match, s")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_replay)

@@ -1,0 +1,181 @@
+"""`python -m services.logger record`: the logger service. Records every message of a run to one MCAP file.
+
+Subscribes to rotorlink/<run>/** (validating decode: bad payloads are counted by the Node and dropped), then joins
+the start-up barrier, so no first message is lost. Each sample is written with log_time = its attachment time,
+publish_time = stamp_ns, sequence = seq, payload bytes as received.
+
+End of run (drain protocol):
+  - every expected service publishes on ctl/<service> Status(state="done",
+    message='{"published": {"<full key>": count, ...}, ...}'); state "error" counts as done with nothing announced;
+  - once all expected services are done, the logger keeps receiving until its per-key counts reach the announced
+    counts (summed over services) or `--drain-timeout` passes (then the short keys are reported);
+  - Status(service="launcher", state="stop"), SIGTERM or Ctrl-C: write what has arrived and finish;
+  - then it closes the file and publishes Status(service="logger", state="done",
+    message='{"recorded": {...}, "bad": n, "short": {key: [got, announced]}, "reason": ..., "file": ...}').
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import sys
+
+from services import messages
+from services.clock import wall_seconds
+from services.logger.recorder import Recorder, run_metadata
+
+IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
+FLUSH_PERIOD_S = 1.0
+ME = "logger"
+
+
+def run_record(tree: dict, run: str) -> dict[str, str]:
+    """The "run" metadata record of a log: headline options, the run id, the whole options tree as JSON."""
+    head = {k: tree.get(k) for k in ("scenario", "controller", "seed", "mode", "clock", "duration", "dt")}
+    return run_metadata({**head, "run": run, "options_json": json.dumps(tree, sort_keys=True)})
+
+
+class Drain:
+    """End-of-run bookkeeping: who is done, what they announced, what is still missing."""
+
+    def __init__(self, expected):
+        self.expected = set(expected) - {ME}
+        self.done: set[str] = set()
+        self.announced: dict[str, int] = {}
+        self.stop = False
+
+    def on_status(self, st: messages.Status) -> None:
+        if st.service == "launcher" and st.state == "stop":
+            self.stop = True
+        elif st.service in self.expected and st.state in ("done", "error") and st.service not in self.done:
+            self.done.add(st.service)
+            published = {}
+            if st.state == "done":
+                try:
+                    published = dict(json.loads(st.message).get("published", {}))
+                except (ValueError, AttributeError, TypeError):
+                    print(f"logger: unreadable done message from {st.service}: {st.message!r}", file=sys.stderr)
+            for key, n in published.items():
+                self.announced[key] = self.announced.get(key, 0) + int(n)
+
+    @property
+    def all_done(self) -> bool:
+        return self.expected <= self.done
+
+    def short(self, counts: dict[str, int]) -> dict[str, list[int]]:
+        return {k: [counts.get(k, 0), n] for k, n in sorted(self.announced.items()) if counts.get(k, 0) < n}
+
+
+async def record(args, tree: dict) -> int:
+    from services.mesh import Node, config_from_args
+
+    os.makedirs(args.out, exist_ok=True)
+    path = os.path.join(args.out, args.file)
+    prefix = messages.key(args.run, "")
+    ctl = prefix + "ctl/"
+    counts: dict[str, int] = {}
+    drain = Drain(s for s in args.expect.split(",") if s)
+    reason = "drained"
+    rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
+    try:
+        async with Node(config_from_args(args), name=ME) as node:
+            sub = node.subscribe(prefix + "**")  # before the barrier: nothing published after it is missed
+            write, flush = rec.record, rec.flush_if_due
+
+            def consume(items) -> None:
+                for item in items:
+                    key, msg = item.key, item.msg
+                    write(key, item.raw, item.t_ns, msg.stamp_ns, msg.seq)
+                    counts[key] = counts.get(key, 0) + 1
+                    if key.startswith(ctl):
+                        drain.on_status(msg)
+
+            try:
+                await node.barrier(args.run, ME, drain.expected, args.barrier_timeout)
+                deadline = None
+                while True:
+                    items = sub.drain()
+                    if items:
+                        consume(items)
+                    else:
+                        item = await sub.recv_timeout(IDLE_S)
+                        if item is not None:
+                            consume([item])
+                    flush(wall_seconds())
+                    if drain.stop:
+                        await _settle(sub, consume)
+                        reason = "stopped by launcher"
+                        break
+                    if drain.all_done:
+                        if not drain.short(counts):
+                            break
+                        now = wall_seconds()
+                        deadline = deadline or now + args.drain_timeout
+                        if now >= deadline:
+                            reason = "drain timeout"
+                            break
+            except asyncio.CancelledError:
+                consume(sub.drain())
+                reason = "cancelled (SIGTERM/Ctrl-C)"
+            finally:
+                rec.close()
+            short = drain.short(counts)
+            bad = sum(node.bad_counts.values())
+            if short:
+                print(f"logger: {reason}; short keys [received, announced]: {short}", file=sys.stderr)
+            if bad:
+                print(f"logger: dropped {bad} invalid payloads: {node.bad_counts}", file=sys.stderr)
+            print(f"logger: wrote {path}: {sum(counts.values())} messages ({reason})", file=sys.stderr)
+            if reason.startswith("cancelled"):
+                return 143
+            report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path}
+            node.status(args.run, ME, "done", json.dumps(report))
+            await asyncio.sleep(0.1)  # let the put leave before the session closes
+            return 0
+    finally:
+        rec.close()
+
+
+async def _settle(sub, consume, quiet_s: float = 0.2) -> None:
+    """Take whatever is still in flight: stop once nothing arrived for `quiet_s`."""
+    while True:
+        consume(sub.drain())
+        item = await sub.recv_timeout(quiet_s)
+        if item is None:
+            return
+        consume([item])
+
+
+def _cmd_record(args) -> int:
+    from services.mesh import run_service
+    from services.options import OptionError, build
+
+    try:
+        with open(args.options) as f:
+            tree = json.load(f)
+        build(tree)  # refuse a bad options file before recording anything
+    except (OSError, ValueError, OptionError) as exc:
+        print(f"logger: error: --options {args.options!r}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return run_service(lambda: record(args, tree))
+    except KeyboardInterrupt:
+        return 130
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from services.mesh.zconfig import add_zenoh_args
+
+    p = sub.add_parser("record", help="logger service: record every message of a run on the mesh to MCAP")
+    p.add_argument("--run", required=True, help="run id (records rotorlink/<run>/**)")
+    p.add_argument("--out", required=True, help="run directory; the log is DIR/run.mcap")
+    p.add_argument("--file", default="run.mcap", help="file name inside --out (default run.mcap)")
+    p.add_argument("--options", required=True, help="JSON file of the run's options tree (for the metadata)")
+    p.add_argument("--expect", default="plant,onboard,ground,link",
+                   help="comma-separated services to wait for at start and to drain at the end")
+    p.add_argument("--barrier-timeout", type=float, default=30.0, help="start-up barrier timeout, s")
+    p.add_argument("--drain-timeout", type=float, default=10.0,
+                   help="after every service is done, wait at most this long for announced messages, s")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_record)

@@ -1,0 +1,144 @@
+"""What every service shell shares: command line, options, clock, counted publishers, the done protocol.
+
+A service is started as `python -m services.<name> --run RUN --options FILE.json [--listen/--connect ...]`;
+FILE.json is the options tree the launcher wrote (services.options.build reads it), so a service can also be
+started by hand on another machine. At the end each service publishes
+Status(state="done", message={"published": {key: count}, "bad": {key: count}}) on ctl/<name>: the logger drains
+until it has recorded that many messages per key.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from services import messages
+from services.clock import SimClock, WallClock, wall_seconds
+from services.mesh.node import Node, Pub, Subscription, run_service
+from services.mesh.zconfig import add_zenoh_args, config_from_args
+from services.options import OptionError, build
+
+SERVICES = ("logger", "ground", "onboard", "plant")
+STALL_S = 60.0  # a lockstep wait longer than this (wall) means a peer is gone
+
+
+class Stalled(RuntimeError):
+    pass
+
+
+def parser(name: str, doc: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"python -m services.{name}", description=doc)
+    p.add_argument("--run", required=True, help="run id: the key prefix rotorlink/<run>/")
+    p.add_argument("--options", required=True, help="JSON options tree written by the launcher")
+    p.add_argument("--out", default=".", help="run directory for this service's output files")
+    p.add_argument("--expect", default=",".join(SERVICES),
+                   help="comma-separated services to wait for at start-up (default: all)")
+    p.add_argument("--barrier-timeout", type=float, default=30.0)
+    add_zenoh_args(p)
+    return p
+
+
+def load_options(path: str):
+    try:
+        with open(path) as f:
+            tree = json.load(f)
+    except (OSError, ValueError) as exc:
+        raise OptionError(f"--options {path!r}: {exc}") from None
+    return build(tree)
+
+
+class CountingPub:
+    """A publisher that counts what it sent (for the logger's drain)."""
+
+    def __init__(self, pub: Pub, counts: dict):
+        self._pub = pub
+        self.key = pub.key
+        self._counts = counts
+        counts.setdefault(pub.key, 0)
+
+    def put(self, msg, t_ns: int) -> int:
+        n = self._pub.put(msg, t_ns)
+        self._counts[self.key] += 1
+        return n
+
+    def put_raw(self, data: bytes, t_ns: int, aux: int | None = None) -> None:
+        self._pub.put_raw(data, t_ns, aux)
+        self._counts[self.key] += 1
+
+
+class Shell:
+    """One service's connection to the run: node, options, clock and bookkeeping."""
+
+    def __init__(self, name: str, args, node: Node):
+        self.name = name
+        self.args = args
+        self.node = node
+        self.run = args.run
+        self.opts = load_options(args.options)
+        self.clock = WallClock() if self.opts.clock == "wall" else SimClock()
+        self.lockstep = self.opts.clock == "sim"
+        self.published: dict[str, int] = {}
+        self._pubs: list[CountingPub] = []
+
+    def key(self, suffix: str) -> str:
+        return messages.key(self.run, suffix)
+
+    def publisher(self, suffix: str, required: bool = True) -> CountingPub:
+        """`required`: the start-up barrier waits until some subscriber matches it (not for optional outputs)."""
+        pub = CountingPub(self.node.publisher(self.key(suffix)), self.published)
+        if required:
+            self._pubs.append(pub)
+        return pub
+
+    def subscribe(self, suffix: str) -> Subscription:
+        return self.node.subscribe(self.key(suffix))
+
+    async def start(self) -> None:
+        expected = [s for s in self.args.expect.split(",") if s]
+        await self.node.barrier(self.run, self.name, expected, self.args.barrier_timeout,
+                                publishers=[p._pub for p in self._pubs])
+        if isinstance(self.clock, WallClock):
+            self.clock.start()
+
+    def progress(self, t: float, message: str = "") -> None:
+        self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0)
+
+    def done(self, extra: dict | None = None) -> None:
+        body = {"published": self.published, "bad": self.node.bad_counts, **(extra or {})}
+        self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
+
+
+async def recv(sub: Subscription, what: str):
+    """Next item of a lockstep input; a peer silent for STALL_S is an error that names what was awaited."""
+    item = await sub.recv_timeout(STALL_S)
+    if item is None:
+        raise Stalled(f"no {what} for {STALL_S:.0f} s: a peer has stopped")
+    return item
+
+
+def main_for(name: str, doc: str, body) -> None:
+    """Entry point of a service: parse, open the node, run `body(shell)`, report errors as one line."""
+    args = parser(name, doc).parse_args()
+    logging.basicConfig(level=logging.INFO, format=f"{name}: %(levelname)s %(message)s")
+
+    async def amain():
+        async with Node(config_from_args(args), name=name) as node:
+            shell = Shell(name, args, node)
+            try:
+                await body(shell)
+            except Exception as exc:
+                node.status(args.run, name, "error", f"{type(exc).__name__}: {exc}")
+                raise
+
+    try:
+        run_service(amain)
+    except OptionError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2)
+    except Stalled as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        raise SystemExit(3)
+
+
+__all__ = ["Shell", "main_for", "recv", "wall_seconds", "SERVICES"]

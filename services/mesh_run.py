@@ -1,0 +1,143 @@
+"""The mesh launcher: every service its own process on a Zenoh peer mesh (unix sockets, no router, scouting off).
+
+Starts logger, ground, onboard and plant (in that order; the start-up barrier makes the order harmless),
+shows progress (sim time, speed factor, live error) from the plant's status messages, and on completion merges
+the plant's and onboard's per-tick records into the same time series and summary as the in-process loop. A
+service that dies stops the run: every other process is stopped and the error names the service.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import sys
+import uuid
+
+import numpy as np
+
+from services import messages
+from services.clock import wall_seconds
+from services.inprocess import SERIES, make_summary
+from services.mesh.node import Node
+from services.mesh.supervisor import ChildFailed, Supervisor
+from services.mesh.topology import unix_mesh
+from services.mesh.zconfig import build_config
+from services.options import RunOptions
+
+
+class MeshError(RuntimeError):
+    """A run that did not complete; the message names the service and its last error."""
+
+
+def service_names(logger: bool) -> list[str]:
+    names = ["ground", "onboard", "plant"]
+    return ["logger", *names] if logger else names
+
+
+def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None):
+    os.makedirs(out, exist_ok=True)
+    run_id = run_id or f"r{uuid.uuid4().hex[:12]}"
+    try:
+        return asyncio.run(_run(opts, os.path.abspath(out), run_id, quiet))
+    except KeyboardInterrupt:
+        raise MeshError("interrupted (Ctrl-C): every service was stopped") from None
+
+
+async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
+    options_path = os.path.join(out, "options.json")
+    with open(options_path, "w") as f:
+        json.dump(opts.to_tree(), f, indent=1)
+    names = service_names(opts.logger)
+    topo = unix_mesh(out, ["launcher", *names])
+    sup = Supervisor(out)
+    reports: dict[str, dict] = {}
+    t0 = wall_seconds()
+    try:
+        cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect)
+        async with Node(cfg, name="launcher") as node:
+            ctl = node.subscribe(messages.key(run_id, "ctl/*"))
+            common = ["--run", run_id, "--options", options_path, "--out", out, "--expect", ",".join(names)]
+            for name in names:
+                module, extra = ("services.logger", ["record"]) if name == "logger" else (f"services.{name}", [])
+                sup.start(name, module, [*extra, *common, *topo[name].args()])
+            waiting = asyncio.ensure_future(sup.wait())
+            progress = Progress(opts, quiet, t0)
+            try:
+                while not waiting.done():
+                    item = await ctl.recv_timeout(0.2)
+                    if item is not None:
+                        _on_status(item.msg, reports, progress)
+                await waiting  # raises ChildFailed
+                for item in ctl.drain():
+                    _on_status(item.msg, reports, progress)
+            except ChildFailed as exc:
+                last = reports.get(exc.name, {}).get("error", "")
+                raise MeshError(f"service {exc.name!r} failed: {exc}" + (f"\nits last error: {last}" if last else ""))
+            finally:
+                waiting.cancel()
+                progress.finish()
+    finally:
+        sup.stop_all()
+        topo.cleanup()
+    wall = wall_seconds() - t0
+    series = merge_series(opts, out)
+    summary = make_summary(opts, series, wall, "mesh")
+    summary["run_id"] = run_id
+    summary["services"] = reports
+    summary["link"] = {"up": reports.get("ground", {}).get("link_up"),
+                       "down": reports.get("onboard", {}).get("link_down")}
+    for name in ("plant.npy", "onboard.npy"):
+        os.remove(os.path.join(out, name))
+    return summary, series
+
+
+def _on_status(msg, reports: dict, progress: "Progress") -> None:
+    if msg.state == "done":
+        reports[msg.service] = json.loads(msg.message or "{}")
+    elif msg.state == "error":
+        reports.setdefault(msg.service, {})["error"] = msg.message
+    elif msg.state == "running" and msg.service == "plant":
+        progress.update(msg.t, json.loads(msg.message))
+
+
+class Progress:
+    """One line per couple of seconds on stderr: simulated time, speed factor, live tracking error."""
+
+    def __init__(self, opts: RunOptions, quiet: bool, t0: float):
+        self.opts, self.quiet, self.t0 = opts, quiet, t0
+        self._next = t0 + 2.0
+        self._path = opts.path
+
+    def update(self, t: float, pos: dict) -> None:
+        now = wall_seconds()
+        if self.quiet or now < self._next:
+            return
+        self._next = now + 2.0
+        (xd, yd, _), _, _ = self._path.sample(t)
+        total = self.opts.run_seconds
+        print(f"  t = {t:6.1f} / {total:.0f} s   {t / max(now - self.t0, 1e-9):5.0f}x   "
+              f"error x {100 * (xd - pos['x']):6.2f} cm  y {100 * (yd - pos['y']):6.2f} cm", file=sys.stderr)
+
+    def finish(self) -> None:
+        pass
+
+
+def merge_series(opts: RunOptions, out: str) -> dict:
+    """The per-tick records of the plant and the onboard, in the in-process loop's SERIES layout."""
+    plant = np.load(os.path.join(out, "plant.npy"))
+    cn = np.load(os.path.join(out, "onboard.npy"))
+    from services.plant.model import world_velocity
+
+    t = plant[:, 0]
+    states = plant[:, 1:13]
+    path = opts.path
+    desired = np.array([path.sample(tk)[0] for tk in t])
+    vel = np.array([world_velocity(s) for s in states])
+    cols = {"t": t, "x_d": desired[:, 0], "y_d": desired[:, 1], "z_d": desired[:, 2],
+            "x": states[:, 0], "y": states[:, 1], "z": states[:, 2],
+            "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
+            "phi": states[:, 6], "theta": states[:, 7], "psi": states[:, 8],
+            "p": states[:, 9], "q": states[:, 10], "r": states[:, 11],
+            "lat": plant[:, 13], "lon": plant[:, 14], "col": plant[:, 15], "ped": plant[:, 16],
+            "cn_x": cn[:, 0], "cn_y": cn[:, 1]}
+    return {name: np.ascontiguousarray(cols[name]) for name in SERIES}

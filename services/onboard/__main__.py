@@ -1,0 +1,3 @@
+from services.onboard.service import main
+
+main()

@@ -1,0 +1,45 @@
+"""Onboard service: the helicopter's computer. Per pose: the freshest path received over the down link, the
+LQR-PD command (to the plant), and every gps_every ticks a GPS fix (up the link to the ground).
+
+The down link is emulated here, at its receiving end (services/mesh/linkend.py). Lockstep: before tick k it waits
+for every path message that could be visible at tick k, i.e. those sent `lookahead` ticks earlier or more.
+"""
+import os
+
+import numpy as np
+
+from services.inprocess import make_onboard
+from services.mesh.linkend import LinkEnd
+from services.mesh.shell import main_for, recv
+
+
+async def body(shell):
+    opts = shell.opts
+    onboard = make_onboard(opts)
+    cmd_pub = shell.publisher("heli/cmd")
+    gps_pub = shell.publisher("air/gps")
+    poses = shell.subscribe("heli/pose")
+    down = LinkEnd(shell, "down", "ground/ref", "air/ref")
+    await shell.start()
+    n = opts.n_ticks
+    cn = np.empty((n, 2))
+    for k in range(n):
+        pose = (await recv(poses, f"pose {k}")).msg  # one per tick, in order, in both clocks
+        down.drain()
+        if shell.lockstep:
+            await down.wait_through(k - down.lookahead, recv)  # the ground sends one path message per tick
+        for msg in down.due(k):
+            onboard.on_ref(msg)
+        cmd, gps = onboard.tick(k, pose)
+        t_ns = pose.stamp_ns if shell.lockstep else round(shell.clock.now() * 1e9)
+        cmd_pub.put(cmd, t_ns)
+        if gps is not None:
+            gps_pub.put(gps, t_ns)
+        cn[k] = (onboard.ref.cn_x, onboard.ref.cn_y)
+    down.publish_stats()
+    np.save(os.path.join(shell.args.out, "onboard.npy"), cn)
+    shell.done({"refs_used": onboard.refs_used, "link_down": down.receiver.link.stats_dict()})
+
+
+def main():
+    main_for("onboard", __doc__, body)

@@ -1,0 +1,3 @@
+from services.plant.service import main
+
+main()

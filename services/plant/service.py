@@ -1,0 +1,58 @@
+"""Plant service: publishes the true state each tick, flies the command it gets back.
+
+Lockstep (sim clock): pose k, then wait for the command of tick k, then advance; the plant is the pace-maker.
+Wall clock: pose at t_k, then the newest command that has arrived by t_k + dt/2 (the previous one otherwise).
+"""
+import json
+import os
+
+import numpy as np
+
+from services.clock import to_ns, wall_seconds
+from services.inprocess import make_plant
+from services.mesh.shell import main_for, recv
+
+PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
+
+
+async def body(shell):
+    opts = shell.opts
+    plant = make_plant(opts)
+    pose_pub = shell.publisher("heli/pose")
+    cmds = shell.subscribe("heli/cmd")
+    await shell.start()
+    n, dt = opts.n_ticks, opts.dt
+    rows = np.empty((n, 17))
+    cmd = None
+    next_report = wall_seconds()
+    for k in range(n):
+        t = k * dt
+        if not shell.lockstep:
+            await shell.clock.sleep_until(t)
+        pose = plant.pose()
+        pose_pub.put(pose, to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
+        if shell.lockstep:
+            while True:
+                item = await recv(cmds, f"command for tick {k}")
+                if item.msg.seq == k:
+                    cmd = item.msg
+                    break
+        else:
+            await shell.clock.sleep_until(t + 0.5 * dt)
+            for item in cmds.drain():
+                if item.msg.seq <= k and (cmd is None or item.msg.seq > cmd.seq):
+                    cmd = item.msg
+            if cmd is None:
+                cmd = plant.hold_command()
+        s = plant.state
+        rows[k] = (t, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped)
+        plant.advance(cmd)
+        if wall_seconds() >= next_report:
+            next_report = wall_seconds() + PROGRESS_EVERY_S
+            shell.progress(t, json.dumps({"x": s[0], "y": s[1]}))
+    np.save(os.path.join(shell.args.out, "plant.npy"), rows)
+    shell.done()
+
+
+def main():
+    main_for("plant", __doc__, body)
