@@ -4,9 +4,10 @@ It is the correctness reference for the mesh (which must reproduce it to 1e-9 m)
 Per control tick k (t_k = k dt), in this order:
   1. the plant's pose at t_k;
   2. every link delivery that becomes visible at tick k is handed to its receiver (ground: GPS, onboard: path);
-  3. the ground sends its path sample + compensation for t_k down the link;
+  3. every gps_every ticks (the ground's sampling time) the ground sends its path sample + compensation for t_k
+     down the link;
   4. the onboard computes the command from the pose and the freshest path it holds, and sends a GPS fix up;
-  5. the plant flies one tick with that command.
+  5. the plant flies one tick with the command computed `actuation_delay` ticks earlier (trim before that).
 Steps 2-4 commute: a message sent at t_k is never visible before t_{k+1} (docs/conventions.md).
 """
 from __future__ import annotations
@@ -38,7 +39,7 @@ def make_plant(opts: RunOptions) -> PlantCore:
 
 def make_onboard(opts: RunOptions) -> OnboardCore:
     heli = Helicopter(opts.plant, opts.plant_dt)
-    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard), opts.gps_every)
+    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard, delay=opts.actuation_delay), opts.gps_every)
 
 
 def make_ground(opts: RunOptions) -> GroundCore:
@@ -71,6 +72,7 @@ def run(opts: RunOptions) -> tuple[dict, dict]:
     n = opts.n_ticks
     data = np.empty((n, len(SERIES)))
     dt = opts.dt
+    in_flight = [plant.hold_command()] * opts.actuation_delay  # trim until the first command takes effect
     t0 = wall_seconds()
     for k in range(n):
         t = k * dt
@@ -78,10 +80,13 @@ def run(opts: RunOptions) -> tuple[dict, dict]:
         for msg in up.due(k):
             ground.on_gps(msg)
         for msg in down.due(k):
-            onboard.on_ref(msg)
-        ref = ground.tick(k)
-        down.arrive(ref, len(messages.encode(ref)))
+            onboard.on_ref(msg, k)
+        if k % opts.gps_every == 0:  # the ground samples at the GPS rate
+            ref = ground.tick(k)
+            down.arrive(ref, len(messages.encode(ref)))
         cmd, gps = onboard.tick(k, pose)
+        in_flight.append(cmd)
+        cmd = in_flight.pop(0)  # the command that takes effect now
         if gps is not None:
             up.arrive(gps, len(messages.encode(gps)))
         s = plant.state

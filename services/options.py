@@ -39,7 +39,8 @@ class RunOptions:
     clock: str = "sim"
     dt: float = 0.02  # control period (50 Hz)
     plant_dt: float = 0.01  # RK4 step (Gavrilets' own)
-    gps_every: int = 1  # GPS fix sent to the ground every N control ticks
+    gps_every: int = 5  # GPS fix (and the ground's sampling) every N control ticks: 10 Hz
+    actuation_delay: int = 2  # ticks from the onboard's sample to the command taking effect (README, Model)
     logger: bool = True  # mesh: record every message to DIR/run.mcap
     plant: XCellParams = field(default_factory=XCellParams)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
@@ -67,6 +68,10 @@ class RunOptions:
         n = round(self.dt / self.plant_dt)
         if n < 1 or abs(n * self.plant_dt - self.dt) > 1e-12 or self.plant_dt > 0.05:
             raise OptionError(f"plant_dt: {self.plant_dt} must divide dt = {self.dt} and be <= 0.05 s")
+        if isinstance(self.actuation_delay, bool) or not isinstance(self.actuation_delay, int) \
+                or not 0 <= self.actuation_delay <= 10:
+            raise OptionError(f"actuation_delay: must be an integer number of ticks in 0..10, got "
+                              f"{self.actuation_delay!r}")
         if not isinstance(self.logger, bool):
             raise OptionError(f"logger: must be true or false, got {self.logger!r}")
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:

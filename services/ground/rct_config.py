@@ -19,10 +19,10 @@ class RCTConfig:
         output); "coupled" = one net with all 4 inputs and 2 outputs.
     hidden: hidden units per net (10, the prototype's; the paper's Fig. 6 is lost).
     activation: hidden nonlinearity; output layer is linear.
-    lr: learning rate. With `normalised` it is the NLMS step: each update moves kp C_N + kd Ċ_N by lr·v. At 50 Hz,
-        0.01 is an adaptive integral gain of 0.5 /s, the prototype's (0.005 at 100 Hz). On the full plant it meets
-        the paper's circle figures with no delay and stays stable with 1 s each way; 0.02 oscillates at 1 s
-        (README, Results).
+    lr: learning rate. With `normalised` it is the NLMS step: each update moves kp C_N + kd Ċ_N by lr·v. With a
+        fix every 0.1 s (10 Hz GPS, the default) 0.05 is an adaptive integral gain of 0.5 /s, the prototype's
+        (0.005 at 100 Hz). On the full plant it meets the paper's circle figures with no delay and stays stable
+        with 1 s each way, where twice that oscillates (README, Results).
     normalised: divide the gradient step by (eps + ||∂g/∂w||²) (NLMS). Without it the effective gain depends on the
         weights; the prototype found plain descent fragile.
     eps: NLMS regulariser (the b2 term alone already gives ||∂g/∂w||² >= kp²).
@@ -43,7 +43,7 @@ class RCTConfig:
     form: str = "decoupled"
     hidden: int = 10
     activation: str = "tanh"
-    lr: float = 0.01
+    lr: float = 0.05
     normalised: bool = True
     eps: float = 1e-6
     update_every: int = 1

@@ -16,7 +16,7 @@ async def body(shell):
     ref_pub = shell.publisher("ground/ref")
     up = LinkEnd(shell, "up", "air/gps", "ground/gps")
     await shell.start()
-    for k in range(opts.n_ticks):
+    for k in range(0, opts.n_ticks, opts.gps_every):  # the ground samples at the GPS rate
         t = k * opts.dt
         if shell.lockstep:
             sent_by = k - up.lookahead  # fixes sent at ticks <= sent_by may be visible now

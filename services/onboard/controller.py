@@ -4,6 +4,8 @@ Per horizontal axis the position loop turns the (compensated) position error int
     v_ref = v_d + C_N_dot + kp (x_d + C_N - x),
 so the LQR's velocity feedback is the kD e_dot term and kp times its velocity gain is the kP e term of (14);
 C_N and its rate enter exactly as eq. (16) says (zero when no compensation has been received).
+The command computed at tick k is applied from tick k + delay (the actuation delay, RunOptions.actuation_delay);
+the LQR design accounts for it and the controller remembers the commands in flight.
 Altitude and heading are held by simple PD loops on collective and pedal, with gains set from the same linear
 model (natural frequencies below). All outputs are saturated to the actuator limits.
 """
@@ -44,13 +46,16 @@ class Reference:
 
 class OnboardController:
     def __init__(self, heli: Helicopter | None = None, dt: float = 0.02,
-                 config: ControllerConfig | None = None, lin: Design | None = None):
+                 config: ControllerConfig | None = None, lin: Design | None = None, delay: int = 0):
         self.heli = heli or Helicopter()
         self.config = config or ControllerConfig()
-        self.design = lin or design(self.heli, dt)
+        self.design = lin or design(self.heli, dt, delay=delay)
         d = self.design
         self.dt = dt
-        self._K = [[float(v) for v in row] for row in d.K]
+        self._K = [[float(v) for v in row[:6]] for row in d.K]
+        # Gains on the commands still in flight (oldest first) and those commands as deviations from trim.
+        self._Ku = [[float(v) for v in row[6:]] for row in d.K]
+        self._in_flight = [0.0] * (2 * d.delay)
         self._trim_x = [d.trim_state[i] for i in (7, 6, 10, 9, 3, 4)]
         self._trim_u = tuple(float(v) for v in d.trim_controls)
         # Collective and pedal control effectiveness on w' and r' from the full linear model.
@@ -81,12 +86,20 @@ class OnboardController:
         k0, k1 = self._K
         lat = self._trim_u[0] - sum(k * e for k, e in zip(k0, dx))
         lon = self._trim_u[1] - sum(k * e for k, e in zip(k1, dx))
+        hist = self._in_flight
+        if hist:
+            lat -= sum(k * e for k, e in zip(self._Ku[0], hist))
+            lon -= sum(k * e for k, e in zip(self._Ku[1], hist))
         # Altitude (z down) and heading: w' = b_col dcol, r' = b_ped dped.
         col = self._trim_u[2] - self._kz * (s[2] - ref.z_d) - self._kvz * vD
         dpsi = (psi + math.pi) % (2.0 * math.pi) - math.pi
         ped = self._trim_u[3] - self._kpsi * dpsi - self._kr * s[11]
         lim = self._limits
-        return (_clip(lat, lim[0]), _clip(lon, lim[1]), _clip(col, lim[2]), _clip(ped, lim[3]))
+        lat, lon = _clip(lat, lim[0]), _clip(lon, lim[1])
+        if hist:  # this command joins the ones in flight (what the plant will actually get)
+            del hist[:2]
+            hist += (lat - self._trim_u[0], lon - self._trim_u[1])
+        return (lat, lon, _clip(col, lim[2]), _clip(ped, lim[3]))
 
 
 def _clip(value, limit):

@@ -9,21 +9,32 @@ from .controller import OnboardController, Reference
 
 
 class OnboardCore:
+    """Between path messages (the ground samples every gps_every ticks) the onboard advances the last one along
+    its own rates, x_d + v_d tau and C_N + C_N_dot tau, tau = time since it arrived, for at most HOLD_S; it does
+    not try to undo the link's delay (that is the paper's experiment)."""
+
+    HOLD_S = 0.5
+
     def __init__(self, controller: OnboardController, gps_every: int = 1):
         self.controller = controller
         self.gps_every = gps_every
-        self.ref = Reference()  # hover at the start point until the first path message arrives
+        self.dt = controller.dt
+        self.received = Reference()  # hover at the start point until the first path message arrives
+        self.ref = Reference()  # what is flown at this tick
         self._ref_stamp = -1
+        self._ref_tick = 0
         self.refs_used = 0
         self._cmd_seq = 0
         self._gps_seq = 0
 
-    def on_ref(self, msg: Ref) -> None:
-        """Keep the freshest reference by sender stamp: order of arrival, duplicates and stale copies don't matter."""
+    def on_ref(self, msg: Ref, k: int) -> None:
+        """A path message visible at tick k. The freshest by sender stamp wins: order of arrival, duplicates and
+        stale copies don't matter."""
         if msg.stamp_ns <= self._ref_stamp:
             return
         self._ref_stamp = msg.stamp_ns
-        r = self.ref
+        self._ref_tick = k
+        r = self.received
         r.x_d, r.y_d, r.z_d, r.vx_d, r.vy_d = msg.x_d, msg.y_d, msg.z_d, msg.vx_d, msg.vy_d
         r.cn_x, r.cn_y, r.cn_dot_x, r.cn_dot_y = msg.cn_x, msg.cn_y, msg.cn_dot_x, msg.cn_dot_y
         self.refs_used += 1
@@ -31,7 +42,13 @@ class OnboardCore:
     def tick(self, k: int, pose: Pose):
         """Command for this tick and, every gps_every ticks, the GPS fix to send down the link (else None)."""
         s = (pose.x, pose.y, pose.z, pose.u, pose.v, pose.w, pose.phi, pose.theta, pose.psi, pose.p, pose.q, pose.r)
-        lat, lon, col, ped = self.controller.command(s, self.ref)
+        tau = min((k - self._ref_tick) * self.dt, self.HOLD_S)
+        r, f = self.received, self.ref
+        f.x_d, f.y_d, f.z_d = r.x_d + r.vx_d * tau, r.y_d + r.vy_d * tau, r.z_d
+        f.vx_d, f.vy_d = r.vx_d, r.vy_d
+        f.cn_x, f.cn_y = r.cn_x + r.cn_dot_x * tau, r.cn_y + r.cn_dot_y * tau
+        f.cn_dot_x, f.cn_dot_y = r.cn_dot_x, r.cn_dot_y
+        lat, lon, col, ped = self.controller.command(s, f)
         cmd = Cmd(stamp_ns=pose.stamp_ns, seq=self._cmd_seq, lat=lat, lon=lon, col=col, ped=ped)
         self._cmd_seq += 1
         gps = None

@@ -2,8 +2,9 @@
 
 A (6x6), B (6x2) for x = [theta phi q p u v], u = [lat lon] come from a central-difference Jacobian of the
 nonlinear plant at its hover trim. The LQR is designed in DISCRETE time for the zero-order-hold model at the
-control rate (the controller runs at 50 Hz, so the discrete design is the one the loop actually executes):
-K = dlqr(Ad, Bd, Q, R) with Q = diag(1, 1, 0.1, 0.1, 1, 1), R = 10 I (xcell-model §7). Run
+control rate (the controller runs at 50 Hz, so the discrete design is the one the loop actually executes), with
+the actuation delay (a command computed at tick k is applied from tick k + delay) as extra states:
+K = dlqr(Az, Bz, diag(Q, 0), R) with Q = diag(1, 1, 0.1, 0.1, 1, 1), R = 10 I (xcell-model §7). Run
 `python -m services.onboard.linear` to print A, B, the eigenvalues and the gains.
 """
 from __future__ import annotations
@@ -49,7 +50,8 @@ class Design:
     B_full: np.ndarray
     A: np.ndarray  # 6x6, x = [theta phi q p u v]
     B: np.ndarray  # 6x2, u = [lat lon]
-    K: np.ndarray  # 2x6 discrete LQR gain, u = -K x
+    K: np.ndarray  # 2 x (6 + 2 delay) discrete LQR gain on [x, u_{k-delay} .. u_{k-1}], u = -K z
+    delay: int  # actuation delay in control ticks the design accounts for
     Q: np.ndarray
     R: np.ndarray
 
@@ -58,12 +60,34 @@ class Design:
         """Continuous-equivalent closed-loop eigenvalues log(z)/dt of the discrete loop."""
         import control  # imported where used: it takes most of a second to load
 
-        sysd = control.c2d(control.ss(self.A, self.B, np.eye(6), 0), self.dt, "zoh")
-        z = np.linalg.eigvals(sysd.A - sysd.B @ self.K)
+        Az, Bz = augmented(self.A, self.B, self.dt, self.delay)
+        z = np.linalg.eigvals(Az - Bz @ self.K)
+        z = z[np.abs(z) > 1e-12]  # pure-delay states sit at the origin
         return np.log(z.astype(complex)) / self.dt
 
 
-def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DEFAULT) -> Design:
+def augmented(A, B, dt: float, delay: int):
+    """ZOH discretisation at dt with `delay` ticks of actuation delay as extra states:
+    z = [x, u_{k-delay}, ..., u_{k-1}], z+ = Az z + Bz u_k (the oldest command is the one applied)."""
+    import control  # imported where used: it takes most of a second to load
+
+    sysd = control.c2d(control.ss(A, B, np.eye(A.shape[0]), 0), dt, "zoh")
+    Ad, Bd = np.asarray(sysd.A), np.asarray(sysd.B)
+    if delay == 0:
+        return Ad, Bd
+    n, m = Bd.shape
+    N = n + m * delay
+    Az = np.zeros((N, N))
+    Bz = np.zeros((N, m))
+    Az[:n, :n] = Ad
+    Az[:n, n:n + m] = Bd
+    for i in range(delay - 1):
+        Az[n + m * i:n + m * (i + 1), n + m * (i + 1):n + m * (i + 2)] = np.eye(m)
+    Bz[n + m * (delay - 1):, :] = np.eye(m)
+    return Az, Bz
+
+
+def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DEFAULT, delay: int = 0) -> Design:
     heli = heli or Helicopter()
     q = np.asarray(q, dtype=float)
     if q.shape != (6,) or np.any(q < 0) or not np.all(np.isfinite(q)):
@@ -79,9 +103,14 @@ def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DE
     R = r * np.eye(2)
     import control  # imported where used: it takes most of a second to load
 
-    sysd = control.c2d(control.ss(A, B, np.eye(6), 0), dt, "zoh")
-    K, _, _ = control.dlqr(sysd.A, sysd.B, Q, R)
-    return Design(dt, state, controls, A_full, B_full, A, B, np.asarray(K), Q, R)
+    if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= 10:
+        raise ValueError(f"actuation delay must be 0..10 ticks, got {delay!r}")
+    Az, Bz = augmented(A, B, dt, delay)
+    Qz = np.zeros((Az.shape[0],) * 2)
+    Qz[:6, :6] = Q  # the delayed commands carry no weight of their own
+    K, _, _ = control.dlqr(Az, Bz, Qz, R)
+    return Design(dt=dt, trim_state=state, trim_controls=controls, A_full=A_full, B_full=B_full, A=A, B=B,
+                  K=np.asarray(K), delay=delay, Q=Q, R=R)
 
 
 # The derived hover model of xcell-model.md §3, for the cross-check.
@@ -100,7 +129,10 @@ REFERENCE_B = np.array([
 
 def main(argv=None) -> int:
     np.set_printoptions(precision=4, suppress=True, linewidth=120)
-    d = design()
+    import sys
+
+    delay = int(sys.argv[1]) if argv is None and len(sys.argv) > 1 else 2
+    d = design(delay=delay)
     names = "theta phi q p u v".split()
     print("hover trim: state phi=%.5f theta=%.5f rad; controls lat=%.5f lon=%.5f col=%.5f ped=%.5f rad"
           % (d.trim_state[6], d.trim_state[7], *d.trim_controls))
@@ -108,7 +140,8 @@ def main(argv=None) -> int:
     print("\nB (u = [lat lon])\n%s" % d.B)
     print("\neig(A) =", np.sort_complex(np.linalg.eigvals(d.A)))
     print("\nreference A (xcell-model.md §3)\n%s\nreference B\n%s" % (REFERENCE_A, REFERENCE_B))
-    print("\ndiscrete LQR at %.0f Hz, Q = diag%s, R = %g I" % (1 / d.dt, tuple(float(v) for v in np.diag(d.Q)), d.R[0, 0]))
+    print("\ndiscrete LQR at %.0f Hz with %d ticks of actuation delay, Q = diag%s, R = %g I"
+          % (1 / d.dt, d.delay, tuple(float(v) for v in np.diag(d.Q)), d.R[0, 0]))
     print("K =\n%s" % d.K)
     print("closed-loop eigenvalues (continuous equivalent) =", np.sort_complex(d.closed_loop_eigs))
     return 0

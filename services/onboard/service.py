@@ -27,9 +27,11 @@ async def body(shell):
         pose = (await recv(poses, f"pose {k}")).msg  # one per tick, in order, in both clocks
         down.drain()
         if shell.lockstep:
-            await down.wait_through(k - down.lookahead, recv)  # the ground sends one path message per tick
+            sent_by = k - down.lookahead  # path messages sent at ticks <= sent_by may be visible now
+            if sent_by >= 0:  # the ground sends one every gps_every ticks, seq = tick // gps_every
+                await down.wait_through(sent_by // opts.gps_every, recv)
         for msg in down.due(k):
-            onboard.on_ref(msg)
+            onboard.on_ref(msg, k)
         cmd, gps = onboard.tick(k, pose)
         t_ns = pose.stamp_ns if shell.lockstep else round(shell.clock.now() * 1e9)
         cmd_pub.put(cmd, t_ns)

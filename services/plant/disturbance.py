@@ -23,8 +23,8 @@ from services.seeding import rng
 @dataclass(frozen=True)
 class DisturbanceConfig:
     enabled: bool = True
-    amp_x: float = 0.45  # m/s^2, tuned so PD shows the paper's circle errors (README, Results)
-    amp_y: float = 0.31  # m/s^2
+    amp_x: float = 0.39  # m/s^2, tuned so PD shows the paper's circle errors (README, Results)
+    amp_y: float = 0.255  # m/s^2
     freq: float = 0.03  # rad/s (period about 209 s)
     ramp_s: float = 20.0  # s
     noise_std: float = 0.0  # m/s^2, band-limited random part (0 = off)

@@ -23,7 +23,8 @@ async def body(shell):
     await shell.start()
     n, dt = opts.n_ticks, opts.dt
     rows = np.empty((n, 17))
-    cmd = None
+    cmd = newest = None
+    delay = opts.actuation_delay
     next_report = wall_seconds()
     for k in range(n):
         t = k * dt
@@ -31,19 +32,22 @@ async def body(shell):
             await shell.clock.sleep_until(t)
         pose = plant.pose()
         pose_pub.put(pose, to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
-        if shell.lockstep:
+        j = k - delay  # the command that takes effect now was computed at tick j
+        if j < 0:
+            cmd = plant.hold_command()
+        elif shell.lockstep:
             while True:
-                item = await recv(cmds, f"command for tick {k}")
-                if item.msg.seq == k:
+                item = await recv(cmds, f"command for tick {j}")
+                if item.msg.seq == j:
                     cmd = item.msg
                     break
         else:
-            await shell.clock.sleep_until(t + 0.5 * dt)
-            for item in cmds.drain():
-                if item.msg.seq <= k and (cmd is None or item.msg.seq > cmd.seq):
-                    cmd = item.msg
-            if cmd is None:
-                cmd = plant.hold_command()
+            if delay == 0:
+                await shell.clock.sleep_until(t + 0.5 * dt)
+            for item in cmds.drain():  # the newest command due by now; the previous one if none arrived
+                if item.msg.seq <= j and (newest is None or item.msg.seq > newest.seq):
+                    newest = item.msg
+            cmd = newest or plant.hold_command()
         s = plant.state
         rows[k] = (t, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped)
         plant.advance(cmd)
