@@ -63,11 +63,32 @@ def make_links(opts: RunOptions):
     return up, down
 
 
-def run(opts: RunOptions) -> tuple[dict, dict]:
+class Tap:
+    """Sees every message the mesh would carry, with the time it would appear there (`on(suffix, msg, t_ns)`):
+    how services.analysis.synth writes an MCAP log of an in-process run. The base class ignores them."""
+
+    def on(self, suffix: str, msg, t_ns: int) -> None:
+        pass
+
+
+def _through(rx: LinkReceiver, msg, sent: str, delivered: str, tap: Tap | None) -> None:
+    """One message over one link direction, as the mesh's receiving end (services/mesh/linkend.py) handles it."""
+    copies = rx.arrive(msg, len(messages.encode(msg)))
+    if tap is not None:
+        tap.on(sent, msg, msg.stamp_ns)
+        for t_d_ns in copies:
+            tap.on(delivered, msg, t_d_ns)
+        if not copies:
+            tap.on(f"{delivered}/lost", rx.lost_notice(msg), msg.stamp_ns)
+        if rx.stats_due():
+            tap.on(f"link/{rx.direction}/stats", rx.stats_message(msg.stamp_ns), msg.stamp_ns)
+
+
+def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     plant, onboard, ground = make_cores(opts)
     link_up, link_down = make_links(opts)
-    up, down = LinkReceiver(link_up, opts.dt), LinkReceiver(link_down, opts.dt)
+    up, down = LinkReceiver(link_up, opts.dt, "up"), LinkReceiver(link_down, opts.dt, "down")
     path = opts.path
     n = opts.n_ticks
     data = np.empty((n, len(SERIES)))
@@ -77,18 +98,21 @@ def run(opts: RunOptions) -> tuple[dict, dict]:
     for k in range(n):
         t = k * dt
         pose = plant.pose()
+        if tap is not None:
+            tap.on("heli/pose", pose, pose.stamp_ns)
         for msg in up.due(k):
             ground.on_gps(msg)
         for msg in down.due(k):
             onboard.on_ref(msg, k)
         if k % opts.gps_every == 0:  # the ground samples at the GPS rate
-            ref = ground.tick(k)
-            down.arrive(ref, len(messages.encode(ref)))
+            _through(down, ground.tick(k), "ground/ref", "air/ref", tap)
         cmd, gps = onboard.tick(k, pose)
+        if tap is not None:
+            tap.on("heli/cmd", cmd, cmd.stamp_ns)
+        if gps is not None:
+            _through(up, gps, "air/gps", "ground/gps", tap)
         in_flight.append(cmd)
         cmd = in_flight.pop(0)  # the command that takes effect now
-        if gps is not None:
-            up.arrive(gps, len(messages.encode(gps)))
         s = plant.state
         (xd, yd, zd), _, _ = path.sample(t)
         applied = onboard.ref
@@ -96,6 +120,9 @@ def run(opts: RunOptions) -> tuple[dict, dict]:
                    cmd.lat, cmd.lon, cmd.col, cmd.ped, applied.cn_x, applied.cn_y)
         plant.advance(cmd)
     wall = wall_seconds() - t0
+    if tap is not None:  # the receiving ends' final reports, as the mesh services send them
+        for rx in (up, down):
+            tap.on(f"link/{rx.direction}/stats", rx.stats_message(rx.last_stamp_ns), rx.last_stamp_ns)
     series = {name: data[:, i].copy() for i, name in enumerate(SERIES)}
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}

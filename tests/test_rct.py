@@ -175,10 +175,11 @@ def test_toy_loop_rct_beats_pd(form):
 
 
 def test_toy_loop_default_lr_survives_one_second_each_way():
-    """Default lr, 1 s delay each way (50 ticks): stable and still better than PD."""
+    """The default integral gain (lr 0.05 per 0.1 s update = 0.01 per 50 Hz update in this loop), 1 s delay each
+    way (50 ticks): stable and still better than PD."""
     steps = 4000
     err_pd, _ = _toy_loop(None, steps)
-    net = RCT(RCTConfig(), seed=0)
+    net = RCT(RCTConfig(lr=RCTConfig().lr / 5), seed=0)
     err_rct, sig = _toy_loop(net, steps, delay=50)
     tail = slice(steps // 2, None)
     assert err_rct[tail].max() < 0.5 * err_pd[tail].max()

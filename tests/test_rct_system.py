@@ -50,7 +50,7 @@ def test_training_signal_shrinks_and_compensation_is_applied():
     early, late = v[s["t"] < 20], v[s["t"] > 100]
     assert np.sqrt(np.mean(late**2)) < 0.6 * np.sqrt(np.mean(early**2))
     assert np.max(np.abs(s["cn_x"])) > 0.01  # the onboard really flies the compensated reference
-    assert summary["rct"]["fixes_used"] > 9000 and not summary["rct"]["diverged"]
+    assert summary["rct"]["fixes_used"] > 1990 and not summary["rct"]["diverged"]  # 10 Hz for 200 s
 
 
 def test_same_seed_same_weights_and_trajectory():

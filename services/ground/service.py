@@ -28,7 +28,7 @@ async def body(shell):
         for msg in up.due(k):
             ground.on_gps(msg)
         ref_pub.put(ground.tick(k), to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
-    up.publish_stats()
+    await up.finish((opts.n_ticks - 1) // opts.gps_every + 1, recv)
     extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
     if ground.rct is not None:
         extra["rct"] = {"diverged": bool(ground.rct.diverged), "message": ground.rct.last_message}

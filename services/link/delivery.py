@@ -11,6 +11,7 @@ import heapq
 import math
 
 from services.clock import from_ns, to_ns
+from services.messages import LinkStats, Lost
 
 from . import visible_tick
 from .config import LinkConfig
@@ -39,11 +40,21 @@ class Deliveries:
         return out
 
 
+STATS_EVERY = 250  # sent messages between two LinkStats reports
+
+
 class LinkReceiver:
-    def __init__(self, link: Link, dt: float):
+    """The link model at the receiving end, plus the notices that end publishes for a recorder (a Lost per
+    lost message, LinkStats every STATS_EVERY messages): the mesh's LinkEnd and the in-process tap share them."""
+
+    def __init__(self, link: Link, dt: float, direction: str = "up"):
         self.link = link
+        self.direction = direction
         self.deliveries = Deliveries(dt)
         self.arrived_through = -1  # highest sender seq that has arrived (the sender's stream is in order)
+        self.last_stamp_ns = 0
+        self._lost_seq = 0
+        self._stats_seq = 0
 
     def arrive(self, msg, nbytes: int) -> list[int]:
         """Apply the link to a message sent at msg.stamp_ns; returns its delivery times in ns ([] = lost)."""
@@ -51,10 +62,24 @@ class LinkReceiver:
         for t_d_ns in copies:
             self.deliveries.add(msg, t_d_ns)
         self.arrived_through = msg.seq
+        self.last_stamp_ns = msg.stamp_ns
         return copies
 
     def due(self, k: int) -> list:
         return self.deliveries.due(k)
+
+    def lost_notice(self, msg) -> Lost:
+        notice = Lost(stamp_ns=msg.stamp_ns, seq=self._lost_seq, lost_seq=msg.seq)
+        self._lost_seq += 1
+        return notice
+
+    def stats_due(self) -> bool:
+        return self.link.stats.sent % STATS_EVERY == 0
+
+    def stats_message(self, t_ns: int) -> LinkStats:
+        msg = LinkStats(stamp_ns=t_ns, seq=self._stats_seq, direction=self.direction, **self.link.stats_dict())
+        self._stats_seq += 1
+        return msg
 
 
 def min_latency(config: LinkConfig) -> float:

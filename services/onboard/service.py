@@ -38,7 +38,7 @@ async def body(shell):
         if gps is not None:
             gps_pub.put(gps, t_ns)
         cn[k] = (onboard.ref.cn_x, onboard.ref.cn_y)
-    down.publish_stats()
+    await down.finish((n - 1) // opts.gps_every + 1, recv)  # the ground sends one per GPS period
     np.save(os.path.join(shell.args.out, "onboard.npy"), cn)
     shell.done({"refs_used": onboard.refs_used, "link_down": down.receiver.link.stats_dict()})
 
