@@ -1,0 +1,196 @@
+"""The mesh of real processes (peer mode, unix sockets, no router): end to end, equal to the in-process loop,
+deterministic, robust to garbage, clean on failure, and at 1x in wall mode."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from services.inprocess import run as run_inprocess
+from services.logger.reader import iter_records
+from services.mesh_run import MeshError, run_mesh
+from services.options import build
+
+LOSSY = {"delay": 0.1, "jitter": 0.05, "loss": 5.0, "duplicate": 2.0, "up": {"delay": 0.2}}
+
+
+def launch(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "services.launch", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def processes_mentioning(text: str) -> list[int]:
+    pids = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if text.encode() in f.read():
+                    pids.append(int(pid))
+        except OSError:
+            pass
+    return pids
+
+
+def data_stream(path: str) -> dict:
+    """Per key (without the run id), every record as (log_time, publish_time, seq, payload), in log-time order;
+    the control plane (ctl/**) carries wall-clock progress and is left out."""
+    out = {}
+    for topic, log_ns, pub_ns, seq, data in iter_records(path):
+        suffix = topic.split("/", 2)[2]
+        if not suffix.startswith("ctl/"):
+            out.setdefault(suffix, []).append((log_ns, pub_ns, seq, bytes(data)))
+    return {k: sorted(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("scenario", ["step", "circle"])
+def test_end_to_end_short_runs(tmp_path, scenario):
+    out = tmp_path / scenario
+    proc = launch(scenario, "--duration", "3", "--out", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "mesh" and summary["clock"] == "sim" and summary["sim_s"] == pytest.approx(3.0)
+    assert (out / "run.mcap").stat().st_size > 0
+    assert not processes_mentioning(str(out))
+
+
+@pytest.fixture(scope="module")
+def lossy_runs(tmp_path_factory):
+    tree = {"scenario": "circle", "controller": "rct", "duration": 12.0, "seed": 3, "link": LOSSY}
+    runs = []
+    for i in range(2):
+        out = str(tmp_path_factory.mktemp(f"mesh{i}"))
+        summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
+        runs.append((out, summary, series))
+    return tree, runs
+
+
+def test_mesh_equals_in_process_to_1e_9(lossy_runs):
+    tree, runs = lossy_runs
+    ref_summary, ref = run_inprocess(build(tree))
+    for _, summary, series in runs:
+        for name in ("x", "y", "z", "vx", "vy", "lat", "lon", "col", "ped", "cn_x", "cn_y"):
+            assert np.max(np.abs(series[name] - ref[name])) <= 1e-9, name
+        assert summary["link"] == ref_summary["link"]  # same losses, duplicates and delays
+    assert ref_summary["link"]["up"]["dropped"] > 0 and ref_summary["link"]["down"]["duplicated"] > 0
+
+
+def test_two_runs_with_one_seed_give_identical_message_streams(lossy_runs):
+    _, runs = lossy_runs
+    a, b = (data_stream(os.path.join(out, "run.mcap")) for out, _, _ in runs)
+    assert set(a) >= {"heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref", "air/ref/lost"}
+    assert a == b
+    # and every message the services published was recorded
+    for out, summary, _ in runs:
+        for service in ("plant", "onboard", "ground"):
+            for key, n in summary["services"][service]["published"].items():
+                assert sum(1 for _ in iter_records(os.path.join(out, "run.mcap"), topics=[key])) == n, key
+
+
+GARBAGE = [b"\x00\xff\x10garbage", b'{"type":"pose","x":1.0,', b'{"type":"cmd","lat":"left"}', b"[]", b""]
+
+
+def test_garbage_on_every_key_is_dropped_and_counted(tmp_path):
+    out = str(tmp_path)
+    tree = {"scenario": "step", "duration": 20.0, "mode": "mesh", "out": out, "controller": "rct"}
+    ref_summary, ref = run_inprocess(build({**tree, "mode": "in-process"}))
+    result = {}
+    runner = threading.Thread(target=lambda: result.update(r=run_mesh(build(tree), out, True, run_id="junk")))
+    runner.start()
+    socks = os.path.join(out, "sock")
+    keys = ["heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref", "air/ref/lost",
+            "ctl/plant", "link/up/stats"]
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(os.listdir(socks) if os.path.isdir(socks) else []) < 5:
+        time.sleep(0.05)
+    endpoints = [f"unixsock-stream/{os.path.join(socks, s)}" for s in sorted(os.listdir(socks))]
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("listen/endpoints", "[]")
+    cfg.insert_json5("connect/endpoints", json.dumps(endpoints))
+    with zenoh.open(cfg) as session:
+        pubs = [session.declare_publisher(f"rotorlink/junk/{k}") for k in keys]
+        while runner.is_alive() and not os.path.exists(os.path.join(out, "plant.npy")):
+            for pub in pubs:
+                for g in GARBAGE:
+                    pub.put(g, attachment=(123).to_bytes(8, "little"))
+                pub.put(b'{"type":"pose"}')  # no attachment
+            time.sleep(0.05)
+    runner.join(120)
+    summary, series = result["r"]
+    bad = {s: summary["services"][s]["bad"] for s in ("plant", "onboard", "ground")}
+    assert sum(bad["plant"].values()) > 0 and sum(bad["onboard"].values()) > 0 and sum(bad["ground"].values()) > 0
+    assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9  # the run itself was not disturbed
+
+
+def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):
+    out = str(tmp_path / "killed")
+    proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        victims = []
+        while time.monotonic() < deadline and not victims:
+            victims = [p for p in processes_mentioning(out) if _is_service(p, "services.onboard")]
+            time.sleep(0.2)
+        time.sleep(3.0)  # well into the run
+        os.kill(victims[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode != 0
+    assert "onboard" in err and "SIGKILL" in err and "Traceback" not in err.split("last stderr")[0]
+    time.sleep(0.5)
+    assert not processes_mentioning(out)
+
+
+def test_ctrl_c_stops_every_service(tmp_path):
+    out = str(tmp_path / "interrupted")
+    proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(processes_mentioning(out)) < 5:
+            time.sleep(0.2)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode != 0 and "interrupted" in err
+    time.sleep(0.5)
+    assert not processes_mentioning(out)
+
+
+def _is_service(pid: int, module: str) -> bool:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return module.encode() in f.read()
+    except OSError:
+        return False
+
+
+def test_wall_mode_runs_a_short_step_at_1x(tmp_path):
+    out = tmp_path / "wall"
+    proc = launch("step", "--clock", "wall", "--duration", "3", "--out", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["clock"] == "wall" and summary["sim_s"] == pytest.approx(3.0)
+    assert 3.0 <= summary["wall_s"] < 20.0
+    assert summary["error_cm"]["x"]["max"] < 5.0  # it flew: hover held while the ramp began
+
+
+def test_a_bad_option_fails_before_any_process_starts(tmp_path):
+    proc = launch("circle", "--out", str(tmp_path / "x"), "--set", "link.up.loss=150")
+    assert proc.returncode == 2 and "loss" in proc.stderr and "Traceback" not in proc.stderr
+    with pytest.raises(MeshError):
+        run_mesh(build({"scenario": "step", "duration": 1.0, "mode": "mesh",
+                        "plant": {"m": 40.0}}), str(tmp_path / "y"), quiet=True)
