@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import json
 import os
+import resource
 import sys
 
 from services import messages
@@ -129,7 +130,9 @@ async def record(args, tree: dict) -> int:
             print(f"logger: wrote {path}: {sum(counts.values())} messages ({reason})", file=sys.stderr)
             if reason.startswith("cancelled"):
                 return 143
-            report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path}
+            use = resource.getrusage(resource.RUSAGE_SELF)
+            report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
+                      "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
             node.status(args.run, ME, "done", json.dumps(report))
             await asyncio.sleep(0.1)  # let the put leave before the session closes
             return 0

@@ -91,38 +91,16 @@ class Subscription:
 
     # --- zenoh thread -------------------------------------------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            key = str(sample.key_expr)
-            raw = sample.payload.to_bytes()
-            att = sample.attachment
-            att = att.to_bytes() if att is not None else b""
-            if len(att) == 8:
-                t_ns, aux = _T.unpack(att)[0], 0
-            elif len(att) == 16:
-                t_ns, aux = _T2.unpack(att)
-            else:
-                self._node._bad(key, f"attachment must be 8 or 16 bytes (int64 LE ns [, int64]), got {len(att)}")
-                return
-            msg = None
-            if self._decode:
-                kind = messages.kind_for_key(key)
-                if kind is None:
-                    self._node._bad(key, "no message kind for this key")
-                    return
-                try:
-                    msg = messages.decode(kind, raw)
-                except messages.MessageError as exc:
-                    self._node._bad(key, str(exc))
-                    return
-            self._q.append(Received(key, msg, t_ns, raw, aux))
-            self.received += 1
-            waiter = self._waiter
-            if waiter is not None:
-                self._waiter = None
-                self.wakeups += 1
-                self._loop.call_soon_threadsafe(_wake, waiter)
-        except Exception as exc:  # zenoh would print and swallow it
-            self._node._callback_error(exc)
+        item = self._node._convert(sample, self._decode)
+        if item is None:
+            return
+        self._q.append(item)
+        self.received += 1
+        waiter = self._waiter
+        if waiter is not None:
+            self._waiter = None
+            self.wakeups += 1
+            self._loop.call_soon_threadsafe(_wake, waiter)
 
     # --- asyncio side -------------------------------------------------------------------------------------
     async def recv(self) -> Received:
@@ -165,6 +143,39 @@ class Subscription:
 
     async def __anext__(self) -> Received:
         return await self.recv()
+
+
+class BlockingSubscription:
+    """A lockstep input read from zenoh's FIFO in the caller's thread, no bridge. In virtual-time lockstep the
+    awaited message is the only thing a service can act on, so blocking the loop while waiting costs nothing and
+    saves the thread hand-off of the asyncio bridge (README, Performance). `recv` has no timeout: a stalled peer
+    is caught by the launcher, or by the shell's watchdog when a service runs on its own."""
+
+    def __init__(self, node: "Node", key_expr: str, decode: bool):
+        self._node = node
+        self.key_expr = key_expr
+        self._decode = decode
+        self.received = 0
+        self._z = node.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(1 << 16))
+
+    async def recv(self) -> Received:
+        while True:
+            item = self._node._convert(self._z.recv(), self._decode)
+            if item is not None:
+                self.received += 1
+                return item
+
+    async def recv_timeout(self, timeout: float) -> Received | None:
+        return await self.recv()
+
+    def drain(self) -> list[Received]:
+        out = []
+        while (sample := self._z.try_recv()) is not None:
+            item = self._node._convert(sample, self._decode)
+            if item is not None:
+                out.append(item)
+        self.received += len(out)
+        return out
 
 
 def _wake(fut: asyncio.Future) -> None:
@@ -226,7 +237,10 @@ class Node:
         z = self.session.declare_publisher(key, congestion_control=congestion_control, express=express)
         return Pub(z, key)
 
-    def subscribe(self, key_expr: str, *, decode: bool = True) -> Subscription:
+    def subscribe(self, key_expr: str, *, decode: bool = True, blocking: bool = False):
+        """An asyncio Subscription, or with `blocking` a BlockingSubscription (lockstep inputs)."""
+        if blocking:
+            return BlockingSubscription(self, key_expr, decode)
         sub = Subscription(self, key_expr, decode)
         sub._z = self.session.declare_subscriber(key_expr, sub._on_sample)
         return sub
@@ -273,6 +287,36 @@ class Node:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
         return task
+
+    def _convert(self, sample: zenoh.Sample, decode: bool) -> Received | None:
+        """Sample -> Received, or None (counted and logged) when the payload or attachment is bad."""
+        try:
+            key = str(sample.key_expr)
+            raw = sample.payload.to_bytes()
+            att = sample.attachment
+            att = att.to_bytes() if att is not None else b""
+            if len(att) == 8:
+                t_ns, aux = _T.unpack(att)[0], 0
+            elif len(att) == 16:
+                t_ns, aux = _T2.unpack(att)
+            else:
+                self._bad(key, f"attachment must be 8 or 16 bytes (int64 LE ns [, int64]), got {len(att)}")
+                return None
+            msg = None
+            if decode:
+                kind = messages.kind_for_key(key)
+                if kind is None:
+                    self._bad(key, "no message kind for this key")
+                    return None
+                try:
+                    msg = messages.decode(kind, raw)
+                except messages.MessageError as exc:
+                    self._bad(key, str(exc))
+                    return None
+            return Received(key, msg, t_ns, raw, aux)
+        except Exception as exc:  # zenoh would print and swallow it
+            self._callback_error(exc)
+            return None
 
     # --- error accounting (any thread) --------------------------------------------------------------------
     def _bad(self, key: str, reason: str) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import resource
 import sys
 
 from services import messages
@@ -91,8 +92,9 @@ class Shell:
             self._pubs.append(pub)
         return pub
 
-    def subscribe(self, suffix: str) -> Subscription:
-        return self.node.subscribe(self.key(suffix))
+    def subscribe(self, suffix: str):
+        """A lockstep input: read blocking in sim mode (see BlockingSubscription), through the bridge in wall mode."""
+        return self.node.subscribe(self.key(suffix), blocking=self.lockstep)
 
     async def start(self) -> None:
         expected = [s for s in self.args.expect.split(",") if s]
@@ -105,7 +107,9 @@ class Shell:
         self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0)
 
     def done(self, extra: dict | None = None) -> None:
-        body = {"published": self.published, "bad": self.node.bad_counts, **(extra or {})}
+        use = resource.getrusage(resource.RUSAGE_SELF)  # all threads, zenoh's included
+        body = {"published": self.published, "bad": self.node.bad_counts,
+                "cpu_s": round(use.ru_utime + use.ru_stime, 3), **(extra or {})}
         self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
 
 
