@@ -146,13 +146,14 @@ class _Sample:
 def bridge_only(bridge: str, n: int) -> tuple[float, int]:
     """In-process cost of the bridge: a thread feeds n samples as fast as it can; us per sample, wake-ups."""
     import threading
-    from services.mesh.node import Subscription
+    from services.mesh.node import Node, Subscription
 
     class _Stub:
         def _bad(self, *a):
             raise AssertionError(a)
 
         _callback_error = _bad
+        _convert = Node._convert
 
     async def run():
         stub = _Stub()

@@ -37,23 +37,38 @@ class SimClock:
 
 
 class WallClock:
-    """Real time at 1x since `start()`; the only place the project reads the wall clock."""
+    """Real time at 1x since the run's epoch; the only place the project reads the wall clock.
+
+    The epoch is a shared instant in Unix time (so services on several hosts with synchronised clocks agree);
+    time is then measured on the monotonic clock, which never jumps."""
 
     kind = "wall"
 
     def __init__(self):
         self._t0 = time.monotonic()
 
-    def start(self, at_monotonic: float | None = None) -> None:
-        self._t0 = time.monotonic() if at_monotonic is None else at_monotonic
+    def start(self, epoch: float | None = None) -> None:
+        """t = 0 at Unix time `epoch` (default: now)."""
+        self._t0 = time.monotonic() if epoch is None else time.monotonic() - (time.time() - epoch)
 
     def now(self) -> float:
         return time.monotonic() - self._t0
 
     async def sleep_until(self, t: float) -> None:
+        """Sleep on the event loop until SPIN_S before t, then spin: the loop's timers are only good to about a
+        millisecond, and the control loop's period jitter target is below that."""
         delay = t - self.now()
-        if delay > 0:
-            await asyncio.sleep(delay)
+        if delay > self.SPIN_S:
+            await asyncio.sleep(delay - self.SPIN_S)
+        while self.now() < t:
+            pass
+
+    SPIN_S = 0.004
+
+
+def epoch_in(seconds: float) -> float:
+    """A Unix time `seconds` from now: the epoch the plant announces for a wall-clock run."""
+    return time.time() + seconds
 
 
 def wall_seconds() -> float:

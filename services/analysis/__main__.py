@@ -66,6 +66,10 @@ def main(argv=None) -> int:
     c.add_argument("files", nargs="+", help="run.mcap files or run directories")
     c.add_argument("-o", "--out", required=True, help="output directory")
     c.add_argument("--no-figures", action="store_true")
+    pp = sub.add_parser("paper", help="fly the paper's six runs on the mesh, then the results table and figures")
+    pp.add_argument("-o", "--out", required=True, help="output directory (runs go to OUT/runs/)")
+    pp.add_argument("--readme", help="also replace the results block of this README")
+    pp.add_argument("--reuse", action="store_true", help="analyse the runs already in OUT/runs/")
     args = p.parse_args(argv)
     try:
         if args.command == "report":
@@ -74,6 +78,10 @@ def main(argv=None) -> int:
             print(f"{m['scenario']} / {m['controller']} / delay {_delay(m['delay_s'])} s: x rms {e['x']['rms']:.2f} "
                   f"max {e['x']['max']:.2f} cm, y rms {e['y']['rms']:.2f} max {e['y']['max']:.2f} cm; "
                   f"wrote {args.out}/metrics.json")
+        elif args.command == "paper":
+            from services.analysis.paper import paper
+
+            paper(args.out, args.readme, args.reuse)
         else:
             print(compare(args.files, args.out, not args.no_figures), end="")
     except LogFileError as exc:

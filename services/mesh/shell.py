@@ -15,13 +15,14 @@ import resource
 import sys
 
 from services import messages
-from services.clock import SimClock, WallClock, wall_seconds
+from services.clock import SimClock, WallClock, epoch_in, wall_seconds
 from services.mesh.node import Node, Pub, Subscription, run_service
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
 
 SERVICES = ("logger", "ground", "onboard", "plant")
 STALL_S = 60.0  # a lockstep wait longer than this (wall) means a peer is gone
+START_DELAY_S = 0.3  # wall clock: t = 0 this long after the plant's announcement, so everyone has it
 
 
 class Stalled(RuntimeError):
@@ -97,11 +98,28 @@ class Shell:
         return self.node.subscribe(self.key(suffix), blocking=self.lockstep)
 
     async def start(self) -> None:
+        """Start-up barrier; on the wall clock also a common t = 0, announced by the plant (the pace-maker)."""
         expected = [s for s in self.args.expect.split(",") if s]
+        starts = None
+        if not self.lockstep and self.name != "plant":
+            starts = self.node.subscribe(self.key("ctl/plant"))
         await self.node.barrier(self.run, self.name, expected, self.args.barrier_timeout,
                                 publishers=[p._pub for p in self._pubs])
-        if isinstance(self.clock, WallClock):
-            self.clock.start()
+        if self.lockstep:
+            return
+        if self.name == "plant":
+            epoch = epoch_in(START_DELAY_S)
+            self.node.status(self.run, self.name, "start", repr(epoch))
+        else:
+            epoch = None
+            while epoch is None:
+                item = await starts.recv_timeout(self.args.barrier_timeout)
+                if item is None:
+                    raise Stalled("no start time from the plant")
+                if item.msg.state == "start":
+                    epoch = float(item.msg.message)
+        self.clock.start(epoch)
+        await self.clock.sleep_until(0.0)
 
     def progress(self, t: float, message: str = "") -> None:
         self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0)
