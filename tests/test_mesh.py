@@ -131,43 +131,31 @@ def test_garbage_on_every_key_is_dropped_and_counted(tmp_path):
     assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9  # the run itself was not disturbed
 
 
-def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):
-    out = str(tmp_path / "killed")
+def interrupt_a_run(out: str, module: str | None, after_s: float):
+    """Start a 400 s circle on the mesh, wait until `module`'s process (or every process) is up, let it run
+    `after_s`, then SIGKILL that service (or SIGINT the launcher); returns (exit code, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
         victims = []
         while time.monotonic() < deadline and not victims:
-            victims = [p for p in processes_mentioning(out) if _is_service(p, "services.onboard")]
+            pids = processes_mentioning(out)
+            if module:
+                victims = [p for p in pids if _is_service(p, module)]
+            elif len(pids) >= 5:  # the launcher and its four services
+                victims = pids
             time.sleep(0.2)
-        time.sleep(3.0)  # well into the run
-        os.kill(victims[0], signal.SIGKILL)
+        time.sleep(after_s)
+        if module:
+            os.kill(victims[0], signal.SIGKILL)
+        else:
+            proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
-    assert proc.returncode != 0
-    assert "onboard" in err and "SIGKILL" in err and "Traceback" not in err.split("last stderr")[0]
     time.sleep(0.5)
-    assert not processes_mentioning(out)
-
-
-def test_ctrl_c_stops_every_service(tmp_path):
-    out = str(tmp_path / "interrupted")
-    proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(processes_mentioning(out)) < 5:
-            time.sleep(0.2)
-        time.sleep(2.0)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    assert proc.returncode != 0 and "interrupted" in err
-    time.sleep(0.5)
-    assert not processes_mentioning(out)
+    return proc.returncode, err
 
 
 def _is_service(pid: int, module: str) -> bool:
@@ -176,6 +164,21 @@ def _is_service(pid: int, module: str) -> bool:
             return module.encode() in f.read()
     except OSError:
         return False
+
+
+def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):
+    out = str(tmp_path / "killed")
+    code, err = interrupt_a_run(out, "services.onboard", 3.0)
+    assert code != 0
+    assert "onboard" in err and "SIGKILL" in err and "Traceback" not in err.split("last stderr")[0]
+    assert not processes_mentioning(out)
+
+
+def test_ctrl_c_stops_every_service(tmp_path):
+    out = str(tmp_path / "interrupted")
+    code, err = interrupt_a_run(out, None, 2.0)
+    assert code != 0 and "interrupted" in err
+    assert not processes_mentioning(out)
 
 
 def test_wall_mode_runs_a_short_step_at_1x(tmp_path):
@@ -194,3 +197,45 @@ def test_a_bad_option_fails_before_any_process_starts(tmp_path):
     with pytest.raises(MeshError):
         run_mesh(build({"scenario": "step", "duration": 1.0, "mode": "mesh",
                         "plant": {"m": 40.0}}), str(tmp_path / "y"), quiet=True)
+
+
+def test_metrics_from_the_mcap_equal_the_summary(lossy_runs, tmp_path):
+    from services.analysis.__main__ import report
+
+    for out, summary, _ in lossy_runs[1]:
+        m = report(os.path.join(out, "run.mcap"), str(tmp_path / os.path.basename(out)), figures=False)
+        for axis in "xy":
+            for stat in ("rms", "max"):
+                assert m["error_cm"][axis][stat] == pytest.approx(summary["error_cm"][axis][stat], abs=1e-9)
+        assert m["sim_s"] == pytest.approx(summary["sim_s"]) and m["controller"] == "rct"
+
+
+def test_options_from_toml_files(tmp_path):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('controller = "rct"\nseed = 4\nduration = 2.0\n[rct]\nhidden = 6\n')
+    link = tmp_path / "link.toml"
+    link.write_text('delay = 0.06\n[up]\nloss = 10.0\n')
+    out = tmp_path / "toml"
+    proc = launch("step", "--config", str(cfg), "--link-config", str(link), "--in-process", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    o = s["options"]
+    assert (s["controller"], s["seed"], o["rct"]["hidden"]) == ("rct", 4, 6)
+    assert o["link"]["up"]["loss"] == 10.0 and o["link"]["down"]["loss"] == 0.0 and s["delay_s"] == 0.06
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[rct]\nhiden = 6\n")
+    proc = launch("step", "--config", str(bad), "--in-process", "--out", str(tmp_path / "bad"))
+    assert proc.returncode == 2 and "hiden" in proc.stderr
+
+
+def test_a_logger_killed_mid_run_leaves_a_recoverable_file(tmp_path):
+    from services.logger.tools import recover
+
+    out = str(tmp_path / "kill9")
+    code, err = interrupt_a_run(out, "services.logger", 4.0)  # a few seconds in: several flushes
+    assert code != 0 and "logger" in err
+    fixed = str(tmp_path / "fixed.mcap")
+    report = recover(os.path.join(out, "run.mcap"), fixed, out=open(os.devnull, "w"))
+    poses = [seq for topic, _, _, seq, _ in iter_records(fixed) if topic.endswith("/heli/pose")]
+    assert poses == list(range(len(poses))) and len(poses) > 100  # an unbroken run from the start
+    assert sum(report["counts"].values()) > 2 * len(poses)  # commands and the rest came back too

@@ -27,6 +27,7 @@ from services.clock import wall_seconds
 from services.logger.recorder import Recorder, run_metadata
 
 IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
+POLL_S = 0.002  # how often the FIFO is looked at
 FLUSH_PERIOD_S = 1.0
 ME = "logger"
 
@@ -81,7 +82,9 @@ async def record(args, tree: dict) -> int:
     rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
     try:
         async with Node(config_from_args(args), name=ME) as node:
-            sub = node.subscribe(prefix + "**")  # before the barrier: nothing published after it is missed
+            # Before the barrier: nothing published after it is missed. Read from zenoh's FIFO in batches (see
+            # _poll) rather than one thread hand-off per message: the logger receives every message of the run.
+            sub = node.subscribe(prefix + "**", blocking=True)
             write, flush = rec.record, rec.flush_if_due
 
             def consume(items) -> None:
@@ -96,13 +99,7 @@ async def record(args, tree: dict) -> int:
                 await node.barrier(args.run, ME, drain.expected, args.barrier_timeout)
                 deadline = None
                 while True:
-                    items = sub.drain()
-                    if items:
-                        consume(items)
-                    else:
-                        item = await sub.recv_timeout(IDLE_S)
-                        if item is not None:
-                            consume([item])
+                    consume(await _poll(sub, IDLE_S))
                     flush(wall_seconds())
                     if drain.stop:
                         await _settle(sub, consume)
@@ -140,14 +137,25 @@ async def record(args, tree: dict) -> int:
         rec.close()
 
 
+async def _poll(sub, timeout: float) -> list:
+    """What has arrived, waiting up to `timeout` for something: the FIFO is looked at every POLL_S, so under
+    load each look takes a batch."""
+    waited = 0.0
+    while True:
+        items = sub.drain()
+        if items or waited >= timeout:
+            return items
+        await asyncio.sleep(POLL_S)
+        waited += POLL_S
+
+
 async def _settle(sub, consume, quiet_s: float = 0.2) -> None:
     """Take whatever is still in flight: stop once nothing arrived for `quiet_s`."""
     while True:
-        consume(sub.drain())
-        item = await sub.recv_timeout(quiet_s)
-        if item is None:
+        items = await _poll(sub, quiet_s)
+        if not items:
             return
-        consume([item])
+        consume(items)
 
 
 def _cmd_record(args) -> int:

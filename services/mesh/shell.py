@@ -11,8 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import resource
 import sys
+import threading
+import time
 
 from services import messages
 from services.clock import SimClock, WallClock, epoch_in, wall_seconds
@@ -131,9 +134,43 @@ class Shell:
         self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
 
 
+class _Watchdog:
+    """Lockstep reads block in zenoh (no timeout there): a thread ends the process, naming what it waited for,
+    when one wait outlasts STALL_S. The launcher stops a failed run sooner; this covers a service run by hand."""
+
+    def __init__(self):
+        self.what: str | None = None
+        self.since = 0.0
+        self._thread: threading.Thread | None = None
+
+    def arm(self, what: str) -> None:
+        self.what, self.since = what, wall_seconds()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._watch, name="lockstep-watchdog", daemon=True)
+            self._thread.start()
+
+    def disarm(self) -> None:
+        self.what = None
+
+    def _watch(self) -> None:
+        while True:
+            time.sleep(1.0)
+            what = self.what
+            if what is not None and wall_seconds() - self.since > STALL_S:
+                print(f"error: no {what} for {STALL_S:.0f} s: a peer has stopped", file=sys.stderr, flush=True)
+                os._exit(3)
+
+
+_watchdog = _Watchdog()
+
+
 async def recv(sub: Subscription, what: str):
     """Next item of a lockstep input; a peer silent for STALL_S is an error that names what was awaited."""
-    item = await sub.recv_timeout(STALL_S)
+    _watchdog.arm(what)
+    try:
+        item = await sub.recv_timeout(STALL_S)
+    finally:
+        _watchdog.disarm()
     if item is None:
         raise Stalled(f"no {what} for {STALL_S:.0f} s: a peer has stopped")
     return item
