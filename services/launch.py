@@ -40,7 +40,7 @@ def parser() -> argparse.ArgumentParser:
         p.add_argument(f"--{name}", type=kind, help=f"link {name} for both directions (see README, Link)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any option by its dotted name, e.g. --set rct.lr=0.005 --set link.up.delay=0.5")
-    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on a mesh run")
     return p
 
 

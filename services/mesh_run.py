@@ -72,10 +72,9 @@ async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
                     _on_status(item.msg, reports, progress)
             except ChildFailed as exc:
                 last = reports.get(exc.name, {}).get("error", "")
-                raise MeshError(f"service {exc.name!r} failed: {exc}" + (f"\nits last error: {last}" if last else ""))
+                raise MeshError(f"{exc}" + (f"\nits last error: {last}" if last else "")) from None
             finally:
                 waiting.cancel()
-                progress.finish()
     finally:
         sup.stop_all()
         topo.cleanup()
@@ -117,9 +116,6 @@ class Progress:
         total = self.opts.run_seconds
         print(f"  t = {t:6.1f} / {total:.0f} s   {t / max(now - self.t0, 1e-9):5.0f}x   "
               f"error x {100 * (xd - pos['x']):6.2f} cm  y {100 * (yd - pos['y']):6.2f} cm", file=sys.stderr)
-
-    def finish(self) -> None:
-        pass
 
 
 def merge_series(opts: RunOptions, out: str) -> dict:

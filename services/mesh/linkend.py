@@ -2,8 +2,8 @@
 
 Every arriving message goes through the link model in the order it was sent. Each delivered copy is published on
 the delivered-side key (payload byte for byte, attachment = delivery time), a lost one as a Lost notice, and
-LinkStats every STATS_EVERY messages (services/link/delivery.py). Sim clock: published at once, stamped with the (possibly future) delivery
-time. Wall clock: each copy is published when its delivery time comes.
+LinkStats every STATS_EVERY messages (services/link/delivery.py). Sim clock: published at once, stamped with the
+(possibly future) delivery time. Wall clock: each copy is published when its delivery time comes.
 """
 from __future__ import annotations
 

@@ -1,7 +1,10 @@
 """Plant service: publishes the true state each tick, flies the command it gets back.
 
-Lockstep (sim clock): pose k, then wait for the command of tick k, then advance; the plant is the pace-maker.
-Wall clock: pose at t_k, then the newest command that has arrived by t_k + dt/2 (the previous one otherwise).
+The command computed from pose j takes effect at tick j + actuation_delay (trim before that).
+Lockstep (sim clock): pose k, then wait for the command of tick k - delay, then advance; the plant is the
+pace-maker. Wall clock: pose at t_k, then the newest command due that has arrived (the previous one otherwise;
+with no actuation delay it waits until t_k + dt/2 for it). A pose's stamp is its tick time; its attachment
+the time it was actually published.
 """
 import json
 import os
