@@ -198,6 +198,11 @@ def main_for(name: str, doc: str, body) -> None:
     except Stalled as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         raise SystemExit(3)
+    # The session is closed and every output written: skip the interpreter's teardown (torch's and zenoh's
+    # threads take up to a second to wind down, the run's critical path at the end).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 __all__ = ["Shell", "main_for", "recv", "wall_seconds", "SERVICES"]

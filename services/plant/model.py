@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .params import XCellParams
 
@@ -85,12 +84,11 @@ class Helicopter:
             d = self._deriv(state, (lat, lon, col, ped), (0.0, 0.0, 0.0))
             return [d[3], d[4], d[5], d[9], d[10], d[11]]
 
-        sol = least_squares(residual, [0.1, 0.0, 0.0, 0.1, 0.0, 0.0], xtol=1e-15, ftol=1e-15, gtol=1e-15)
-        res = max(abs(r) for r in sol.fun)
+        z, res = _newton(residual, [0.1, 0.0, 0.0, 0.1, 0.0, 0.0])
         if res > 1e-9:
             raise ValueError(f"the parameters cannot hover: trim residual {res:.3g} (thrust or tail rotor "
                              "authority too small for m, g, limits)")
-        col, lat, lon, ped, phi, theta = (float(v) for v in sol.x)
+        col, lat, lon, ped, phi, theta = (float(v) for v in z)
         controls = (lat, lon, col, ped)
         for name, value, limit in zip(CONTROL_NAMES, controls, self.limits):
             if abs(value) > limit:
@@ -98,6 +96,30 @@ class Helicopter:
                                  "so the parameters cannot hover")
         state = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, phi, theta, psi, 0.0, 0.0, 0.0]
         return state, controls
+
+
+def _newton(f, z0, iters: int = 30, eps: float = 1e-7):
+    """Newton's method with a forward-difference Jacobian: returns (z, max |f(z)|). Six unknowns and a smooth
+    residual need nothing more (and scipy.optimize would cost every service a third of a second to import)."""
+    z = np.array(z0, dtype=float)
+    r = np.array(f(z))
+    for _ in range(iters):
+        if np.max(np.abs(r)) < 1e-13:
+            break
+        J = np.empty((len(r), len(z)))
+        for j in range(len(z)):
+            dz = np.zeros(len(z))
+            dz[j] = eps
+            J[:, j] = (np.array(f(z + dz)) - r) / eps
+        try:
+            z = z - np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            break
+        r = np.array(f(z))
+        if not np.all(np.isfinite(r)):
+            break
+    res = float(np.max(np.abs(r))) if np.all(np.isfinite(r)) else float("inf")
+    return z, res
 
 
 def world_velocity(state):
