@@ -48,7 +48,7 @@ def make_ground(opts: RunOptions) -> GroundCore:
         from services.ground.rct import RCT, configure_torch
 
         configure_torch()
-        rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)
+        rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)  # v = kp e + kd e_dot uses the onboard's kp
     return GroundCore(opts.path, opts.dt, rct)
 
 

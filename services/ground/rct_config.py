@@ -22,7 +22,7 @@ class RCTConfig:
     lr: learning rate. With `normalised` it is the NLMS step: each update moves kp C_N + kd Ċ_N by lr·v. With a
         fix every 0.1 s (10 Hz GPS, the default) 0.05 is an adaptive integral gain of 0.5 /s, the prototype's
         (0.005 at 100 Hz). On the full plant it meets the paper's circle figures with no delay and stays stable
-        with 1 s each way, where twice that oscillates (README, Results).
+        with 1 s each way, where 1.5 times that oscillates (README, Results).
     normalised: divide the gradient step by (eps + ||∂g/∂w||²) (NLMS). Without it the effective gain depends on the
         weights; the prototype found plain descent fragile.
     eps: NLMS regulariser (the b2 term alone already gives ||∂g/∂w||² >= kp²).
