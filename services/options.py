@@ -89,6 +89,11 @@ class RunOptions:
     def n_ticks(self) -> int:
         return int(round(self.run_seconds / self.dt))
 
+    @property
+    def n_samples(self) -> int:
+        """GPS fixes (and ground samples) in the run: ticks 0, gps_every, 2 gps_every, ..."""
+        return (self.n_ticks - 1) // self.gps_every + 1
+
     def to_tree(self) -> dict:
         """Plain nested dict of every option (for summary.json and MCAP metadata)."""
         tree = {}

@@ -57,7 +57,7 @@ def test_measured_link_matches_the_link_core(logs, tmp_path):
     m = report(path, str(tmp_path), figures=False)
     for d in ("up", "down"):
         got, core = m["link_measured"][d], summary["link"][d]
-        assert got["sent"] == core["sent"] == (opts.n_ticks - 1) // opts.gps_every + 1
+        assert got["sent"] == core["sent"] == opts.n_samples
         assert got["delivered"] == core["delivered"]
         assert got["lost"] == core["dropped"] > 0
         assert got["duplicated"] == core["duplicated"] > 0

@@ -19,16 +19,14 @@ async def body(shell):
     for k in range(0, opts.n_ticks, opts.gps_every):  # the ground samples at the GPS rate
         t = k * opts.dt
         if shell.lockstep:
-            sent_by = k - up.lookahead  # fixes sent at ticks <= sent_by may be visible now
-            if sent_by >= 0:
-                await up.wait_through(sent_by // opts.gps_every, recv)
+            await up.wait_visible(k, opts.gps_every, recv)
         else:
             await shell.clock.sleep_until(t)
         up.drain()
         for msg in up.due(k):
             ground.on_gps(msg)
         ref_pub.put(ground.tick(k), to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
-    await up.finish((opts.n_ticks - 1) // opts.gps_every + 1, recv)
+    await up.finish(opts.n_samples, recv)
     extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
     if ground.rct is not None:
         extra["rct"] = {"diverged": bool(ground.rct.diverged), "message": ground.rct.last_message}

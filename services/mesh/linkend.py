@@ -49,6 +49,13 @@ class LinkEnd:
         while self.receiver.arrived_through < seq:
             self.take(await recv(self.inp, f"{self.direction}-link message {seq}"))
 
+    async def wait_visible(self, k: int, every: int, recv) -> None:
+        """Lockstep: block until every message that could be visible at tick k has arrived. The sender sends one
+        every `every` ticks (seq = tick // every), and none sent less than `lookahead` ticks ago can be visible."""
+        sent_by = k - self.lookahead
+        if sent_by >= 0:
+            await self.wait_through(sent_by // every, recv)
+
     async def finish(self, total: int, recv) -> None:
         """End of run: every message the sender sent goes through the link (so its statistics are complete),
         then the final statistics report."""

@@ -26,10 +26,8 @@ async def body(shell):
     for k in range(n):
         pose = (await recv(poses, f"pose {k}")).msg  # one per tick, in order, in both clocks
         down.drain()
-        if shell.lockstep:
-            sent_by = k - down.lookahead  # path messages sent at ticks <= sent_by may be visible now
-            if sent_by >= 0:  # the ground sends one every gps_every ticks, seq = tick // gps_every
-                await down.wait_through(sent_by // opts.gps_every, recv)
+        if shell.lockstep:  # the ground sends a path message every gps_every ticks
+            await down.wait_visible(k, opts.gps_every, recv)
         for msg in down.due(k):
             onboard.on_ref(msg, k)
         cmd, gps = onboard.tick(k, pose)
@@ -38,7 +36,7 @@ async def body(shell):
         if gps is not None:
             gps_pub.put(gps, t_ns)
         cn[k] = (onboard.ref.cn_x, onboard.ref.cn_y)
-    await down.finish((n - 1) // opts.gps_every + 1, recv)  # the ground sends one per GPS period
+    await down.finish(opts.n_samples, recv)  # the ground sends one per sample
     np.save(os.path.join(shell.args.out, "onboard.npy"), cn)
     shell.done({"refs_used": onboard.refs_used, "link_down": down.receiver.link.stats_dict()})
 
