@@ -10,7 +10,9 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import signal
 import sys
+import threading
 import uuid
 
 import numpy as np
@@ -37,6 +39,10 @@ def service_names(logger: bool) -> list[str]:
 def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None):
     os.makedirs(out, exist_ok=True)
     run_id = run_id or f"r{uuid.uuid4().hex[:12]}"
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C stops the run cleanly even when the launcher was started with SIGINT ignored (a background job
+        # of a shell without job control).
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return asyncio.run(_run(opts, os.path.abspath(out), run_id, quiet))
     except KeyboardInterrupt:

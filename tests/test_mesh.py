@@ -135,7 +135,8 @@ def interrupt_a_run(out: str, module: str | None, after_s: float):
     """Start a 400 s circle on the mesh, wait until `module`'s process (or every process) is up, let it run
     `after_s`, then SIGKILL that service (or SIGINT the launcher); returns (exit code, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         deadline = time.monotonic() + 60
         victims = []

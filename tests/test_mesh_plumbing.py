@@ -306,7 +306,7 @@ def test_launcher_sigint_and_sigkill_leave_no_orphans(tmp_path):
     """)
     for sig in (signal.SIGINT, signal.SIGKILL):
         proc = subprocess.Popen([sys.executable, "-c", launcher], cwd=ROOT, stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True)
+                                stderr=subprocess.DEVNULL, text=True, preexec_fn=_default_sigint)
         try:
             pids = [int(proc.stdout.readline()) for _ in range(2)]
             time.sleep(0.3)
@@ -318,3 +318,9 @@ def test_launcher_sigint_and_sigkill_leave_no_orphans(tmp_path):
             proc.kill()
             proc.wait()
             proc.stdout.close()
+
+
+def _default_sigint():
+    # A shell without job control starts background jobs with SIGINT ignored, and Python keeps it so: give the
+    # child a normal Ctrl-C, as a terminal would.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -29,7 +29,6 @@ from services.clock import wall_seconds
 log = logging.getLogger("rotorlink.mesh")
 
 _T = struct.Struct("<q")
-_T2 = struct.Struct("<qq")
 BAD_LOG_PERIOD_S = 10.0
 _open_sessions: "weakref.WeakSet[Node]" = weakref.WeakSet()
 
@@ -45,7 +44,6 @@ class Received(NamedTuple):
     msg: Any  # decoded message (None when the subscription was made with decode=False)
     t_ns: int  # time the message appeared on the mesh (attachment)
     raw: bytes
-    aux: int = 0  # optional second attachment word (the link puts the copy count of a delivered message there)
 
 
 class Pub:
@@ -61,13 +59,9 @@ class Pub:
         self._z.put(data, attachment=_T.pack(t_appear_ns))
         return len(data)
 
-    def put_raw(self, data: bytes, t_ns: int | None, aux: int | None = None) -> None:
+    def put_raw(self, data: bytes, t_ns: int | None) -> None:
         """Send bytes as they are (link deliveries, replay, tests); `t_ns=None` sends no attachment."""
-        if t_ns is None:
-            att = None
-        else:
-            att = _T.pack(t_ns) if aux is None else _T2.pack(t_ns, aux)
-        self._z.put(data, attachment=att)
+        self._z.put(data, attachment=None if t_ns is None else _T.pack(t_ns))
 
     @property
     def matching(self) -> bool:
@@ -295,12 +289,8 @@ class Node:
             raw = sample.payload.to_bytes()
             att = sample.attachment
             att = att.to_bytes() if att is not None else b""
-            if len(att) == 8:
-                t_ns, aux = _T.unpack(att)[0], 0
-            elif len(att) == 16:
-                t_ns, aux = _T2.unpack(att)
-            else:
-                self._bad(key, f"attachment must be 8 or 16 bytes (int64 LE ns [, int64]), got {len(att)}")
+            if len(att) != 8:
+                self._bad(key, f"attachment must be 8 bytes (int64 LE ns), got {len(att)}")
                 return None
             msg = None
             if decode:
@@ -313,7 +303,7 @@ class Node:
                 except messages.MessageError as exc:
                     self._bad(key, str(exc))
                     return None
-            return Received(key, msg, t_ns, raw, aux)
+            return Received(key, msg, _T.unpack(att)[0], raw)
         except Exception as exc:  # zenoh would print and swallow it
             self._callback_error(exc)
             return None

@@ -67,8 +67,8 @@ class CountingPub:
         self._counts[self.key] += 1
         return n
 
-    def put_raw(self, data: bytes, t_ns: int, aux: int | None = None) -> None:
-        self._pub.put_raw(data, t_ns, aux)
+    def put_raw(self, data: bytes, t_ns: int) -> None:
+        self._pub.put_raw(data, t_ns)
         self._counts[self.key] += 1
 
 
