@@ -57,6 +57,8 @@ class RunOptions:
             raise OptionError(f"clock: unknown {self.clock!r}; choose one of {', '.join(CLOCKS)}")
         if self.mode not in ("in-process", "mesh"):
             raise OptionError(f"mode: unknown {self.mode!r}")
+        if self.mode == "in-process" and self.clock == "wall":
+            raise OptionError("clock: 'wall' runs the services at 1x on the mesh; the in-process loop has no clock")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
             raise OptionError(f"seed: must be a non-negative integer, got {self.seed!r}")
         if self.duration is not None:

@@ -83,6 +83,7 @@ def test_summary_and_time_series_files(tmp_path):
     ({"scenario": "step", "link": {"delay": -1.0}}, "delay"),
     ({"scenario": "step", "plant_dt": 0.03}, "plant_dt"),
     ({"scenario": "step", "bogus": 1}, "bogus"),
+    ({"scenario": "step", "clock": "wall"}, "clock"),
 ])
 def test_bad_options_name_the_field(tree, field):
     with pytest.raises(OptionError, match=field):
