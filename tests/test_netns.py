@@ -1,0 +1,85 @@
+"""The mesh across two hosts: network namespaces joined by a veth pair, services on TCP, started by hand the way
+they would be on a helicopter and a ground station. Skipped where network namespaces cannot be made."""
+import json
+import os
+import subprocess
+import sys
+import uuid
+
+import numpy as np
+import pytest
+
+from services.inprocess import run as run_inprocess
+from services.logger.reader import iter_records
+from services.mesh_run import merge_series
+from services.options import build
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HELI, GROUND = "10.211.0.1", "10.211.0.2"
+
+
+def sh(*cmd):
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+@pytest.fixture
+def hosts():
+    tag = uuid.uuid4().hex[:6]
+    heli, ground = f"rl-heli-{tag}", f"rl-gnd-{tag}"
+    if os.geteuid() != 0 or sh("ip", "netns", "add", heli).returncode != 0:
+        pytest.skip("network namespaces need root and iproute2")
+    try:
+        steps = [
+            ("ip", "netns", "add", ground),
+            ("ip", "link", "add", f"v{tag}a", "type", "veth", "peer", "name", f"v{tag}b"),
+            ("ip", "link", "set", f"v{tag}a", "netns", heli),
+            ("ip", "link", "set", f"v{tag}b", "netns", ground),
+            ("ip", "-n", heli, "addr", "add", f"{HELI}/24", "dev", f"v{tag}a"),
+            ("ip", "-n", ground, "addr", "add", f"{GROUND}/24", "dev", f"v{tag}b"),
+            ("ip", "-n", heli, "link", "set", f"v{tag}a", "up"),
+            ("ip", "-n", ground, "link", "set", f"v{tag}b", "up"),
+            ("ip", "-n", heli, "link", "set", "lo", "up"),
+            ("ip", "-n", ground, "link", "set", "lo", "up"),
+        ]
+        for step in steps:
+            r = sh(*step)
+            if r.returncode != 0:
+                pytest.skip(f"cannot build the test hosts: {' '.join(step)}: {r.stderr.strip()}")
+        yield heli, ground
+    finally:
+        sh("ip", "netns", "del", heli)
+        sh("ip", "netns", "del", ground)
+
+
+def test_services_on_two_hosts_fly_the_in_process_run(hosts, tmp_path):
+    heli, ground = hosts
+    out = str(tmp_path)
+    tree = {"scenario": "circle", "controller": "rct", "duration": 6.0, "mode": "mesh", "out": out,
+            "link": {"delay": 0.2, "loss": 5.0}}
+    with open(os.path.join(out, "options.json"), "w") as f:
+        json.dump(build(tree).to_tree(), f)
+    plant, onboard, gnd = f"tcp/{HELI}:7447", f"tcp/{HELI}:7448", f"tcp/{GROUND}:7447"
+    common = ["--run", "twohosts", "--options", os.path.join(out, "options.json"), "--out", out]
+    services = {  # name: (host, module and its arguments)
+        "plant": (heli, ["services.plant", "--listen", plant]),
+        "onboard": (heli, ["services.onboard", "--listen", onboard, "--connect", plant]),
+        "ground": (ground, ["services.ground", "--listen", gnd, "--connect", plant, "--connect", onboard]),
+        "logger": (ground, ["services.logger", "record", "--connect", plant, "--connect", onboard,
+                            "--connect", gnd]),
+    }
+    procs = {}
+    try:
+        for name, (ns, args) in services.items():
+            procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", *args, *common],
+                                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        results = {name: p.communicate(timeout=120) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            p.kill()
+    for name, p in procs.items():
+        assert p.returncode == 0, (name, results[name][1][-2000:])
+    series = merge_series(build(tree), out)
+    _, ref = run_inprocess(build({**tree, "mode": "in-process"}))
+    assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9 and np.max(np.abs(series["y"] - ref["y"])) <= 1e-9
+    topics = {t.split("/", 2)[2] for t, *_ in iter_records(os.path.join(out, "run.mcap"))}
+    assert {"heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref"} <= topics
