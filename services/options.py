@@ -20,6 +20,7 @@ from services.plant.disturbance import DisturbanceConfig
 from services.plant.params import XCellParams
 
 CONTROLLERS = ("pd", "rct")
+MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
 TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig}
 
@@ -61,12 +62,17 @@ class RunOptions:
             raise OptionError("clock: 'wall' runs the services at 1x on the mesh; the in-process loop has no clock")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
             raise OptionError(f"seed: must be a non-negative integer, got {self.seed!r}")
-        if self.duration is not None:
-            if not _positive(self.duration):
-                raise OptionError(f"duration: must be a positive number of seconds, got {self.duration!r}")
         for name in ("dt", "plant_dt"):
             if not _positive(getattr(self, name)):
                 raise OptionError(f"{name}: must be a positive number of seconds, got {getattr(self, name)!r}")
+        if self.dt > 0.05:
+            raise OptionError(f"dt: the control loop must run at 20 Hz or faster (dt <= 0.05 s), got {self.dt!r}")
+        if self.duration is not None:
+            if not _positive(self.duration):
+                raise OptionError(f"duration: must be a positive number of seconds, got {self.duration!r}")
+            if not self.dt <= self.duration <= MAX_DURATION_S:
+                raise OptionError(f"duration: must be between one control period ({self.dt} s) and "
+                                  f"{MAX_DURATION_S:.0f} s (every tick is kept in memory), got {self.duration!r}")
         n = round(self.dt / self.plant_dt)
         if n < 1 or abs(n * self.plant_dt - self.dt) > 1e-12 or self.plant_dt > 0.05:
             raise OptionError(f"plant_dt: {self.plant_dt} must divide dt = {self.dt} and be <= 0.05 s")

@@ -76,6 +76,8 @@ def test_summary_and_time_series_files(tmp_path):
     ({"scenario": "spiral"}, "scenario"),
     ({"scenario": "step", "controller": "mpc"}, "controller"),
     ({"scenario": "step", "duration": -1.0}, "duration"),
+    ({"scenario": "step", "duration": 0.01}, "duration"),
+    ({"scenario": "step", "duration": 1e9}, "duration"),
     ({"scenario": "step", "seed": -2}, "seed"),
     ({"scenario": "step", "plant": {"m": 0.0}}, "plant"),
     ({"scenario": "step", "plant": {"mass": 1.0}}, "mass"),
