@@ -130,3 +130,22 @@ def test_bad_inputs_exit_2(tmp_path, capsys):
     assert "bad.mcap" in capsys.readouterr().err
     assert main(["compare", str(tmp_path), "-o", str(tmp_path / "o")]) == 2
     assert "without run.mcap" in capsys.readouterr().err
+
+
+def test_paper_results_from_logs_rewrite_the_readme_block(tmp_path):
+    from services.analysis.paper import MARK_END, MARK_START, RUNS, paper
+
+    for scenario in ("step", "circle"):
+        for name, controller, delay in RUNS:
+            d = tmp_path / "runs" / f"{scenario}-{name}"
+            d.mkdir(parents=True)
+            opts = build({"scenario": scenario, "controller": controller, "duration": 8.0, "link": {"delay": delay}})
+            record_run(opts, str(d / "run.mcap"))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{MARK_START}\nold table\n{MARK_END}\nrest\n")
+    text = paper(str(tmp_path), str(readme), reuse=True)
+    doc = readme.read_text()
+    assert "old table" not in doc and text in doc and doc.startswith("intro") and doc.endswith("rest\n")
+    assert text.count("\n| step |") + text.count("\n| circle |") == 6
+    for png in ("step.png", "circle_path.png", "circle_error.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
