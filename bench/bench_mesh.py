@@ -31,10 +31,14 @@ def sim_speed(duration: float | None) -> None:
     with tempfile.TemporaryDirectory() as out:
         mesh, _ = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
     sim = mesh["sim_s"]
-    print(f"sim clock, circle {sim:.0f} s, rct, full mesh with logger: wall {mesh['wall_s']:.2f} s, "
+    loop = mesh["loop_wall_s"]
+    print(f"sim clock, circle {sim:.0f} s, rct, full mesh with logger: wall {mesh['wall_s']:.2f} s end to end, "
           f"speed factor {sim / mesh['wall_s']:.0f}x (target >= 100x, defect below 20x)")
-    print(f"  in-process: wall {inproc['wall_s']:.2f} s ({sim / inproc['wall_s']:.0f}x); "
-          f"ratio mesh / in-process = {mesh['wall_s'] / inproc['wall_s']:.1f} (target <= 1.5)")
+    print(f"  of which the lockstep run itself (plant's first to last tick): {loop:.2f} s, {sim / loop:.0f}x; "
+          f"start-up and shutdown {mesh['wall_s'] - loop:.2f} s")
+    print(f"  in-process (loop only): wall {inproc['wall_s']:.2f} s ({sim / inproc['wall_s']:.0f}x); "
+          f"ratio mesh / in-process = {mesh['wall_s'] / inproc['wall_s']:.1f} end to end, "
+          f"{loop / inproc['wall_s']:.1f} loop to loop (target <= 1.5)")
     cpu = {name: rep.get("cpu_s") for name, rep in mesh["services"].items()}
     print("  CPU seconds per service (imports and start-up included):",
           ", ".join(f"{k} {v}" for k, v in sorted(cpu.items())))

@@ -88,6 +88,10 @@ async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
     series = merge_series(opts, out)
     summary = make_summary(opts, series, wall, "mesh")
     summary["run_id"] = run_id
+    loop = reports.get("plant", {}).get("loop_wall_s")
+    if loop:  # wall_s counts from the launcher's start; this is the lockstep run alone, like in-process wall_s
+        summary["loop_wall_s"] = loop
+        summary["loop_speed_factor"] = summary["sim_s"] / loop
     summary["services"] = reports
     summary["link"] = {"up": reports.get("ground", {}).get("link_up"),
                        "down": reports.get("onboard", {}).get("link_down")}

@@ -28,7 +28,7 @@ async def body(shell):
     rows = np.empty((n, 17))
     cmd = newest = None
     delay = opts.actuation_delay
-    next_report = wall_seconds()
+    next_report = loop_start = wall_seconds()
     for k in range(n):
         t = k * dt
         if not shell.lockstep:
@@ -57,8 +57,9 @@ async def body(shell):
         if wall_seconds() >= next_report:
             next_report = wall_seconds() + PROGRESS_EVERY_S
             shell.progress(t, json.dumps({"x": s[0], "y": s[1]}))
+    loop_wall = wall_seconds() - loop_start  # the run itself, start-up excluded (the in-process figure's scope)
     np.save(os.path.join(shell.args.out, "plant.npy"), rows)
-    shell.done()
+    shell.done({"loop_wall_s": round(loop_wall, 4)})
 
 
 def main():
