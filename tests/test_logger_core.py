@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from services import messages as m
-from services.logger import foxglove, reader, tools
+from services.logger import reader, tools
 from services.logger.recorder import Recorder, run_metadata
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -55,7 +55,6 @@ def test_update_follows_minus_grad_of_eq21(form, activation, normalised):
                     max_output=100, max_rate=100)
     net = RCT(cfg, seed=5)
     _randomise(net)
-    theta0 = net.weights()
     sd0 = net.state_dict()
     # Finite-difference Jacobian of g w.r.t. every weight, contracted with v: expected = −∂E/∂θ (eq. 21).
     v = cfg.kp * np.array(E) + cfg.kd * np.array(ED)

@@ -9,7 +9,6 @@ released as well.
 """
 from __future__ import annotations
 
-import asyncio
 
 from services import messages
 from services.clock import wall_seconds

@@ -1,7 +1,6 @@
 """The onboard service's core: latest reference received, controller, GPS reports to the ground."""
 from __future__ import annotations
 
-from services.clock import to_ns
 from services.messages import Cmd, Gps, Pose, Ref
 from services.plant.model import world_velocity
 

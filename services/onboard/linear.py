@@ -58,8 +58,6 @@ class Design:
     @property
     def closed_loop_eigs(self) -> np.ndarray:
         """Continuous-equivalent closed-loop eigenvalues log(z)/dt of the discrete loop."""
-        import control  # imported where used: it takes most of a second to load
-
         Az, Bz = augmented(self.A, self.B, self.dt, self.delay)
         z = np.linalg.eigvals(Az - Bz @ self.K)
         z = z[np.abs(z) > 1e-12]  # pure-delay states sit at the origin

@@ -76,7 +76,6 @@ class Helicopter:
 
     def trim(self, psi: float = 0.0):
         """Hover trim at rest: returns (state, controls) with every acceleration zero (to ~1e-12)."""
-        P = self.params
 
         def residual(z):
             col, lat, lon, ped, phi, theta = z
