@@ -23,6 +23,8 @@ async def body(shell):
     plant = make_plant(opts)
     pose_pub = shell.publisher("heli/pose")
     cmds = shell.subscribe("heli/cmd")
+    if not shell.lockstep:
+        _raise_priority()
     await shell.start()
     n, dt = opts.n_ticks, opts.dt
     rows = np.empty((n, 17))
@@ -60,6 +62,14 @@ async def body(shell):
     loop_wall = wall_seconds() - loop_start  # the run itself, start-up excluded (the in-process figure's scope)
     np.save(os.path.join(shell.args.out, "plant.npy"), rows)
     shell.done({"loop_wall_s": round(loop_wall, 4)})
+
+
+def _raise_priority() -> None:
+    """At 1x the plant sets the loop's period: ask the scheduler to prefer it (needs CAP_SYS_NICE; else as is)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+    except OSError:
+        pass
 
 
 def main():
