@@ -33,6 +33,26 @@ SERIES = ("t", "x_d", "y_d", "z_d", "x", "y", "z", "vx", "vy", "vz", "phi", "the
           "lat", "lon", "col", "ped", "cn_x", "cn_y")
 
 
+PLANT_ROW = 17  # what the plant records per tick: t, the 12 states, the applied lat lon col ped
+
+
+def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:
+    """The SERIES time series from the plant's per-tick rows and the compensation the onboard applied: one
+    definition for the in-process loop and the mesh (services/mesh_run.py)."""
+    t, states = rows[:, 0], rows[:, 1:13]
+    path = opts.path
+    desired = np.array([path.sample(tk)[0] for tk in t]).reshape(-1, 3)
+    vel = np.array([world_velocity(st) for st in states]).reshape(-1, 3)
+    cols = {"t": t, "x_d": desired[:, 0], "y_d": desired[:, 1], "z_d": desired[:, 2],
+            "x": states[:, 0], "y": states[:, 1], "z": states[:, 2],
+            "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
+            "phi": states[:, 6], "theta": states[:, 7], "psi": states[:, 8],
+            "p": states[:, 9], "q": states[:, 10], "r": states[:, 11],
+            "lat": rows[:, 13], "lon": rows[:, 14], "col": rows[:, 15], "ped": rows[:, 16],
+            "cn_x": cn[:, 0], "cn_y": cn[:, 1]}
+    return {name: np.ascontiguousarray(cols[name]) for name in SERIES}
+
+
 def make_plant(opts: RunOptions) -> PlantCore:
     return PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
 
@@ -57,10 +77,13 @@ def make_cores(opts: RunOptions):
     return make_plant(opts), make_onboard(opts), make_ground(opts)
 
 
+def make_link(opts: RunOptions, direction: str) -> Link:
+    """One direction's link core, seeded from the run ("up" or "down")."""
+    return Link(getattr(opts.link, direction), rng(opts.seed, f"link-{direction}"))
+
+
 def make_links(opts: RunOptions):
-    up = Link(opts.link.up, rng(opts.seed, "link-up"))
-    down = Link(opts.link.down, rng(opts.seed, "link-down"))
-    return up, down
+    return make_link(opts, "up"), make_link(opts, "down")
 
 
 class Tap:
@@ -89,9 +112,9 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     plant, onboard, ground = make_cores(opts)
     link_up, link_down = make_links(opts)
     up, down = LinkReceiver(link_up, opts.dt, "up"), LinkReceiver(link_down, opts.dt, "down")
-    path = opts.path
     n = opts.n_ticks
-    data = np.empty((n, len(SERIES)))
+    rows = np.empty((n, PLANT_ROW))
+    cn = np.empty((n, 2))
     dt = opts.dt
     in_flight = [plant.hold_command()] * opts.actuation_delay  # trim until the first command takes effect
     t0 = wall_seconds()
@@ -113,17 +136,14 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
             _through(up, gps, "air/gps", "ground/gps", tap)
         in_flight.append(cmd)
         cmd = in_flight.pop(0)  # the command that takes effect now
-        s = plant.state
-        (xd, yd, zd), _, _ = path.sample(t)
-        applied = onboard.ref
-        data[k] = (t, xd, yd, zd, s[0], s[1], s[2], *world_velocity(s), s[6], s[7], s[8], s[9], s[10], s[11],
-                   cmd.lat, cmd.lon, cmd.col, cmd.ped, applied.cn_x, applied.cn_y)
+        rows[k] = (t, *plant.state, cmd.lat, cmd.lon, cmd.col, cmd.ped)
+        cn[k] = (onboard.ref.cn_x, onboard.ref.cn_y)
         plant.advance(cmd)
     wall = wall_seconds() - t0
     if tap is not None:  # the receiving ends' final reports, as the mesh services send them
         for rx in (up, down):
             tap.on(f"link/{rx.direction}/stats", rx.stats_message(rx.last_stamp_ns), rx.last_stamp_ns)
-    series = {name: data[:, i].copy() for i, name in enumerate(SERIES)}
+    series = to_series(opts, rows, cn)
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}
     if ground.rct is not None:

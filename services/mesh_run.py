@@ -19,7 +19,7 @@ import numpy as np
 
 from services import messages
 from services.clock import wall_seconds
-from services.inprocess import SERIES, make_summary
+from services.inprocess import make_summary, to_series
 from services.mesh.node import Node
 from services.mesh.supervisor import ChildFailed, Supervisor
 from services.mesh.topology import unix_mesh
@@ -130,20 +130,4 @@ class Progress:
 
 def merge_series(opts: RunOptions, out: str) -> dict:
     """The per-tick records of the plant and the onboard, in the in-process loop's SERIES layout."""
-    plant = np.load(os.path.join(out, "plant.npy"))
-    cn = np.load(os.path.join(out, "onboard.npy"))
-    from services.plant.model import world_velocity
-
-    t = plant[:, 0]
-    states = plant[:, 1:13]
-    path = opts.path
-    desired = np.array([path.sample(tk)[0] for tk in t])
-    vel = np.array([world_velocity(s) for s in states])
-    cols = {"t": t, "x_d": desired[:, 0], "y_d": desired[:, 1], "z_d": desired[:, 2],
-            "x": states[:, 0], "y": states[:, 1], "z": states[:, 2],
-            "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
-            "phi": states[:, 6], "theta": states[:, 7], "psi": states[:, 8],
-            "p": states[:, 9], "q": states[:, 10], "r": states[:, 11],
-            "lat": plant[:, 13], "lon": plant[:, 14], "col": plant[:, 15], "ped": plant[:, 16],
-            "cn_x": cn[:, 0], "cn_y": cn[:, 1]}
-    return {name: np.ascontiguousarray(cols[name]) for name in SERIES}
+    return to_series(opts, np.load(os.path.join(out, "plant.npy")), np.load(os.path.join(out, "onboard.npy")))

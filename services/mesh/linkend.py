@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import asyncio
 
-from services.inprocess import make_links
+from services.inprocess import make_link
 from services.link.delivery import LinkReceiver, lookahead_ticks
 
 
 class LinkEnd:
     def __init__(self, shell, direction: str, src: str, dst: str):
         opts = shell.opts
-        up, down = make_links(opts)
         self.shell = shell
         self.direction = direction
-        self.receiver = LinkReceiver(up if direction == "up" else down, opts.dt, direction)
+        self.receiver = LinkReceiver(make_link(opts, direction), opts.dt, direction)
         self.lookahead = lookahead_ticks(getattr(opts.link, direction), opts.dt)
         self.inp = shell.subscribe(src)
         self.out = shell.publisher(dst, required=False)

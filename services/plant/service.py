@@ -12,7 +12,7 @@ import os
 import numpy as np
 
 from services.clock import to_ns, wall_seconds
-from services.inprocess import make_plant
+from services.inprocess import PLANT_ROW, make_plant
 from services.mesh.shell import main_for, recv
 
 PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
@@ -27,7 +27,7 @@ async def body(shell):
         _raise_priority()
     await shell.start()
     n, dt = opts.n_ticks, opts.dt
-    rows = np.empty((n, 17))
+    rows = np.empty((n, PLANT_ROW))
     cmd = newest = None
     delay = opts.actuation_delay
     next_report = loop_start = wall_seconds()
