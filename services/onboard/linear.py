@@ -92,6 +92,8 @@ def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DE
         raise ValueError(f"LQR Q must be 6 non-negative finite weights, got {q.tolist()}")
     if not (np.isfinite(r) and r > 0):
         raise ValueError(f"LQR R must be a positive number, got {r!r}")
+    if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= 10:
+        raise ValueError(f"actuation delay must be 0..10 ticks, got {delay!r}")
     state, controls = heli.trim()
     A_full, B_full = jacobians(heli, state, controls)
     idx = np.array(LQR_STATES)
@@ -101,8 +103,6 @@ def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DE
     R = r * np.eye(2)
     import control  # imported where used: it takes most of a second to load
 
-    if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= 10:
-        raise ValueError(f"actuation delay must be 0..10 ticks, got {delay!r}")
     Az, Bz = augmented(A, B, dt, delay)
     Qz = np.zeros((Az.shape[0],) * 2)
     Qz[:6, :6] = Q  # the delayed commands carry no weight of their own
