@@ -12,22 +12,14 @@ Steps 2-4 commute: a message sent at t_k is never visible before t_{k+1} (docs/c
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
-from services import messages
+from services import compose, graph, messages
 from services.clock import wall_seconds
-from services.ground.core import GroundCore
 from services.link.delivery import LinkReceiver
-from services.link.netem import Link
 from services.metrics import tracking_error
-from services.onboard.controller import OnboardController
-from services.onboard.core import OnboardCore
 from services.options import RunOptions
-from services.plant.core import PlantCore
-from services.plant.model import Helicopter, world_velocity
-from services.seeding import rng
+from services.plant.model import world_velocity
 
 SERIES = ("t", "x_d", "y_d", "z_d", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
           "lat", "lon", "col", "ped", "cn_x", "cn_y")
@@ -53,39 +45,6 @@ def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:
     return {name: np.ascontiguousarray(cols[name]) for name in SERIES}
 
 
-def make_plant(opts: RunOptions) -> PlantCore:
-    return PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
-
-
-def make_onboard(opts: RunOptions) -> OnboardCore:
-    heli = Helicopter(opts.plant, opts.plant_dt)
-    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard, delay=opts.actuation_delay), opts.gps_every)
-
-
-def make_ground(opts: RunOptions) -> GroundCore:
-    rct = None
-    if opts.controller == "rct":
-        from services.ground.rct import RCT, configure_torch
-
-        configure_torch()
-        rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)  # v = kp e + kd e_dot uses the onboard's kp
-    return GroundCore(opts.path, opts.dt, rct)
-
-
-def make_cores(opts: RunOptions):
-    """The cores of one run, built the same way by the in-process loop and by each mesh service."""
-    return make_plant(opts), make_onboard(opts), make_ground(opts)
-
-
-def make_link(opts: RunOptions, direction: str) -> Link:
-    """One direction's link core, seeded from the run ("up" or "down")."""
-    return Link(getattr(opts.link, direction), rng(opts.seed, f"link-{direction}"))
-
-
-def make_links(opts: RunOptions):
-    return make_link(opts, "up"), make_link(opts, "down")
-
-
 class Tap:
     """Sees every message the mesh would carry, with the time it would appear there (`on(suffix, msg, t_ns)`):
     how services.analysis.synth writes an MCAP log of an in-process run. The base class ignores them."""
@@ -94,23 +53,24 @@ class Tap:
         pass
 
 
-def _through(rx: LinkReceiver, msg, sent: str, delivered: str, tap: Tap | None) -> None:
+def _through(rx: LinkReceiver, msg, tap: Tap | None) -> None:
     """One message over one link direction, as the mesh's receiving end (services/mesh/linkend.py) handles it."""
+    sent, delivered = graph.LINKS[rx.direction]
     copies = rx.arrive(msg, len(messages.encode(msg)))
     if tap is not None:
         tap.on(sent, msg, msg.stamp_ns)
         for t_d_ns in copies:
             tap.on(delivered, msg, t_d_ns)
         if not copies:
-            tap.on(f"{delivered}/lost", rx.lost_notice(msg), msg.stamp_ns)
+            tap.on(graph.LOST[rx.direction], rx.lost_notice(msg), msg.stamp_ns)
         if rx.stats_due():
-            tap.on(f"link/{rx.direction}/stats", rx.stats_message(msg.stamp_ns), msg.stamp_ns)
+            tap.on(graph.STATS[rx.direction], rx.stats_message(msg.stamp_ns), msg.stamp_ns)
 
 
 def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
-    plant, onboard, ground = make_cores(opts)
-    link_up, link_down = make_links(opts)
+    plant, onboard, ground = compose.make_cores(opts)
+    link_up, link_down = compose.make_links(opts)
     up, down = LinkReceiver(link_up, opts.dt, "up"), LinkReceiver(link_down, opts.dt, "down")
     n = opts.n_ticks
     rows = np.empty((n, PLANT_ROW))
@@ -122,18 +82,18 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
         t = k * dt
         pose = plant.pose()
         if tap is not None:
-            tap.on("heli/pose", pose, pose.stamp_ns)
+            tap.on(graph.POSE, pose, pose.stamp_ns)
         for msg in up.due(k):
             ground.on_gps(msg)
         for msg in down.due(k):
             onboard.on_ref(msg, k)
         if k % opts.gps_every == 0:  # the ground samples at the GPS rate
-            _through(down, ground.tick(k), "ground/ref", "air/ref", tap)
+            _through(down, ground.tick(k), tap)
         cmd, gps = onboard.tick(k, pose)
         if tap is not None:
-            tap.on("heli/cmd", cmd, cmd.stamp_ns)
+            tap.on(graph.CMD, cmd, cmd.stamp_ns)
         if gps is not None:
-            _through(up, gps, "air/gps", "ground/gps", tap)
+            _through(up, gps, tap)
         in_flight.append(cmd)
         cmd = in_flight.pop(0)  # the command that takes effect now
         rows[k] = (t, *plant.state, cmd.lat, cmd.lon, cmd.col, cmd.ped)
@@ -142,7 +102,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     wall = wall_seconds() - t0
     if tap is not None:  # the receiving ends' final reports, as the mesh services send them
         for rx in (up, down):
-            tap.on(f"link/{rx.direction}/stats", rx.stats_message(rx.last_stamp_ns), rx.last_stamp_ns)
+            tap.on(graph.STATS[rx.direction], rx.stats_message(rx.last_stamp_ns), rx.last_stamp_ns)
     series = to_series(opts, rows, cn)
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}

@@ -17,6 +17,7 @@ import uuid
 
 import numpy as np
 
+from services import graph
 from services import messages
 from services.clock import wall_seconds
 from services.inprocess import make_summary, to_series
@@ -61,7 +62,7 @@ async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
     try:
         cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect)
         async with Node(cfg, name="launcher") as node:
-            ctl = node.subscribe(messages.key(run_id, "ctl/*"))
+            ctl = node.subscribe(messages.key(run_id, graph.ctl("*")))
             common = ["--run", run_id, "--options", options_path, "--out", out, "--expect", ",".join(names)]
             for name in names:
                 module, extra = ("services.logger", ["record"]) if name == "logger" else (f"services.{name}", [])

@@ -11,6 +11,8 @@ import operator
 
 import msgspec
 
+from services import graph
+
 
 class MessageError(ValueError):
     """A payload that is not a valid message of the expected type."""
@@ -71,7 +73,12 @@ class Cmd(_Msg, tag="cmd"):
 
 
 class Gps(_Msg, tag="gps"):
-    """GPS fix: world position (NED, m) and velocity (m/s) measured at stamp."""
+    """GPS fix: world position (NED, m) and velocity (m/s) measured at stamp.
+
+    It echoes what the onboard flew at that tick: the compensation C_N it applied (m), the weight `comp` in [0, 1]
+    it gave the ground's compensation (1 = as sent, 0 = failsafe, between = fading out or ramping back in) and the
+    stamp of the path message it flew (0 before the first). The ground learns only from fixes flown with its own
+    compensation (no wind-up through outages)."""
 
     x: float
     y: float
@@ -79,6 +86,10 @@ class Gps(_Msg, tag="gps"):
     vx: float
     vy: float
     vz: float
+    cn_x: float = 0.0
+    cn_y: float = 0.0
+    comp: float = 1.0
+    ref_stamp_ns: int = -1
 
 
 class Ref(_Msg, tag="ref"):
@@ -118,6 +129,14 @@ class LinkStats(_Msg, tag="link_stats"):
     hist_counts: list[int]
 
 
+class Fault(_Msg, tag="fault"):
+    """A change of fault state, at stamp: `source` is a service or a link direction, `what` says what happened
+    (e.g. "down link silent 0.50 s: failsafe, flying the mission on PD", "ground lost (killed by SIGKILL)")."""
+
+    source: str
+    what: str
+
+
 class Status(_Msg, tag="status"):
     """Control plane: a service's state ('ready', 'running', 'done', 'error') and a message."""
 
@@ -134,6 +153,7 @@ KINDS: dict[str, type[_Msg]] = {
     "ref": Ref,
     "lost": Lost,
     "link_stats": LinkStats,
+    "fault": Fault,
     "status": Status,
 }
 
@@ -168,19 +188,8 @@ def json_schema(kind: str) -> dict:
     return schema
 
 
-# Key suffix (after rotorlink/<run>/) -> message kind.
-KEY_KINDS: dict[str, str] = {
-    "heli/pose": "pose",
-    "heli/cmd": "cmd",
-    "air/gps": "gps",
-    "ground/gps": "gps",
-    "ground/ref": "ref",
-    "air/ref": "ref",
-    "ground/gps/lost": "lost",
-    "air/ref/lost": "lost",
-    "link/up/stats": "link_stats",
-    "link/down/stats": "link_stats",
-}
+# Key suffix (after rotorlink/<run>/) -> message kind, from the run's graph.
+KEY_KINDS: dict[str, str] = {suffix: topic.kind for suffix, topic in graph.TOPICS.items()}
 
 
 def key(run: str, suffix: str) -> str:
@@ -192,7 +201,4 @@ def kind_for_key(full_key: str) -> str | None:
     parts = full_key.split("/", 2)
     if len(parts) < 3 or parts[0] != "rotorlink":
         return None
-    suffix = parts[2]
-    if suffix.startswith("ctl/"):
-        return "status"
-    return KEY_KINDS.get(suffix)
+    return graph.kind_of(parts[2])

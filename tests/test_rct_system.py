@@ -54,7 +54,7 @@ def test_training_signal_shrinks_and_compensation_is_applied():
 
 
 def test_same_seed_same_weights_and_trajectory():
-    from services.inprocess import make_cores
+    from services.compose import make_cores
 
     runs = []
     for _ in range(2):

@@ -8,12 +8,14 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
+from services import graph
 from services import messages
 from services.analysis.fastread import Columns, read_columns
 from services.logger.reader import LogFileError, read_metadata
 from services.options import OptionError, RunOptions, build
 
-LINK_KEYS = {"up": ("air/gps", "ground/gps"), "down": ("ground/ref", "air/ref")}  # (sent side, delivered side)
+LINK_KEYS = graph.LINKS  # (sent side, delivered side)
+STATS = graph.STATS
 RUN_FILE = "run.mcap"
 
 
@@ -65,13 +67,13 @@ def load(path: str) -> Run:
         raise LogFileError(f"{path}: bad options_json in the run metadata: {exc}") from None
     run_id = meta.get("run", "")
     key = lambda suffix: messages.key(run_id, suffix)  # noqa: E731
-    want = {key("heli/pose"): True}
+    want = {key(graph.POSE): True}
     for sent, delivered in LINK_KEYS.values():
         want[key(sent)] = want[key(delivered)] = False
     for d in LINK_KEYS:
-        want[key(f"link/{d}/stats")] = True
+        want[key(STATS[d])] = True
     cols = read_columns(path, want)
-    pose = cols[key("heli/pose")]
+    pose = cols[key(graph.POSE)]
     if not len(pose):
         raise LogFileError(f"{path}: no {key('heli/pose')} messages")
     try:
@@ -85,7 +87,7 @@ def load(path: str) -> Run:
     link = {d: (cols[key(s)], cols[key(r)]) for d, (s, r) in LINK_KEYS.items()}
     stats = {}
     for d in LINK_KEYS:
-        c = cols[key(f"link/{d}/stats")]
+        c = cols[key(STATS[d])]
         if len(c):
             st = msgspec.structs.asdict(messages.decode("link_stats", c.data[-1]))
             stats[d] = {k: v for k, v in st.items() if k not in ("stamp_ns", "seq", "direction")}

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+from services import graph
 from services import messages
 from services.inprocess import Tap
 from services.inprocess import run as run_inprocess
@@ -30,7 +31,7 @@ def record_run(opts: RunOptions, path: str, run: str = "synth") -> tuple[dict, d
         for service in ("plant", "onboard", "ground"):
             st = messages.Status(stamp_ns=t_end, seq=0, service=service, state="done",
                                  message=json.dumps({"published": {}}))
-            rec.record(messages.key(run, f"ctl/{service}"), messages.encode(st), t_end, t_end, 0)
+            rec.record(messages.key(run, graph.ctl(service)), messages.encode(st), t_end, t_end, 0)
         summary["recorded"] = dict(rec.counts)
     finally:
         rec.close()

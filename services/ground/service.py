@@ -4,8 +4,9 @@ arrive up the link (emulated here, at its receiving end). With `--controller pd`
 Lockstep: before tick k it waits for every GPS fix that could be visible at tick k. With a link delay of L ticks
 it may run up to L ticks ahead of the helicopter (conservative lookahead).
 """
+from services import graph
 from services.clock import to_ns
-from services.inprocess import make_ground
+from services.compose import make_ground
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv
 
@@ -13,8 +14,8 @@ from services.mesh.shell import main_for, recv
 async def body(shell):
     opts = shell.opts
     ground = make_ground(opts)
-    ref_pub = shell.publisher("ground/ref")
-    up = LinkEnd(shell, "up", "air/gps", "ground/gps")
+    ref_pub = shell.publisher(graph.REF_SENT)
+    up = LinkEnd(shell, "up")
     await shell.start()
     for k in range(0, opts.n_ticks, opts.gps_every):  # the ground samples at the GPS rate
         t = k * opts.dt

@@ -22,6 +22,7 @@ import os
 import resource
 import sys
 
+from services import graph
 from services import messages
 from services.clock import wall_seconds
 from services.logger.recorder import Recorder, run_metadata
@@ -75,7 +76,7 @@ async def record(args, tree: dict) -> int:
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, args.file)
     prefix = messages.key(args.run, "")
-    ctl = prefix + "ctl/"
+    ctl = prefix + graph.ctl("")
     counts: dict[str, int] = {}
     drain = Drain(s for s in args.expect.split(",") if s)
     reason = "drained"

@@ -10,6 +10,7 @@ released as well.
 from __future__ import annotations
 
 
+from services import graph
 from services import messages
 from services.clock import wall_seconds
 
@@ -20,7 +21,7 @@ async def run_barrier(node, run: str, me: str, expected: set[str], timeout: floa
     if not me or "," in me or "/" in me:
         raise ValueError(f"bad service name {me!r} (no ',' or '/')")
     expected = set(expected) - {me}
-    sub = node.subscribe(messages.key(run, "ctl/*"))
+    sub = node.subscribe(messages.key(run, graph.ctl("*")))
     seen: set[str] = set()
 
     def announce():

@@ -9,21 +9,23 @@ from __future__ import annotations
 
 import asyncio
 
-from services.inprocess import make_link
+from services import graph
+from services.compose import make_link
 from services.link.delivery import LinkReceiver, lookahead_ticks
 
 
 class LinkEnd:
-    def __init__(self, shell, direction: str, src: str, dst: str):
+    def __init__(self, shell, direction: str):
         opts = shell.opts
         self.shell = shell
         self.direction = direction
         self.receiver = LinkReceiver(make_link(opts, direction), opts.dt, direction)
         self.lookahead = lookahead_ticks(getattr(opts.link, direction), opts.dt)
+        src, dst = graph.LINKS[direction]
         self.inp = shell.subscribe(src)
         self.out = shell.publisher(dst, required=False)
-        self.lost_pub = shell.publisher(f"{dst}/lost", required=False)
-        self.stats_pub = shell.publisher(f"link/{direction}/stats", required=False)
+        self.lost_pub = shell.publisher(graph.LOST[direction], required=False)
+        self.stats_pub = shell.publisher(graph.STATS[direction], required=False)
 
     def take(self, item) -> None:
         msg = item.msg

@@ -23,6 +23,7 @@ from typing import Any, Callable, Iterable, NamedTuple
 
 import zenoh
 
+from services import graph
 from services import messages
 from services.clock import wall_seconds
 
@@ -256,7 +257,7 @@ class Node:
     # --- control plane ------------------------------------------------------------------------------------
     def status(self, run: str, me: str, state: str, message: str = "", t: float = 0.0, stamp_ns: int = 0) -> None:
         """Publish a Status on rotorlink/<run>/ctl/<me> (one seq counter per node and key)."""
-        key = messages.key(run, f"ctl/{me}")
+        key = messages.key(run, graph.ctl(me))
         pub = self._ctl_pubs.get(key)
         if pub is None:
             pub = self._ctl_pubs[key] = self.publisher(key)

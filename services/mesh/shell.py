@@ -17,13 +17,14 @@ import sys
 import threading
 import time
 
+from services import graph
 from services import messages
 from services.clock import SimClock, WallClock, epoch_in, wall_seconds
 from services.mesh.node import Node, Pub, Subscription, run_service
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
 
-SERVICES = ("logger", "ground", "onboard", "plant")
+SERVICES = graph.SERVICES
 STALL_S = 60.0  # a lockstep wait longer than this (wall) means a peer is gone
 START_DELAY_S = 0.3  # wall clock: t = 0 this long after the plant's announcement, so everyone has it
 
@@ -105,7 +106,7 @@ class Shell:
         expected = [s for s in self.args.expect.split(",") if s]
         starts = None
         if not self.lockstep and self.name != "plant":
-            starts = self.node.subscribe(self.key("ctl/plant"))
+            starts = self.node.subscribe(self.key(graph.ctl("plant")))
         await self.node.barrier(self.run, self.name, expected, self.args.barrier_timeout,
                                 publishers=[p._pub for p in self._pubs])
         if self.lockstep:

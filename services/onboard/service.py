@@ -8,7 +8,8 @@ import os
 
 import numpy as np
 
-from services.inprocess import make_onboard
+from services import graph
+from services.compose import make_onboard
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv
 
@@ -16,10 +17,10 @@ from services.mesh.shell import main_for, recv
 async def body(shell):
     opts = shell.opts
     onboard = make_onboard(opts)
-    cmd_pub = shell.publisher("heli/cmd")
-    gps_pub = shell.publisher("air/gps")
-    poses = shell.subscribe("heli/pose")
-    down = LinkEnd(shell, "down", "ground/ref", "air/ref")
+    cmd_pub = shell.publisher(graph.CMD)
+    gps_pub = shell.publisher(graph.GPS_SENT)
+    poses = shell.subscribe(graph.POSE)
+    down = LinkEnd(shell, "down")
     await shell.start()
     n = opts.n_ticks
     cn = np.empty((n, 2))

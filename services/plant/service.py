@@ -11,8 +11,10 @@ import os
 
 import numpy as np
 
+from services import graph
 from services.clock import to_ns, wall_seconds
-from services.inprocess import PLANT_ROW, make_plant
+from services.compose import make_plant
+from services.inprocess import PLANT_ROW
 from services.mesh.shell import main_for, recv
 
 PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
@@ -21,8 +23,8 @@ PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
 async def body(shell):
     opts = shell.opts
     plant = make_plant(opts)
-    pose_pub = shell.publisher("heli/pose")
-    cmds = shell.subscribe("heli/cmd")
+    pose_pub = shell.publisher(graph.POSE)
+    cmds = shell.subscribe(graph.CMD)
     if not shell.lockstep:
         _raise_priority()
     await shell.start()

@@ -1,0 +1,49 @@
+"""The composition module: the one place that builds a run's parts from its options.
+
+The in-process loop and every mesh service call these factories, so both fly the same parts built the same way.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from services.ground.core import GroundCore
+from services.link.netem import Link
+from services.onboard.controller import OnboardController
+from services.onboard.core import OnboardCore
+from services.options import RunOptions
+from services.plant.core import PlantCore
+from services.plant.model import Helicopter
+from services.seeding import rng
+
+
+def make_plant(opts: RunOptions) -> PlantCore:
+    return PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
+
+
+def make_onboard(opts: RunOptions) -> OnboardCore:
+    heli = Helicopter(opts.plant, opts.plant_dt)
+    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard, delay=opts.actuation_delay), opts.gps_every)
+
+
+def make_ground(opts: RunOptions) -> GroundCore:
+    rct = None
+    if opts.controller == "rct":
+        from services.ground.rct import RCT, configure_torch
+
+        configure_torch()
+        rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)  # v = kp e + kd e_dot uses the onboard's kp
+    return GroundCore(opts.path, opts.dt, rct)
+
+
+def make_cores(opts: RunOptions):
+    """The cores of one run, built the same way by the in-process loop and by each mesh service."""
+    return make_plant(opts), make_onboard(opts), make_ground(opts)
+
+
+def make_link(opts: RunOptions, direction: str) -> Link:
+    """One direction's link core, seeded from the run ("up" or "down")."""
+    return Link(getattr(opts.link, direction), rng(opts.seed, f"link-{direction}"))
+
+
+def make_links(opts: RunOptions):
+    return make_link(opts, "up"), make_link(opts, "down")

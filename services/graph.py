@@ -1,0 +1,78 @@
+"""The run's graph, declared once: every key, its message kind, the service that owns it and who reads it.
+
+Key names (`rotorlink/<run>/<suffix>`), the message kind of each key, the launch order, the logger's drain counts
+and the access rules (services/mesh/acl.py) all derive from this table; no other module spells a key.
+
+A key's owner is the only identity that may put on it. The link runs at its receiving end (docs/conventions.md),
+so the delivered side of each direction (`ground/gps`, `air/ref`) is put by the receiving service itself.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# Keys (suffixes after rotorlink/<run>/).
+POSE = "heli/pose"
+CMD = "heli/cmd"
+GPS_SENT = "air/gps"  # onboard -> up link
+GPS = "ground/gps"  # up link (at the ground) -> ground
+REF_SENT = "ground/ref"  # ground -> down link
+REF = "air/ref"  # down link (at the onboard) -> onboard
+GPS_LOST = "ground/gps/lost"
+REF_LOST = "air/ref/lost"
+UP_STATS = "link/up/stats"
+DOWN_STATS = "link/down/stats"
+FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes
+FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher saw them
+CTL = "ctl"  # ctl/<service>: each service's Status
+
+AIRCRAFT = ("plant", "onboard")  # losing one of these ends the flight
+SERVICES = ("logger", "ground", "onboard", "plant")  # launch order: the recorder first, the pace-maker last
+
+
+@dataclass(frozen=True)
+class Topic:
+    suffix: str
+    kind: str  # services.messages.KINDS
+    owner: str  # the one service that puts on it
+    readers: tuple[str, ...]  # services that subscribe to it (the logger reads everything)
+
+
+TOPICS: dict[str, Topic] = {t.suffix: t for t in (
+    Topic(POSE, "pose", "plant", ("onboard",)),
+    Topic(CMD, "cmd", "onboard", ("plant",)),
+    Topic(GPS_SENT, "gps", "onboard", ("ground",)),
+    Topic(GPS, "gps", "ground", ()),
+    Topic(REF_SENT, "ref", "ground", ("onboard",)),
+    Topic(REF, "ref", "onboard", ()),
+    Topic(GPS_LOST, "lost", "ground", ()),
+    Topic(REF_LOST, "lost", "onboard", ()),
+    Topic(UP_STATS, "link_stats", "ground", ()),
+    Topic(DOWN_STATS, "link_stats", "onboard", ()),
+    Topic(FAULTS_AIR, "fault", "onboard", ("launcher",)),
+    Topic(FAULTS_RUN, "fault", "launcher", ()),
+)}
+
+LINKS = {"up": (GPS_SENT, GPS), "down": (REF_SENT, REF)}  # direction -> (sent side, delivered side)
+LOST = {"up": GPS_LOST, "down": REF_LOST}
+STATS = {"up": UP_STATS, "down": DOWN_STATS}
+
+
+def ctl(service: str) -> str:
+    return f"{CTL}/{service}"
+
+
+def kind_of(suffix: str) -> str | None:
+    """Message kind of a key suffix, or None when the run has no such key."""
+    if suffix.startswith(CTL + "/"):
+        return "status"
+    topic = TOPICS.get(suffix)
+    return topic.kind if topic else None
+
+
+def published_by(service: str) -> list[str]:
+    """The data keys `service` owns (its ctl/<service> status aside)."""
+    return [t.suffix for t in TOPICS.values() if t.owner == service]
+
+
+def read_by(service: str) -> list[str]:
+    return [t.suffix for t in TOPICS.values() if service in t.readers]
