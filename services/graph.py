@@ -27,6 +27,7 @@ CTL = "ctl"  # ctl/<service>: each service's Status
 
 AIRCRAFT = ("plant", "onboard")  # losing one of these ends the flight
 SERVICES = ("logger", "ground", "onboard", "plant")  # launch order: the recorder first, the pace-maker last
+OBSERVERS = ("logger", "viewer")  # may subscribe to every key of the run, put only their own ctl/<name> status
 
 
 @dataclass(frozen=True)

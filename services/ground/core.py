@@ -30,7 +30,9 @@ class GroundCore:
     def tick(self, k: int) -> Ref:
         t = k * self.dt
         (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t)
-        if self.rct is not None and self._fresh:
+        if self.rct is not None and self._fresh and self._fix.comp >= 1.0:
+            # Learn only from a fix flown with this ground's compensation as sent: one flown in the onboard's
+            # failsafe (comp < 1) says nothing about it, and learning from it would wind the network up.
             fix = self._fix
             (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(from_ns(fix.stamp_ns))
             e = (fx - fix.x, fy - fix.y)

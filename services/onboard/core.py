@@ -53,6 +53,7 @@ class OnboardCore:
         gps = None
         if k % self.gps_every == 0:
             vx, vy, vz = world_velocity(s)
-            gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vx, vy=vy, vz=vz)
+            gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vx, vy=vy, vz=vz,
+                      cn_x=f.cn_x, cn_y=f.cn_y, comp=1.0, ref_stamp_ns=self._ref_stamp)
             self._gps_seq += 1
         return cmd, gps
