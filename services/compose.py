@@ -22,7 +22,9 @@ def make_plant(opts: RunOptions) -> PlantCore:
 
 def make_onboard(opts: RunOptions) -> OnboardCore:
     heli = Helicopter(opts.plant, opts.plant_dt)
-    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard, delay=opts.actuation_delay), opts.gps_every)
+    cfg = opts.onboard
+    return OnboardCore(OnboardController(heli, opts.dt, cfg, delay=opts.actuation_delay), opts.gps_every,
+                       opts.path, cfg.link_timeout, cfg.fallback_tau)
 
 
 def make_ground(opts: RunOptions) -> GroundCore:
@@ -32,7 +34,7 @@ def make_ground(opts: RunOptions) -> GroundCore:
 
         configure_torch()
         rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)  # v = kp e + kd e_dot uses the onboard's kp
-    return GroundCore(opts.path, opts.dt, rct)
+    return GroundCore(opts.path, opts.dt, rct, opts.onboard.link_timeout)
 
 
 def make_cores(opts: RunOptions):

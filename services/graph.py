@@ -22,6 +22,7 @@ REF_LOST = "air/ref/lost"
 UP_STATS = "link/up/stats"
 DOWN_STATS = "link/down/stats"
 FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes
+FAULTS_GROUND = "ground/fault"  # the ground's view of the up link
 FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher saw them
 CTL = "ctl"  # ctl/<service>: each service's Status
 
@@ -50,6 +51,7 @@ TOPICS: dict[str, Topic] = {t.suffix: t for t in (
     Topic(UP_STATS, "link_stats", "ground", ()),
     Topic(DOWN_STATS, "link_stats", "onboard", ()),
     Topic(FAULTS_AIR, "fault", "onboard", ("launcher",)),
+    Topic(FAULTS_GROUND, "fault", "ground", ("launcher",)),
     Topic(FAULTS_RUN, "fault", "launcher", ()),
 )}
 

@@ -67,6 +67,19 @@ def _through(rx: LinkReceiver, msg, tap: Tap | None) -> None:
             tap.on(graph.STATS[rx.direction], rx.stats_message(msg.stamp_ns), msg.stamp_ns)
 
 
+def _faults(new: list, suffix: str, faults: list, tap: Tap | None) -> None:
+    faults += new
+    if tap is not None:
+        for f in new:
+            tap.on(suffix, f, f.stamp_ns)
+
+
+def fault_list(faults) -> list[dict]:
+    """summary.json's `faults`: every change of fault state, in time order (Fault messages in)."""
+    rows = [{"t": round(f.stamp_ns * 1e-9, 6), "source": f.source, "what": f.what} for f in faults]
+    return sorted(rows, key=lambda r: r["t"])
+
+
 def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     plant, onboard, ground = compose.make_cores(opts)
@@ -75,6 +88,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     n = opts.n_ticks
     rows = np.empty((n, PLANT_ROW))
     cn = np.empty((n, 2))
+    faults: list = []
     dt = opts.dt
     in_flight = [plant.hold_command()] * opts.actuation_delay  # trim until the first command takes effect
     t0 = wall_seconds()
@@ -89,7 +103,10 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
             onboard.on_ref(msg, k)
         if k % opts.gps_every == 0:  # the ground samples at the GPS rate
             _through(down, ground.tick(k), tap)
+            _faults(ground.take_faults(), graph.FAULTS_GROUND, faults, tap)
         cmd, gps = onboard.tick(k, pose)
+        if onboard.faults:
+            _faults(onboard.take_faults(), graph.FAULTS_AIR, faults, tap)
         if tap is not None:
             tap.on(graph.CMD, cmd, cmd.stamp_ns)
         if gps is not None:
@@ -106,6 +123,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     series = to_series(opts, rows, cn)
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}
+    summary["faults"] = fault_list(faults)
     if ground.rct is not None:
         summary["rct"] = {"fixes_used": ground.fixes_used, "diverged": bool(ground.rct.diverged)}
     return summary, series

@@ -2,18 +2,28 @@
 
 The error fed to the network is measured at the fix's own stamp (path at t_fix minus the fix): over a delayed
 link the fix is old, and comparing it with the path *now* would add a spurious lag of delay x speed.
+
+No wind-up: every fix echoes the weight `comp` the onboard gave this ground's compensation. The network learns
+only from fixes flown with it as sent (comp = 1). While the ground is blind (the up link silent for
+`link_timeout`, or the onboard in its failsafe) the compensation is not checked by anything, so it leaks towards
+zero with rct.forget_tau instead of being flown stale when the link comes back.
 """
 from __future__ import annotations
 
+import math
+
 from services.clock import from_ns, to_ns
-from services.messages import Gps, Ref
+from services.messages import Fault, Gps, Ref
 
 
 class GroundCore:
-    def __init__(self, path, dt: float, rct=None):
+    """`link_timeout` (s): an up-link arrival gap this long is a fault (reported in `faults`)."""
+
+    def __init__(self, path, dt: float, rct=None, link_timeout: float = 0.5):
         self.path = path
         self.dt = dt
         self.rct = rct
+        self.link_timeout = link_timeout
         self._fix: Gps | None = None
         self._fix_stamp = -1
         self._fresh = False
@@ -21,28 +31,69 @@ class GroundCore:
         self.cn = (0.0, 0.0)
         self.cn_dot = (0.0, 0.0)
         self._seq = 0
+        self.faults: list[Fault] = []
+        self._fault_seq = 0
+        self._last_fix_t: float | None = None
+        self._silent = False
+        self._t_prev = 0.0
 
     def on_gps(self, msg: Gps) -> None:
         """Keep the freshest fix by stamp, so arrival order and duplicates do not change the result."""
         if msg.stamp_ns > self._fix_stamp:
             self._fix, self._fix_stamp, self._fresh = msg, msg.stamp_ns, True
 
+    def start_at(self, k: int, every: int) -> None:
+        """A ground (re)started mid-run: its first sample is tick k, one every `every` ticks (seq = k // every)."""
+        self._seq = k // every
+        self._t_prev = k * self.dt
+
+    @property
+    def blind(self) -> bool:
+        """No feedback on this ground's compensation: the up link is silent, or the onboard is not flying it."""
+        return self._silent or (self._fix is not None and self._fix.comp < 1.0)
+
     def tick(self, k: int) -> Ref:
         t = k * self.dt
+        self._watch_link(t)
         (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t)
-        if self.rct is not None and self._fresh and self._fix.comp >= 1.0:
-            # Learn only from a fix flown with this ground's compensation as sent: one flown in the onboard's
-            # failsafe (comp < 1) says nothing about it, and learning from it would wind the network up.
-            fix = self._fix
-            (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(from_ns(fix.stamp_ns))
-            e = (fx - fix.x, fy - fix.y)
-            edot = (fvx - fix.vx, fvy - fix.vy)
-            cn, cn_dot = self.rct.step((xd, yd), (vxd, vyd), (axd, ayd), e, edot)
-            self.cn = (float(cn[0]), float(cn[1]))
-            self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
-            self.fixes_used += 1
+        if self.rct is not None:
+            if self._fresh and self._fix.comp >= 1.0:
+                self._learn((xd, yd), (vxd, vyd), (axd, ayd))
+            elif self.blind:
+                self.rct.leak(math.exp(-(t - self._t_prev) / self.rct.config.forget_tau))
+                cn, cn_dot = self.rct.predict((xd, yd), (vxd, vyd), (axd, ayd))
+                self.cn = (float(cn[0]), float(cn[1]))
+                self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
+        self._t_prev = t
         self._fresh = False
         msg = Ref(stamp_ns=to_ns(t), seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
                   cn_x=self.cn[0], cn_y=self.cn[1], cn_dot_x=self.cn_dot[0], cn_dot_y=self.cn_dot[1])
         self._seq += 1
         return msg
+
+    def _learn(self, xd, vd, ad) -> None:
+        fix = self._fix
+        (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(from_ns(fix.stamp_ns))
+        e = (fx - fix.x, fy - fix.y)
+        edot = (fvx - fix.vx, fvy - fix.vy)
+        cn, cn_dot = self.rct.step(xd, vd, ad, e, edot)
+        self.cn = (float(cn[0]), float(cn[1]))
+        self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
+        self.fixes_used += 1
+
+    def _watch_link(self, t: float) -> None:
+        if self._fresh:
+            if self._silent:
+                self._fault(t, f"back after {t - self._last_fix_t:.2f} s: learning again")
+            self._last_fix_t, self._silent = t, False
+        elif self._last_fix_t is not None and not self._silent and t - self._last_fix_t > self.link_timeout + 1e-9:
+            self._silent = True
+            self._fault(t, f"silent for {t - self._last_fix_t:.2f} s: compensation held and fading, not learning")
+
+    def _fault(self, t: float, what: str) -> None:
+        self.faults.append(Fault(stamp_ns=to_ns(t), seq=self._fault_seq, source="up link", what=what))
+        self._fault_seq += 1
+
+    def take_faults(self) -> list[Fault]:
+        out, self.faults = self.faults, []
+        return out

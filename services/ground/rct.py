@@ -159,6 +159,10 @@ class RCT:
             return np.zeros(2), np.zeros(2)
         return self._output(self._forward(torch.from_numpy(raw[self._idx] * self._scl))[-1])
 
+    def leak(self, factor: float) -> None:
+        """Scale the output layer by `factor` in [0, 1]: C_N and its rate shrink by exactly that factor."""
+        self._A2.mul_(factor)
+
     def reset(self) -> None:
         """Re-draw the weights (continuing the seeded stream) and re-enable learning. Counters are kept."""
         self._init_weights()

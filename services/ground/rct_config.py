@@ -36,6 +36,9 @@ class RCTConfig:
         layer starts at zero so the compensation starts at exactly zero (no kick to the reference at switch-on).
     max_input: inputs (xd, vd, ad, e, ė) with |value| above this (or non-finite) are rejected.
     diverge_factor: raw |C_N| > diverge_factor·max_output (or |Ċ_N| > diverge_factor·max_rate) counts as divergence.
+    forget_tau (s): while the ground is blind (the up link silent, or fixes flown in the onboard's failsafe) the
+        output layer leaks with this time constant: a compensation nobody is checking goes stale, and fading it
+        towards plain PD keeps it from returning out of date (README, Faults and failsafes).
     on_diverge: "zero" = latch off: return zeros and stop learning until `reset()` (safe: plain PD);
         "reinit" = re-draw the weights from the seeded generator and keep learning.
     """
@@ -56,6 +59,7 @@ class RCTConfig:
     init_scale: float = 1.0
     max_input: float = 1e4
     diverge_factor: float = 10.0
+    forget_tau: float = 20.0
     on_diverge: str = "zero"
 
     def __post_init__(self):

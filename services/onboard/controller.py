@@ -25,9 +25,11 @@ class ControllerConfig:
     v_max: float = 1.0  # m/s, bound on the velocity reference (protects against large errors)
     alt_wn: float = 2.0  # rad/s, altitude hold natural frequency (damping 1)
     yaw_wn: float = 4.0  # rad/s, heading hold natural frequency (damping 1)
+    link_timeout: float = 0.5  # s without a new path message (arrival gap, not age) before the failsafe
+    fallback_tau: float = 2.0  # s for the ground's compensation to fade out in the failsafe, and back in after
 
     def __post_init__(self):
-        for name in ("kp", "v_max", "alt_wn", "yaw_wn"):
+        for name in ("kp", "v_max", "alt_wn", "yaw_wn", "link_timeout", "fallback_tau"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"controller option {name} must be a positive number, got {value!r}")

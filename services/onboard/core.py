@@ -1,25 +1,39 @@
-"""The onboard service's core: latest reference received, controller, GPS reports to the ground."""
+"""The onboard service's core: latest reference received, failsafe, controller, GPS reports to the ground."""
 from __future__ import annotations
 
-from services.messages import Cmd, Gps, Pose, Ref
+from services.clock import to_ns
+from services.messages import Cmd, Fault, Gps, Pose, Ref
 from services.plant.model import world_velocity
 
 from .controller import OnboardController, Reference
+from .failsafe import Failsafe
 
 
 class OnboardCore:
     """Between path messages (the ground samples every gps_every ticks) the onboard advances the last one along
     its own rates, x_d + v_d tau and C_N + C_N_dot tau, tau = time since it arrived, for at most HOLD_S; it does
-    not try to undo the link's delay (that is the paper's experiment)."""
+    not try to undo the link's delay (that is the paper's experiment).
+
+    The mission (`path`) is on board from take-off. When the down link goes silent the failsafe
+    (services/onboard/failsafe.py) blends from the ground's messages to the mission on PD alone, and back when they
+    resume; `faults` lists each change as a Fault message for the mesh."""
 
     HOLD_S = 0.5
 
-    def __init__(self, controller: OnboardController, gps_every: int = 1):
+    def __init__(self, controller: OnboardController, gps_every: int = 1, path=None,
+                 link_timeout: float = 0.5, fallback_tau: float = 2.0):
         self.controller = controller
         self.gps_every = gps_every
         self.dt = controller.dt
+        self.path = path
+        self.failsafe = Failsafe(self.dt, link_timeout, fallback_tau)
         self.received = Reference()  # hover at the start point until the first path message arrives
+        if path is not None:
+            self.received.x_d, self.received.y_d, self.received.z_d = path.sample(0.0)[0]
         self.ref = Reference()  # what is flown at this tick
+        self.comp = 1.0  # weight on the ground's messages at this tick (failsafe)
+        self.faults: list[Fault] = []
+        self._fault_seq = 0
         self._ref_stamp = -1
         self._ref_tick = 0
         self.refs_used = 0
@@ -33,6 +47,7 @@ class OnboardCore:
             return
         self._ref_stamp = msg.stamp_ns
         self._ref_tick = k
+        self.failsafe.arrived(k)
         r = self.received
         r.x_d, r.y_d, r.z_d, r.vx_d, r.vy_d = msg.x_d, msg.y_d, msg.z_d, msg.vx_d, msg.vy_d
         r.cn_x, r.cn_y, r.cn_dot_x, r.cn_dot_y = msg.cn_x, msg.cn_y, msg.cn_dot_x, msg.cn_dot_y
@@ -47,6 +62,12 @@ class OnboardCore:
         f.vx_d, f.vy_d = r.vx_d, r.vy_d
         f.cn_x, f.cn_y = r.cn_x + r.cn_dot_x * tau, r.cn_y + r.cn_dot_y * tau
         f.cn_dot_x, f.cn_dot_y = r.cn_dot_x, r.cn_dot_y
+        w = self.comp = self.failsafe.update(k)
+        if w < 1.0:
+            self._blend_mission(k * self.dt, w)
+        for ev in self.failsafe.take_events():
+            self.faults.append(Fault(stamp_ns=to_ns(ev.t), seq=self._fault_seq, source=ev.source, what=ev.what))
+            self._fault_seq += 1
         lat, lon, col, ped = self.controller.command(s, f)
         cmd = Cmd(stamp_ns=pose.stamp_ns, seq=self._cmd_seq, lat=lat, lon=lon, col=col, ped=ped)
         self._cmd_seq += 1
@@ -54,6 +75,19 @@ class OnboardCore:
         if k % self.gps_every == 0:
             vx, vy, vz = world_velocity(s)
             gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vx, vy=vy, vz=vz,
-                      cn_x=f.cn_x, cn_y=f.cn_y, comp=1.0, ref_stamp_ns=self._ref_stamp)
+                      cn_x=f.cn_x, cn_y=f.cn_y, comp=w, ref_stamp_ns=self._ref_stamp)
             self._gps_seq += 1
         return cmd, gps
+
+    def _blend_mission(self, t: float, w: float) -> None:
+        """Fly w x the ground's reference + (1 - w) x the mission on PD (no compensation)."""
+        f = self.ref
+        (xm, ym, zm), (vxm, vym, _), _ = self.path.sample(t)
+        v = 1.0 - w
+        f.x_d, f.y_d, f.z_d = w * f.x_d + v * xm, w * f.y_d + v * ym, w * f.z_d + v * zm
+        f.vx_d, f.vy_d = w * f.vx_d + v * vxm, w * f.vy_d + v * vym
+        f.cn_x, f.cn_y, f.cn_dot_x, f.cn_dot_y = w * f.cn_x, w * f.cn_y, w * f.cn_dot_x, w * f.cn_dot_y
+
+    def take_faults(self) -> list[Fault]:
+        out, self.faults = self.faults, []
+        return out
