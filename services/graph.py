@@ -24,6 +24,8 @@ DOWN_STATS = "link/down/stats"
 FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes
 FAULTS_GROUND = "ground/fault"  # the ground's view of the up link
 FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher saw them
+REPORT_PLANT = "report/plant"  # the plant's per-tick rows, at the end (report/<service>)
+REPORT_ONBOARD = "report/onboard"  # the compensation the onboard applied per tick, at the end
 CTL = "ctl"  # ctl/<service>: each service's Status
 
 AIRCRAFT = ("plant", "onboard")  # losing one of these ends the flight
@@ -53,6 +55,8 @@ TOPICS: dict[str, Topic] = {t.suffix: t for t in (
     Topic(FAULTS_AIR, "fault", "onboard", ("launcher",)),
     Topic(FAULTS_GROUND, "fault", "ground", ("launcher",)),
     Topic(FAULTS_RUN, "fault", "launcher", ()),
+    Topic(REPORT_PLANT, "series", "plant", ("launcher",)),
+    Topic(REPORT_ONBOARD, "series", "onboard", ("launcher",)),
 )}
 
 LINKS = {"up": (GPS_SENT, GPS), "down": (REF_SENT, REF)}  # direction -> (sent side, delivered side)
@@ -62,6 +66,10 @@ STATS = {"up": UP_STATS, "down": DOWN_STATS}
 
 def ctl(service: str) -> str:
     return f"{CTL}/{service}"
+
+
+def report(service: str) -> str:
+    return f"report/{service}"
 
 
 def kind_of(suffix: str) -> str | None:

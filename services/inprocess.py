@@ -25,7 +25,10 @@ SERIES = ("t", "x_d", "y_d", "z_d", "x", "y", "z", "vx", "vy", "vz", "phi", "the
           "lat", "lon", "col", "ped", "cn_x", "cn_y")
 
 
-PLANT_ROW = 17  # what the plant records per tick: t, the 12 states, the applied lat lon col ped
+# What the plant records per tick: t, the 12 states, the applied command.
+PLANT_COLUMNS = ("t", "x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r", "lat", "lon", "col", "ped")
+PLANT_ROW = len(PLANT_COLUMNS)
+ONBOARD_COLUMNS = ("cn_x", "cn_y")  # what the onboard records per tick: the compensation it applied
 
 
 def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:

@@ -80,10 +80,22 @@ def default_out(opts) -> str:
     return os.path.join("runs", f"{opts.scenario}-{opts.controller}-{stamp}")
 
 
-def write_run(out: str, summary: dict, series: dict) -> None:
+# Exit codes (README, Faults and failsafes).
+EXIT_OK = 0  # the flight completed (faults, if any, recovered: summary.json lists them)
+EXIT_ABORTED = 1  # the flight did not complete: an aircraft service was lost, or any service in sim clock
+EXIT_USAGE = 2  # a bad option or config
+EXIT_SERVICE_LOST = 3  # the flight completed, but the ground or the logger stayed down after its respawns
+EXIT_INTERRUPTED = 130  # Ctrl-C
+
+
+def write_summary(out: str, summary: dict) -> None:
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
+
+
+def write_run(out: str, summary: dict, series: dict) -> None:
+    write_summary(out, summary)
     np.savez(os.path.join(out, "timeseries.npz"), **series)
 
 
@@ -96,6 +108,10 @@ def print_summary(summary: dict, out: str) -> None:
     print("  tracking error   rms [cm]   max [cm]")
     for axis in "xy":
         print(f"    {axis}            {e[axis]['rms']:8.2f}   {e[axis]['max']:8.2f}")
+    for f in summary.get("faults", []):
+        print(f"  fault at {f['t']:7.2f} s  {f['source']}: {f['what']}")
+    if summary.get("status", "completed") != "completed":
+        print(f"  status: {summary['status']}")
     print(f"  wrote {out}/summary.json, {out}/timeseries.npz")
 
 
@@ -105,7 +121,7 @@ def main(argv=None) -> int:
         opts = options_from_args(args)
     except OptionError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     out = opts.out or default_out(opts)
     if opts.mode == "in-process":
         from services.inprocess import run
@@ -117,11 +133,12 @@ def main(argv=None) -> int:
         try:
             summary, series = run_mesh(opts, out, quiet=args.quiet)
         except MeshError as exc:
+            write_summary(out, exc.summary)
             print(f"error: {exc}", file=sys.stderr)
-            return 1
+            return EXIT_INTERRUPTED if exc.summary.get("status") == "interrupted" else EXIT_ABORTED
     write_run(out, summary, series)
     print_summary(summary, out)
-    return 0
+    return EXIT_SERVICE_LOST if summary.get("status", "completed") != "completed" else EXIT_OK
 
 
 if __name__ == "__main__":

@@ -1,14 +1,20 @@
 """The mesh launcher: every service its own process on a Zenoh peer mesh (unix sockets, no router, scouting off).
 
-Starts logger, ground, onboard and plant (in that order; the start-up barrier makes the order harmless),
-shows progress (sim time, speed factor, live error) from the plant's status messages, and on completion merges
-the plant's and onboard's per-tick records into the same time series and summary as the in-process loop. A
-service that dies stops the run: every other process is stopped and the error names the service.
+Starts the services in the graph's order (the start-up barrier makes the order harmless), shows progress (sim
+time, speed factor, live error) from the plant's status messages, and on completion builds the same time series and
+summary as the in-process loop from what the services report over the mesh (no shared disk: a Series message from
+the plant and one from the onboard, faults on their fault keys, counts in their done status).
+
+Which losses end a run (README, Faults and failsafes): the aircraft (plant, onboard) always; any service in sim
+clock (lockstep is deterministic only whole). In wall clock a lost ground or logger is a fault: recorded, and the
+service respawned (back-off, at most MAX_RESPAWNS times) while the aircraft flies on (its failsafe covers the
+gap). A respawned ground restores its checkpoint; a respawned logger writes the next segment, run.<n>.mcap.
 """
 from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import signal
 import sys
@@ -17,24 +23,33 @@ import uuid
 
 import numpy as np
 
-from services import graph
-from services import messages
-from services.clock import wall_seconds
-from services.inprocess import make_summary, to_series
+from services import graph, messages
+from services.clock import WallClock, to_ns, wall_seconds
+from services.inprocess import fault_list, make_summary, to_series
 from services.mesh.node import Node
-from services.mesh.supervisor import ChildFailed, Supervisor
+from services.mesh.supervisor import ChildFailed, Supervisor, describe
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
 from services.options import RunOptions
 
+MAX_RESPAWNS = 3
+BACKOFF_S = (0.2, 1.0, 3.0)  # before respawn 1, 2, 3
+REPORT_WAIT_S = 3.0  # after the services exit, how long to wait for reports still in flight
+LOGGER_GRACE_S = 3.0  # the logger's drain after every other service is done, before it is told to stop
+log = logging.getLogger("launcher")
+
 
 class MeshError(RuntimeError):
-    """A run that did not complete; the message names the service and its last error."""
+    """A run that did not complete; the message names the service and its last error. `summary` is what is known
+    (status, faults), for summary.json."""
+
+    def __init__(self, message: str, summary: dict | None = None):
+        super().__init__(message)
+        self.summary = summary or {}
 
 
 def service_names(logger: bool) -> list[str]:
-    names = ["ground", "onboard", "plant"]
-    return ["logger", *names] if logger else names
+    return [s for s in graph.SERVICES if logger or s != "logger"]
 
 
 def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None):
@@ -44,70 +59,258 @@ def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None
         # Ctrl-C stops the run cleanly even when the launcher was started with SIGINT ignored (a background job
         # of a shell without job control).
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    run = Run(opts, os.path.abspath(out), run_id, quiet)
     try:
-        return asyncio.run(_run(opts, os.path.abspath(out), run_id, quiet))
+        return asyncio.run(run.fly())
     except KeyboardInterrupt:
-        raise MeshError("interrupted (Ctrl-C): every service was stopped") from None
+        raise MeshError("interrupted (Ctrl-C): every service was stopped", run.partial("interrupted")) from None
 
 
-async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
-    options_path = os.path.join(out, "options.json")
-    with open(options_path, "w") as f:
-        json.dump(opts.to_tree(), f, indent=1)
-    names = service_names(opts.logger)
-    topo = unix_mesh(out, ["launcher", *names])
-    sup = Supervisor(out)
-    reports: dict[str, dict] = {}
-    t0 = wall_seconds()
-    try:
-        cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect)
-        async with Node(cfg, name="launcher") as node:
-            ctl = node.subscribe(messages.key(run_id, graph.ctl("*")))
-            common = ["--run", run_id, "--options", options_path, "--out", out, "--expect", ",".join(names)]
-            for name in names:
-                module, extra = ("services.logger", ["record"]) if name == "logger" else (f"services.{name}", [])
-                sup.start(name, module, [*extra, *common, *topo[name].args()])
-            waiting = asyncio.ensure_future(sup.wait())
-            progress = Progress(opts, quiet, t0)
-            try:
-                while not waiting.done():
-                    item = await ctl.recv_timeout(0.2)
-                    if item is not None:
-                        _on_status(item.msg, reports, progress)
-                await waiting  # raises ChildFailed
-                for item in ctl.drain():
-                    _on_status(item.msg, reports, progress)
-            except ChildFailed as exc:
-                last = reports.get(exc.name, {}).get("error", "")
-                raise MeshError(f"{exc}" + (f"\nits last error: {last}" if last else "")) from None
-            finally:
-                waiting.cancel()
-    finally:
-        sup.stop_all()
-        topo.cleanup()
-    wall = wall_seconds() - t0
-    series = merge_series(opts, out)
-    summary = make_summary(opts, series, wall, "mesh")
-    summary["run_id"] = run_id
-    loop = reports.get("plant", {}).get("loop_wall_s")
-    if loop:  # wall_s counts from the launcher's start; this is the lockstep run alone, like in-process wall_s
-        summary["loop_wall_s"] = loop
-        summary["loop_speed_factor"] = summary["sim_s"] / loop
-    summary["services"] = reports
-    summary["link"] = {"up": reports.get("ground", {}).get("link_up"),
-                       "down": reports.get("onboard", {}).get("link_down")}
-    for name in ("plant.npy", "onboard.npy"):
-        os.remove(os.path.join(out, name))
-    return summary, series
+class Run:
+    """One mesh run's launcher state: reports, faults, respawns."""
+
+    def __init__(self, opts: RunOptions, out: str, run_id: str, quiet: bool):
+        self.opts, self.out, self.run_id, self.quiet = opts, out, run_id, quiet
+        self.names = service_names(opts.logger)
+        self.reports: dict[str, dict] = {}  # done status bodies
+        self.series: dict[str, messages.Series] = {}
+        self.faults: list[messages.Fault] = []
+        self.rejected: dict[str, int] = {}
+        self.respawns: dict[str, int] = {}
+        self.segments = ["run.mcap"] if opts.logger else []
+        self.epoch: float | None = None
+        self.clock = WallClock()
+        self._fault_pub = None
+
+    def key(self, suffix: str) -> str:
+        return messages.key(self.run_id, suffix)
+
+    async def fly(self):
+        opts, out = self.opts, self.out
+        options_path = os.path.join(out, "options.json")
+        with open(options_path, "w") as f:
+            json.dump(opts.to_tree(), f, indent=1)
+        topo = unix_mesh(out, ["launcher", *self.names])
+        sup = self.sup = Supervisor(out, grace=1.0)
+        t0 = wall_seconds()
+        try:
+            cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect)
+            async with Node(cfg, name="launcher") as node:
+                ctl = node.subscribe(self.key(graph.ctl("*")))
+                inputs = [node.subscribe(self.key(s)) for s in graph.read_by("launcher")]
+                self._node = node
+                self._fault_pub = node.publisher(self.key(graph.FAULTS_RUN))
+                self._common = ["--run", self.run_id, "--options", options_path, "--out", out,
+                                "--expect", ",".join(self.names)]
+                self._endpoints = {n: topo[n].args() for n in self.names}
+                for name in self.names:
+                    sup.start(name, *self._command(name))
+                progress = Progress(opts, self.quiet, t0)
+                waiting = asyncio.ensure_future(sup.wait(self._on_failure if opts.clock == "wall" else None))
+                watchdog = asyncio.ensure_future(self._stop_logger_when_alone())
+                try:
+                    while not waiting.done():
+                        item = await ctl.recv_timeout(0.1)
+                        if item is not None:
+                            self._on_status(item.msg, progress)
+                        self._take(inputs)
+                    await waiting  # raises ChildFailed
+                    for item in ctl.drain():
+                        self._on_status(item.msg, progress)
+                    await self._await_reports(inputs)
+                except ChildFailed as exc:
+                    last = self.reports.get(exc.name, {}).get("error", "")
+                    self._fault(exc.name, f"lost ({describe(exc.returncode)}): the flight is stopped")
+                    raise MeshError(f"{exc}" + (f"\nits last error: {last}" if last else ""),
+                                    self.partial("aborted", failed=exc.name)) from None
+                finally:
+                    waiting.cancel()
+                    watchdog.cancel()
+        finally:
+            sup.stop_all()
+            topo.cleanup()
+        return self._summary(wall_seconds() - t0)
+
+    # --- services -------------------------------------------------------------------------------------------
+    def _command(self, name: str, rejoin: bool = False) -> tuple[str, list[str]]:
+        args = [*self._common, *self._endpoints[name]]
+        if name == "logger":
+            extra = ["record"]
+            if rejoin:
+                extra += ["--file", self.segments[-1], "--drain-timeout", "1"]
+            return "services.logger", [*extra, *args]
+        args.append("--ack-reports")
+        if rejoin:
+            args += ["--rejoin", "--epoch", repr(self.epoch)]
+        return f"services.{name}", args
+
+    async def _on_failure(self, child) -> str:
+        """Wall clock: a lost ground or logger is respawned (back-off, limited); anything else fails the run."""
+        name = child.name
+        if name in graph.AIRCRAFT or self.epoch is None:
+            return "fail"
+        n = self.respawns.get(name, 0)
+        if n >= MAX_RESPAWNS:
+            self._fault(name, f"lost ({describe(child.proc.returncode)}) after {n} respawns: flying on without it")
+            return "dropped"
+        self.respawns[name] = n + 1
+        self._fault(name, f"lost ({describe(child.proc.returncode)}): respawning (attempt {n + 1})")
+        await asyncio.sleep(BACKOFF_S[min(n, len(BACKOFF_S) - 1)])
+        if name == "logger":
+            self.segments.append(f"run.{len(self.segments)}.mcap")
+        self.sup.start(name, *self._command(name, rejoin=True), restart=True)
+        return "restarted"
+
+    async def _stop_logger_when_alone(self) -> None:
+        """Tell the logger to finish when every other service is gone but it waits on (e.g. for a dropped
+        ground's done)."""
+        if not self.opts.logger:
+            return
+        while True:
+            await asyncio.sleep(0.2)
+            others = [c for n, c in self.sup.children.items() if n != "logger"]
+            if others and all(c.proc.poll() is not None for c in others):
+                break
+        await asyncio.sleep(LOGGER_GRACE_S)
+        self._node.status(self.run_id, "launcher", "stop")
+
+    # --- what arrives ---------------------------------------------------------------------------------------
+    def _on_status(self, msg, progress: "Progress") -> None:
+        try:
+            if msg.state == "done":
+                body = json.loads(msg.message or "{}")
+                if not isinstance(body, dict):
+                    raise ValueError("done body is not a JSON object")
+                self.reports[msg.service] = body
+            elif msg.state == "error":
+                self.reports.setdefault(msg.service, {})["error"] = msg.message
+            elif msg.state == "start" and msg.service == "plant" and self.epoch is None:
+                self.epoch = float(msg.message)
+                self.clock.start(self.epoch)
+            elif msg.state == "running" and msg.service == "plant":
+                pos = json.loads(msg.message)
+                progress.update(float(msg.t), float(pos["x"]), float(pos["y"]))
+        except (ValueError, TypeError, KeyError) as exc:
+            self._reject(graph.ctl(msg.service), f"{msg.state}: {exc}")
+
+    def _take(self, inputs) -> None:
+        for sub in inputs:
+            for item in sub.drain():
+                msg = item.msg
+                if isinstance(msg, messages.Fault):
+                    self.faults.append(msg)
+                elif isinstance(msg, messages.Series) and item.key == self.key(graph.report(msg.service)):
+                    parts = self.series.setdefault(msg.service, SeriesParts())
+                    if parts.add(msg) and parts.complete:
+                        self._node.status(self.run_id, "launcher", "received", msg.service)
+
+    async def _await_reports(self, inputs) -> None:
+        deadline = wall_seconds() + REPORT_WAIT_S
+        while wall_seconds() < deadline:
+            self._take(inputs)
+            if all(s in self.series and self.series[s].complete for s in ("plant", "onboard")):
+                return
+            await asyncio.sleep(0.01)
+
+    def _reject(self, key: str, why: str) -> None:
+        self.rejected[key] = self.rejected.get(key, 0) + 1
+        if self.rejected[key] == 1:
+            log.warning("launcher: rejected a message on %s: %s", key, why)
+
+    def _fault(self, source: str, what: str) -> None:
+        t = self.clock.now() if self.epoch is not None else 0.0
+        f = messages.Fault(stamp_ns=max(0, to_ns(t)), seq=len(self.faults), source=source, what=what)
+        self.faults.append(f)
+        if not self.quiet:
+            print(f"  fault at t = {t:.2f} s: {source}: {what}", file=sys.stderr)
+        if self._fault_pub is not None:
+            self._fault_pub.put(f, f.stamp_ns)
+
+    # --- the result -----------------------------------------------------------------------------------------
+    def _rows(self, service: str, columns) -> np.ndarray:
+        parts = self.series.get(service)
+        rows = parts.array(columns, self.opts.n_ticks) if parts is not None else None
+        if rows is None:
+            raise MeshError(f"no complete time series from {service} arrived over the mesh",
+                            self.partial("incomplete"))
+        return rows
+
+    def _summary(self, wall: float):
+        from services.inprocess import ONBOARD_COLUMNS, PLANT_COLUMNS
+
+        opts = self.opts
+        series = to_series(opts, self._rows("plant", PLANT_COLUMNS), self._rows("onboard", ONBOARD_COLUMNS))
+        summary = make_summary(opts, series, wall, "mesh")
+        summary["run_id"] = self.run_id
+        loop = self.reports.get("plant", {}).get("loop_wall_s")
+        if loop:  # wall_s counts from the launcher's start; this is the lockstep run alone, like in-process wall_s
+            summary["loop_wall_s"] = loop
+            summary["loop_speed_factor"] = summary["sim_s"] / loop
+        summary["services"] = self.reports
+        summary["link"] = {"up": self.reports.get("ground", {}).get("link_up"),
+                           "down": self.reports.get("onboard", {}).get("link_down")}
+        summary.update(self._fault_part())
+        summary["status"] = "completed" if not self.dropped else "completed, service lost"
+        return summary, series
+
+    @property
+    def dropped(self) -> list[str]:
+        return [n for n, c in self.sup.children.items() if c.proc.returncode not in (0, None)]
+
+    def _fault_part(self) -> dict:
+        part = {"faults": fault_list(self.faults), "respawns": dict(self.respawns)}
+        if self.segments:
+            part["log_segments"] = list(self.segments)
+        if self.rejected:
+            part["launcher_rejected"] = dict(self.rejected)
+        return part
+
+    def partial(self, status: str, failed: str | None = None) -> dict:
+        """What summary.json says of a run that did not complete."""
+        out = {"status": status, "scenario": self.opts.scenario, "controller": self.opts.controller,
+               "mode": "mesh", "clock": self.opts.clock, "run_id": self.run_id, "services": self.reports,
+               "options": self.opts.to_tree(), **self._fault_part()}
+        if failed:
+            out["failed"] = failed
+        return out
 
 
-def _on_status(msg, reports: dict, progress: "Progress") -> None:
-    if msg.state == "done":
-        reports[msg.service] = json.loads(msg.message or "{}")
-    elif msg.state == "error":
-        reports.setdefault(msg.service, {})["error"] = msg.message
-    elif msg.state == "running" and msg.service == "plant":
-        progress.update(msg.t, json.loads(msg.message))
+class SeriesParts:
+    """The Series parts of one service, assembled (a part that does not fit is refused)."""
+
+    def __init__(self):
+        self.parts: dict[int, messages.Series] = {}
+        self.total: int | None = None
+        self.columns: list[str] | None = None
+
+    def add(self, msg: messages.Series) -> bool:
+        width = len(msg.columns)
+        if self.total is None:
+            self.total, self.columns = msg.total, list(msg.columns)
+        if (msg.total != self.total or list(msg.columns) != self.columns or width == 0 or msg.rows < 0
+                or len(msg.data) != 8 * width * msg.rows or not 0 <= msg.first_row <= msg.total - msg.rows):
+            return False
+        self.parts[msg.first_row] = msg
+        return True
+
+    @property
+    def complete(self) -> bool:
+        if self.total is None:
+            return False
+        end = 0
+        for first in sorted(self.parts):  # contiguous from row 0 to the last
+            if first != end:
+                return False
+            end += self.parts[first].rows
+        return end == self.total
+
+    def array(self, columns, n_rows: int) -> np.ndarray | None:
+        if not self.complete or self.columns != list(columns) or self.total != n_rows:
+            return None
+        out = np.empty((n_rows, len(columns)))
+        for first, p in self.parts.items():
+            out[first:first + p.rows] = np.frombuffer(p.data, dtype="<f8").reshape(p.rows, len(columns))
+        return out
 
 
 class Progress:
@@ -118,7 +321,7 @@ class Progress:
         self._next = t0 + 2.0
         self._path = opts.path
 
-    def update(self, t: float, pos: dict) -> None:
+    def update(self, t: float, x: float, y: float) -> None:
         now = wall_seconds()
         if self.quiet or now < self._next:
             return
@@ -126,9 +329,4 @@ class Progress:
         (xd, yd, _), _, _ = self._path.sample(t)
         total = self.opts.run_seconds
         print(f"  t = {t:6.1f} / {total:.0f} s   {t / max(now - self.t0, 1e-9):5.0f}x   "
-              f"error x {100 * (xd - pos['x']):6.2f} cm  y {100 * (yd - pos['y']):6.2f} cm", file=sys.stderr)
-
-
-def merge_series(opts: RunOptions, out: str) -> dict:
-    """The per-tick records of the plant and the onboard, in the in-process loop's SERIES layout."""
-    return to_series(opts, np.load(os.path.join(out, "plant.npy")), np.load(os.path.join(out, "onboard.npy")))
+              f"error x {100 * (xd - x):6.2f} cm  y {100 * (yd - y):6.2f} cm", file=sys.stderr)

@@ -137,6 +137,19 @@ class Fault(_Msg, tag="fault"):
     what: str
 
 
+class Series(_Msg, tag="series"):
+    """A part of a service's per-tick record of the run, sent at its end (the launcher's summary needs no shared
+    disk): rows first_row .. first_row + rows - 1 of `total`, each len(columns) float64 values, row-major,
+    little-endian, base64 in JSON. Parts stay under one zenoh batch (low-latency transport does not fragment)."""
+
+    service: str
+    columns: list[str]
+    first_row: int
+    rows: int
+    total: int
+    data: bytes
+
+
 class Status(_Msg, tag="status"):
     """Control plane: a service's state ('ready', 'running', 'done', 'error') and a message."""
 
@@ -154,6 +167,7 @@ KINDS: dict[str, type[_Msg]] = {
     "lost": Lost,
     "link_stats": LinkStats,
     "fault": Fault,
+    "series": Series,
     "status": Status,
 }
 

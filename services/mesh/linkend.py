@@ -8,10 +8,13 @@ LinkStats every STATS_EVERY messages (services/link/delivery.py). Sim clock: pub
 from __future__ import annotations
 
 import asyncio
+import logging
 
 from services import graph
 from services.compose import make_link
 from services.link.delivery import LinkReceiver, lookahead_ticks
+
+log = logging.getLogger("rotorlink.link")
 
 
 class LinkEnd:
@@ -25,6 +28,7 @@ class LinkEnd:
         self.inp = shell.subscribe(src)
         self.out = shell.publisher(dst, required=False)
         self.lost_pub = shell.publisher(graph.LOST[direction], required=False)
+        self._scheduled: set[asyncio.TimerHandle] = set()
         self.stats_pub = shell.publisher(graph.STATS[direction], required=False)
 
     def take(self, item) -> None:
@@ -37,9 +41,20 @@ class LinkEnd:
                 self.out.put_raw(item.raw, t_d_ns)
             else:
                 delay = t_d_ns * 1e-9 - self.shell.clock.now()
-                asyncio.get_running_loop().call_later(max(0.0, delay), self.out.put_raw, item.raw, t_d_ns)
+                handle = asyncio.get_running_loop().call_later(max(0.0, delay), self._deliver, item.raw, t_d_ns)
+                self._scheduled.add(handle)
         if self.receiver.stats_due():
             self.publish_stats()
+
+    def _deliver(self, raw: bytes, t_d_ns: int) -> None:
+        """Wall clock: a delivered copy whose time has come (never raises: it runs as a loop callback)."""
+        if len(self._scheduled) > 256:  # forget the handles that have run
+            now = asyncio.get_running_loop().time()
+            self._scheduled = {h for h in self._scheduled if h.when() > now}
+        try:
+            self.out.put_raw(raw, t_d_ns)
+        except Exception as exc:  # the session closing at the end of the run
+            log.debug("%s link: delivery not published: %s", self.direction, exc)
 
     def drain(self) -> None:
         for item in self.inp.drain():
@@ -63,6 +78,8 @@ class LinkEnd:
         if self.shell.lockstep:
             await self.wait_through(total - 1, recv)
         self.drain()
+        for handle in self._scheduled:  # wall clock: copies due after the end of the run are not delivered
+            handle.cancel()
         self.publish_stats()
 
     def due(self, k: int) -> list:

@@ -9,23 +9,28 @@ until it has recorded that many messages per key.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import logging
 import os
 import resource
+import signal
 import sys
 import threading
 import time
 
-from services import graph
-from services import messages
-from services.clock import SimClock, WallClock, epoch_in, wall_seconds
+import numpy as np
+
+from services import graph, messages
+from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
 from services.mesh.node import Node, Pub, Subscription, run_service
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
 
 SERVICES = graph.SERVICES
 STALL_S = 60.0  # a lockstep wait longer than this (wall) means a peer is gone
+SERIES_PART_BYTES = 32_768  # raw bytes per Series part: ~44 kB of base64, under zenoh's 64 kB batch
+REPORT_ACK_S = 3.0  # how long a service waits for the launcher to confirm its report before it closes anyway
 START_DELAY_S = 0.3  # wall clock: t = 0 this long after the plant's announcement, so everyone has it
 
 
@@ -41,6 +46,12 @@ def parser(name: str, doc: str) -> argparse.ArgumentParser:
     p.add_argument("--expect", default=",".join(SERVICES),
                    help="comma-separated services to wait for at start-up (default: all)")
     p.add_argument("--barrier-timeout", type=float, default=30.0)
+    p.add_argument("--epoch", type=float, default=None,
+                   help="wall clock: the run's t = 0 in Unix time (a service respawned mid-run; else the plant's)")
+    p.add_argument("--ack-reports", action="store_true",
+                   help="wait (up to REPORT_ACK_S) for the launcher to confirm each end-of-run report")
+    p.add_argument("--rejoin", action="store_true",
+                   help="wall clock: join a run in flight (respawned by the launcher): restore state, start now")
     add_zenoh_args(p)
     return p
 
@@ -85,7 +96,12 @@ class Shell:
         self.clock = WallClock() if self.opts.clock == "wall" else SimClock()
         self.lockstep = self.opts.clock == "sim"
         self.published: dict[str, int] = {}
+        self.deadline_misses = 0  # wall clock: ticks whose input or turn came too late (see each service)
         self._pubs: list[CountingPub] = []
+        if self.lockstep:
+            # A lockstep read blocks inside zenoh, where no Python signal handler runs: let SIGTERM end the
+            # process at once (the launcher removes the sockets), so a stop never waits for the grace period.
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
     def key(self, suffix: str) -> str:
         return messages.key(self.run, suffix)
@@ -104,12 +120,17 @@ class Shell:
     async def start(self) -> None:
         """Start-up barrier; on the wall clock also a common t = 0, announced by the plant (the pace-maker)."""
         expected = [s for s in self.args.expect.split(",") if s]
+        if self.args.ack_reports:
+            self._acks = self.node.subscribe(self.key(graph.ctl("launcher")))
         starts = None
         if not self.lockstep and self.name != "plant":
             starts = self.node.subscribe(self.key(graph.ctl("plant")))
         await self.node.barrier(self.run, self.name, expected, self.args.barrier_timeout,
                                 publishers=[p._pub for p in self._pubs])
         if self.lockstep:
+            return
+        if self.args.epoch is not None:
+            self.clock.start(self.args.epoch)
             return
         if self.name == "plant":
             epoch = epoch_in(START_DELAY_S)
@@ -128,10 +149,37 @@ class Shell:
     def progress(self, t: float, message: str = "") -> None:
         self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0)
 
+    async def report(self, suffix: str, columns: list[str], rows: np.ndarray) -> None:
+        """Send this service's per-tick record to the launcher (a Series message). A session closed right after a
+        large put may not have sent it all, so with --ack-reports wait for the launcher's confirmation."""
+        data = np.ascontiguousarray(rows, dtype="<f8")
+        pub = self.publisher(suffix, required=False)
+        t_ns = to_ns(self.clock.now())
+        step = max(1, SERIES_PART_BYTES // (8 * data.shape[1]))
+        for seq, i in enumerate(range(0, max(1, len(data)), step)):
+            part = data[i:i + step]
+            pub.put(messages.Series(stamp_ns=t_ns, seq=seq, service=self.name, columns=list(columns), first_row=i,
+                                    rows=len(part), total=len(data), data=part.tobytes()), t_ns)
+        if not self.args.ack_reports:
+            return
+        deadline = wall_seconds() + REPORT_ACK_S
+        while (left := deadline - wall_seconds()) > 0:
+            item = await self._acks.recv_timeout(left)
+            if item is not None and item.msg.state == "received" and item.msg.message == self.name:
+                return
+        logging.getLogger(self.name).warning("the launcher did not confirm the %s report", suffix)
+
+    def put_faults(self, pub: CountingPub, faults: list) -> None:
+        for f in faults:
+            logging.getLogger(self.name).warning("fault: %s: %s (t = %.2f s)", f.source, f.what, f.stamp_ns * 1e-9)
+            pub.put(f, f.stamp_ns)
+
     def done(self, extra: dict | None = None) -> None:
         use = resource.getrusage(resource.RUSAGE_SELF)  # all threads, zenoh's included
         body = {"published": self.published, "bad": self.node.bad_counts,
                 "cpu_s": round(use.ru_utime + use.ru_stime, 3), **(extra or {})}
+        if not self.lockstep:
+            body["deadline_misses"] = self.deadline_misses
         self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
 
 
@@ -193,6 +241,9 @@ def main_for(name: str, doc: str, body) -> None:
 
     try:
         run_service(amain)
+    except (asyncio.CancelledError, KeyboardInterrupt):  # SIGTERM or Ctrl-C: the session is closed; go now
+        sys.stderr.flush()
+        os._exit(143)
     except OptionError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         raise SystemExit(2)

@@ -25,7 +25,7 @@ from services.clock import wall_seconds
 TAIL_LINES = 20
 
 
-def _describe(returncode: int) -> str:
+def describe(returncode: int) -> str:
     if returncode < 0:
         try:
             return f"killed by {signal.Signals(-returncode).name}"
@@ -37,7 +37,7 @@ def _describe(returncode: int) -> str:
 class ChildFailed(RuntimeError):
     def __init__(self, name: str, returncode: int, tail: str, log_path: str):
         self.name, self.returncode, self.tail, self.log_path = name, returncode, tail, log_path
-        super().__init__(f"service {name!r} failed ({_describe(returncode)}); last stderr lines "
+        super().__init__(f"service {name!r} failed ({describe(returncode)}); last stderr lines "
                          f"({log_path}):\n{tail}")
 
 
@@ -81,29 +81,44 @@ class Supervisor:
         os.makedirs(self.run_dir, exist_ok=True)
 
     def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
-              cwd: str | None = None) -> Child:
-        if name in self.children:
+              cwd: str | None = None, restart: bool = False) -> Child:
+        """Start a child; `restart` replaces one that has exited (its logs are appended to)."""
+        old = self.children.get(name)
+        if old is not None and not (restart and old.proc.poll() is not None):
             raise ValueError(f"service {name!r} already started")
         out_log = os.path.join(self.run_dir, f"{name}.out.log")
         err_log = os.path.join(self.run_dir, f"{name}.err.log")
-        with open(out_log, "wb") as out, open(err_log, "wb") as err:
+        mode = "ab" if restart else "wb"
+        with open(out_log, mode) as out, open(err_log, mode) as err:
             proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
                                     stdout=out, stderr=err, start_new_session=True, env=env, cwd=cwd,
                                     preexec_fn=_preexec(os.getpid()))
         child = self.children[name] = Child(name, proc, err_log)
         return child
 
-    async def wait(self) -> None:
-        """Return when every child exited 0; raise ChildFailed for the first that did not."""
+    async def wait(self, on_failure=None) -> None:
+        """Return when every child exited 0; raise ChildFailed for the first that did not.
+
+        `on_failure(child)`, if given, is awaited first and answers "restarted" (it started the child again with
+        `start(..., restart=True)`: keep watching it), "dropped" (go on without it) or anything else (fail)."""
         loop = asyncio.get_running_loop()
-        pending = {c.name: loop.create_task(self._wait_one(c), name=f"wait-{c.name}") for c in self.children.values()}
+
+        def watch(c: Child):
+            return loop.create_task(self._wait_one(c), name=f"wait-{c.name}")
+
+        pending = {c.name: watch(c) for c in self.children.values()}
         try:
             while pending:
                 done, _ = await asyncio.wait(pending.values(), return_when=asyncio.FIRST_COMPLETED)
                 for task in done:
                     child = task.result()
                     del pending[child.name]
-                    if child.proc.returncode != 0:
+                    if child.proc.returncode == 0:
+                        continue
+                    verdict = await on_failure(child) if on_failure is not None else None
+                    if verdict == "restarted":
+                        pending[child.name] = watch(self.children[child.name])
+                    elif verdict != "dropped":
                         raise ChildFailed(child.name, child.proc.returncode, tail(child.err_log), child.err_log)
         finally:
             for task in pending.values():
@@ -149,7 +164,7 @@ class Supervisor:
             c.proc.wait()
 
     def status(self) -> dict[str, str]:
-        return {n: ("running" if c.proc.poll() is None else _describe(c.proc.returncode))
+        return {n: ("running" if c.proc.poll() is None else describe(c.proc.returncode))
                 for n, c in self.children.items()}
 
     async def __aenter__(self) -> "Supervisor":

@@ -36,8 +36,25 @@ class Topology:
         return self.services[name]
 
     def cleanup(self) -> None:
-        if self.sock_dir and self._owned_dir:
+        """Remove the socket files (a service killed mid-run leaves its socket behind) and their directory."""
+        if not self.sock_dir:
+            return
+        if self._owned_dir:
             shutil.rmtree(self.sock_dir, ignore_errors=True)
+            return
+        for eps in self.services.values():
+            for ep in eps.listen:
+                if ep.startswith("unixsock-stream/"):
+                    path = ep[len("unixsock-stream/"):]
+                    for name in (path, path + ".lock"):  # zenoh keeps a lock file beside each socket
+                        try:
+                            os.unlink(name)
+                        except OSError:
+                            pass
+        try:
+            os.rmdir(self.sock_dir)
+        except OSError:
+            pass
 
 
 def _chain(names: Sequence[str], endpoint_of) -> dict[str, Endpoints]:

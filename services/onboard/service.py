@@ -1,15 +1,16 @@
 """Onboard service: the helicopter's computer. Per pose: the freshest path received over the down link, the
-LQR-PD command (to the plant), and every gps_every ticks a GPS fix (up the link to the ground).
+failsafe, the LQR-PD command (to the plant), and every gps_every ticks a GPS fix (up the link to the ground).
 
 The down link is emulated here, at its receiving end (services/mesh/linkend.py). Lockstep: before tick k it waits
-for every path message that could be visible at tick k, i.e. those sent `lookahead` ticks earlier or more.
+for every path message that could be visible at tick k, i.e. those sent `lookahead` ticks earlier or more. Wall
+clock: it acts on each pose as it comes; a pose handled after its command was due at the plant is a deadline miss.
+Changes of failsafe state go out on air/fault; at the end the compensation applied per tick goes to the launcher.
 """
-import os
-
 import numpy as np
 
 from services import graph
 from services.compose import make_onboard
+from services.inprocess import ONBOARD_COLUMNS
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv
 
@@ -19,10 +20,12 @@ async def body(shell):
     onboard = make_onboard(opts)
     cmd_pub = shell.publisher(graph.CMD)
     gps_pub = shell.publisher(graph.GPS_SENT)
+    fault_pub = shell.publisher(graph.FAULTS_AIR, required=False)
     poses = shell.subscribe(graph.POSE)
     down = LinkEnd(shell, "down")
     await shell.start()
-    n = opts.n_ticks
+    n, dt = opts.n_ticks, opts.dt
+    due_after = max(opts.actuation_delay, 0.5) * dt  # when the plant flies this tick's command
     cn = np.empty((n, 2))
     for k in range(n):
         pose = (await recv(poses, f"pose {k}")).msg  # one per tick, in order, in both clocks
@@ -32,13 +35,21 @@ async def body(shell):
         for msg in down.due(k):
             onboard.on_ref(msg, k)
         cmd, gps = onboard.tick(k, pose)
-        t_ns = pose.stamp_ns if shell.lockstep else round(shell.clock.now() * 1e9)
+        if shell.lockstep:
+            t_ns = pose.stamp_ns
+        else:
+            now = shell.clock.now()
+            t_ns = round(now * 1e9)
+            if now > k * dt + due_after:
+                shell.deadline_misses += 1
         cmd_pub.put(cmd, t_ns)
         if gps is not None:
             gps_pub.put(gps, t_ns)
+        if onboard.faults:
+            shell.put_faults(fault_pub, onboard.take_faults())
         cn[k] = (onboard.ref.cn_x, onboard.ref.cn_y)
     await down.finish(opts.n_samples, recv)  # the ground sends one per sample
-    np.save(os.path.join(shell.args.out, "onboard.npy"), cn)
+    await shell.report(graph.REPORT_ONBOARD, ONBOARD_COLUMNS, cn)
     shell.done({"refs_used": onboard.refs_used, "link_down": down.receiver.link.stats_dict()})
 
 

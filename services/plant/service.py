@@ -2,9 +2,11 @@
 
 The command computed from pose j takes effect at tick j + actuation_delay (trim before that).
 Lockstep (sim clock): pose k, then wait for the command of tick k - delay, then advance; the plant is the
-pace-maker. Wall clock: pose at t_k, then the newest command due that has arrived (the previous one otherwise;
-with no actuation delay it waits until t_k + dt/2 for it). A pose's stamp is its tick time; its attachment
-the time it was actually published.
+pace-maker. Wall clock: pose at t_k, then the newest command computed for a tick <= k - delay that has arrived by
+the tick's deadline (t_k; t_k + dt/2 with no actuation delay); commands for later ticks wait for their turn. A tick
+whose own command is not there is a deadline miss: the previous command is held over, and counted. A pose's stamp
+is its tick time; its attachment the time it was actually published. At the end the plant sends its per-tick
+rows (time, state, applied command) to the launcher.
 """
 import json
 import os
@@ -14,10 +16,31 @@ import numpy as np
 from services import graph
 from services.clock import to_ns, wall_seconds
 from services.compose import make_plant
-from services.inprocess import PLANT_ROW
+from services.inprocess import PLANT_COLUMNS, PLANT_ROW
 from services.mesh.shell import main_for, recv
 
 PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
+
+
+class CommandQueue:
+    """Wall clock: commands by the tick they were computed for (seq), handed out when due."""
+
+    def __init__(self):
+        self._pending: dict[int, object] = {}
+        self.newest = None
+
+    def add(self, msg) -> None:
+        if self.newest is None or msg.seq > self.newest.seq:
+            self._pending[msg.seq] = msg
+
+    def due(self, j: int):
+        """The newest command computed for a tick <= j (None if none ever arrived); later ones stay queued."""
+        ready = [s for s in self._pending if s <= j]
+        if ready:
+            self.newest = self._pending[max(ready)]
+            for s in ready:
+                del self._pending[s]
+        return self.newest
 
 
 async def body(shell):
@@ -30,7 +53,7 @@ async def body(shell):
     await shell.start()
     n, dt = opts.n_ticks, opts.dt
     rows = np.empty((n, PLANT_ROW))
-    cmd = newest = None
+    queue = CommandQueue()
     delay = opts.actuation_delay
     next_report = loop_start = wall_seconds()
     for k in range(n):
@@ -51,10 +74,12 @@ async def body(shell):
         else:
             if delay == 0:
                 await shell.clock.sleep_until(t + 0.5 * dt)
-            for item in cmds.drain():  # the newest command due by now; the previous one if none arrived
-                if item.msg.seq <= j and (newest is None or item.msg.seq > newest.seq):
-                    newest = item.msg
-            cmd = newest or plant.hold_command()
+            for item in cmds.drain():
+                queue.add(item.msg)
+            cmd = queue.due(j)
+            if cmd is None or cmd.seq != j:
+                shell.deadline_misses += 1
+            cmd = cmd or plant.hold_command()
         s = plant.state
         rows[k] = (t, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped)
         plant.advance(cmd)
@@ -62,7 +87,7 @@ async def body(shell):
             next_report = wall_seconds() + PROGRESS_EVERY_S
             shell.progress(t, json.dumps({"x": s[0], "y": s[1]}))
     loop_wall = wall_seconds() - loop_start  # the run itself, start-up excluded (the in-process figure's scope)
-    np.save(os.path.join(shell.args.out, "plant.npy"), rows)
+    await shell.report(graph.REPORT_PLANT, PLANT_COLUMNS, rows)
     shell.done({"loop_wall_s": round(loop_wall, 4)})
 
 
