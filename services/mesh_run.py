@@ -272,7 +272,27 @@ class Run:
                "options": self.opts.to_tree(), **self._fault_part()}
         if failed:
             out["failed"] = failed
+        sup = getattr(self, "sup", None)
+        if sup is not None:
+            out["stopped_by_sigkill"] = list(sup.forced)
         return out
+
+
+def series_from_log(opts: RunOptions, path: str) -> dict:
+    """The run's time series from the Series reports recorded in an MCAP log (services run by hand, no launcher)."""
+    from services.inprocess import ONBOARD_COLUMNS, PLANT_COLUMNS
+    from services.logger.reader import iter_records
+
+    parts = {"plant": SeriesParts(), "onboard": SeriesParts()}
+    for topic, _, _, _, data in iter_records(path):
+        for name, p in parts.items():
+            if topic.endswith("/" + graph.report(name)):
+                p.add(messages.decode("series", data))
+    rows = parts["plant"].array(PLANT_COLUMNS, opts.n_ticks)
+    cn = parts["onboard"].array(ONBOARD_COLUMNS, opts.n_ticks)
+    if rows is None or cn is None:
+        raise ValueError(f"{path}: the log holds no complete time series of the plant and the onboard")
+    return to_series(opts, rows, cn)
 
 
 class SeriesParts:

@@ -131,10 +131,11 @@ def test_garbage_on_every_key_is_dropped_and_counted(tmp_path):
     assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9  # the run itself was not disturbed
 
 
-def interrupt_a_run(out: str, module: str | None, after_s: float):
+def interrupt_a_run(out: str, module: str | None, after_s: float, clock: str = "sim"):
     """Start a 400 s circle on the mesh, wait until `module`'s process (or every process) is up, let it run
     `after_s`, then SIGKILL that service (or SIGINT the launcher); returns (exit code, stderr)."""
-    proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet"],
+    proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet",
+                             "--clock", clock],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
@@ -147,6 +148,9 @@ def interrupt_a_run(out: str, module: str | None, after_s: float):
             elif len(pids) >= 5:  # the launcher and its four services
                 victims = pids
             time.sleep(0.2)
+        log = os.path.join(out, "run.mcap")
+        while time.monotonic() < deadline and (not os.path.exists(log) or os.path.getsize(log) < 20_000):
+            time.sleep(0.1)  # flying: the logger has flushed a few chunks (start-up is slow on a loaded machine)
         time.sleep(after_s)
         if module:
             os.kill(victims[0], signal.SIGKILL)
@@ -175,11 +179,16 @@ def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):
     assert not processes_mentioning(out)
 
 
-def test_ctrl_c_stops_every_service(tmp_path):
+@pytest.mark.parametrize("clock", ["sim", "wall"])
+def test_ctrl_c_stops_every_service_at_once(tmp_path, clock):
     out = str(tmp_path / "interrupted")
-    code, err = interrupt_a_run(out, None, 2.0)
-    assert code != 0 and "interrupted" in err
+    code, err = interrupt_a_run(out, None, 2.0, clock)
+    assert code == 130 and "interrupted" in err
     assert not processes_mentioning(out)
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    assert summary["status"] == "interrupted"
+    assert summary["stopped_by_sigkill"] == []  # each service ended on SIGTERM, none waited for the grace period
+    assert not os.path.exists(os.path.join(out, "sock"))  # sockets and their lock files removed
 
 
 def test_wall_mode_runs_a_short_step_at_1x(tmp_path):

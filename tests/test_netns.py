@@ -11,7 +11,7 @@ import pytest
 
 from services.inprocess import run as run_inprocess
 from services.logger.reader import iter_records
-from services.mesh_run import merge_series
+from services.mesh_run import series_from_log
 from services.options import build
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -78,7 +78,7 @@ def test_services_on_two_hosts_fly_the_in_process_run(hosts, tmp_path):
             p.kill()
     for name, p in procs.items():
         assert p.returncode == 0, (name, results[name][1][-2000:])
-    series = merge_series(build(tree), out)
+    series = series_from_log(build(tree), os.path.join(out, "run.mcap"))  # no shared disk: what the mesh carried
     _, ref = run_inprocess(build({**tree, "mode": "in-process"}))
     assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9 and np.max(np.abs(series["y"] - ref["y"])) <= 1e-9
     topics = {t.split("/", 2)[2] for t, *_ in iter_records(os.path.join(out, "run.mcap"))}

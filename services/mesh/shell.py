@@ -98,10 +98,10 @@ class Shell:
         self.published: dict[str, int] = {}
         self.deadline_misses = 0  # wall clock: ticks whose input or turn came too late (see each service)
         self._pubs: list[CountingPub] = []
-        if self.lockstep:
-            # A lockstep read blocks inside zenoh, where no Python signal handler runs: let SIGTERM end the
-            # process at once (the launcher removes the sockets), so a stop never waits for the grace period.
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
+        # event loop: no Python signal handler would run there. A service keeps nothing it must write at a stop,
+        # so SIGTERM ends the process at once (the launcher removes the sockets) and a stop never waits.
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
     def key(self, suffix: str) -> str:
         return messages.key(self.run, suffix)

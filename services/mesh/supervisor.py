@@ -78,6 +78,7 @@ class Supervisor:
         self.run_dir = os.fspath(run_dir)
         self.grace = grace
         self.children: dict[str, Child] = {}
+        self.forced: list[str] = []  # children that outlived SIGTERM by `grace` and were SIGKILLed
         os.makedirs(self.run_dir, exist_ok=True)
 
     def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
@@ -160,6 +161,8 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 pass
         for c in live:
+            if c.proc.poll() is None:
+                self.forced.append(c.name)
             _killpg(c.proc.pid, signal.SIGKILL)  # also any grandchildren left in the group
             c.proc.wait()
 
