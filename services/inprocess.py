@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import compose, graph, messages
-from services.clock import wall_seconds
+from services import compose, graph, messages, reports
+from services.clock import to_ns, wall_seconds
 from services.link.delivery import LinkReceiver
 from services.metrics import tracking_error
 from services.options import RunOptions
@@ -25,10 +25,7 @@ SERIES = ("t", "x_d", "y_d", "z_d", "x", "y", "z", "vx", "vy", "vz", "phi", "the
           "lat", "lon", "col", "ped", "cn_x", "cn_y")
 
 
-# What the plant records per tick: t, the 12 states, the applied command.
-PLANT_COLUMNS = ("t", "x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r", "lat", "lon", "col", "ped")
-PLANT_ROW = len(PLANT_COLUMNS)
-ONBOARD_COLUMNS = ("cn_x", "cn_y")  # what the onboard records per tick: the compensation it applied
+PLANT_ROW = len(reports.PLANT_COLUMNS)  # what the plant records per tick: t, the 12 states, the applied command
 
 
 def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:
@@ -123,6 +120,10 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     if tap is not None:  # the receiving ends' final reports, as the mesh services send them
         for rx in (up, down):
             tap.on(graph.STATS[rx.direction], rx.stats_message(rx.last_stamp_ns), rx.last_stamp_ns)
+        t_end = to_ns((n - 1) * dt)
+        for service, columns, data in (("plant", reports.PLANT_COLUMNS, rows), ("onboard", reports.ONBOARD_COLUMNS, cn)):
+            for part in reports.split(service, columns, data, t_end):
+                tap.on(graph.report(service), part, t_end)
     series = to_series(opts, rows, cn)
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}

@@ -21,9 +21,7 @@ import sys
 import threading
 import uuid
 
-import numpy as np
-
-from services import graph, messages
+from services import graph, messages, reports
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
 from services.mesh.node import Node
@@ -200,7 +198,7 @@ class Run:
                 if isinstance(msg, messages.Fault):
                     self.faults.append(msg)
                 elif isinstance(msg, messages.Series) and item.key == self.key(graph.report(msg.service)):
-                    parts = self.series.setdefault(msg.service, SeriesParts())
+                    parts = self.series.setdefault(msg.service, reports.Parts())
                     if parts.add(msg) and parts.complete:
                         self._node.status(self.run_id, "launcher", "received", msg.service)
 
@@ -227,19 +225,14 @@ class Run:
             self._fault_pub.put(f, f.stamp_ns)
 
     # --- the result -----------------------------------------------------------------------------------------
-    def _rows(self, service: str, columns) -> np.ndarray:
-        parts = self.series.get(service)
-        rows = parts.array(columns, self.opts.n_ticks) if parts is not None else None
-        if rows is None:
-            raise MeshError(f"no complete time series from {service} arrived over the mesh",
-                            self.partial("incomplete"))
-        return rows
-
     def _summary(self, wall: float):
-        from services.inprocess import ONBOARD_COLUMNS, PLANT_COLUMNS
-
         opts = self.opts
-        series = to_series(opts, self._rows("plant", PLANT_COLUMNS), self._rows("onboard", ONBOARD_COLUMNS))
+        records = ((self.key(graph.report(n)), m) for n, p in self.series.items() for m in p.parts.values())
+        try:
+            rows, cn = reports.from_records(records, opts.n_ticks)
+        except ValueError as exc:
+            raise MeshError(f"{exc} arrived over the mesh", self.partial("incomplete")) from None
+        series = to_series(opts, rows, cn)
         summary = make_summary(opts, series, wall, "mesh")
         summary["run_id"] = self.run_id
         loop = self.reports.get("plant", {}).get("loop_wall_s")
@@ -280,57 +273,15 @@ class Run:
 
 def series_from_log(opts: RunOptions, path: str) -> dict:
     """The run's time series from the Series reports recorded in an MCAP log (services run by hand, no launcher)."""
-    from services.inprocess import ONBOARD_COLUMNS, PLANT_COLUMNS
     from services.logger.reader import iter_records
 
-    parts = {"plant": SeriesParts(), "onboard": SeriesParts()}
-    for topic, _, _, _, data in iter_records(path):
-        for name, p in parts.items():
-            if topic.endswith("/" + graph.report(name)):
-                p.add(messages.decode("series", data))
-    rows = parts["plant"].array(PLANT_COLUMNS, opts.n_ticks)
-    cn = parts["onboard"].array(ONBOARD_COLUMNS, opts.n_ticks)
-    if rows is None or cn is None:
-        raise ValueError(f"{path}: the log holds no complete time series of the plant and the onboard")
-    return to_series(opts, rows, cn)
-
-
-class SeriesParts:
-    """The Series parts of one service, assembled (a part that does not fit is refused)."""
-
-    def __init__(self):
-        self.parts: dict[int, messages.Series] = {}
-        self.total: int | None = None
-        self.columns: list[str] | None = None
-
-    def add(self, msg: messages.Series) -> bool:
-        width = len(msg.columns)
-        if self.total is None:
-            self.total, self.columns = msg.total, list(msg.columns)
-        if (msg.total != self.total or list(msg.columns) != self.columns or width == 0 or msg.rows < 0
-                or len(msg.data) != 8 * width * msg.rows or not 0 <= msg.first_row <= msg.total - msg.rows):
-            return False
-        self.parts[msg.first_row] = msg
-        return True
-
-    @property
-    def complete(self) -> bool:
-        if self.total is None:
-            return False
-        end = 0
-        for first in sorted(self.parts):  # contiguous from row 0 to the last
-            if first != end:
-                return False
-            end += self.parts[first].rows
-        return end == self.total
-
-    def array(self, columns, n_rows: int) -> np.ndarray | None:
-        if not self.complete or self.columns != list(columns) or self.total != n_rows:
-            return None
-        out = np.empty((n_rows, len(columns)))
-        for first, p in self.parts.items():
-            out[first:first + p.rows] = np.frombuffer(p.data, dtype="<f8").reshape(p.rows, len(columns))
-        return out
+    prefix = "/report/"
+    records = ((topic, messages.decode("series", data)) for topic, _, _, _, data in iter_records(path)
+               if prefix in topic)
+    try:
+        return to_series(opts, *reports.from_records(records, opts.n_ticks))
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 class Progress:

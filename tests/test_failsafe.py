@@ -1,5 +1,7 @@
 """Faults in sim clock: the onboard failsafe, no wind-up at the ground, outages that are deterministic and equal
 on the mesh and in process (README, Faults and failsafes)."""
+import os
+
 import numpy as np
 import pytest
 
@@ -100,3 +102,18 @@ def test_outages_are_deterministic_and_the_mesh_flies_them_the_same(outage_run, 
     assert mesh_summary["faults"] == summary["faults"]
     for name in ("x", "y", "cn_x", "cn_y"):
         assert np.max(np.abs(mesh_series[name] - series[name])) <= 1e-9
+
+
+def test_the_fault_figure_comes_from_the_log_alone(tmp_path):
+    from services.analysis.faults import fault_events, faults_figure
+    from services.analysis.synth import record_run
+
+    opts = build({"scenario": "circle", "controller": "rct", "duration": 40.0,
+                  "link": {"down": {"outages": [[10.0, 20.0]]}}})
+    log = str(tmp_path / "run.mcap")
+    summary, series = record_run(opts, log)
+    events = fault_events(log)
+    assert [(e["source"], round(e["t"], 2)) for e in events] == [(f["source"], f["t"]) for f in summary["faults"]]
+    assert (tmp_path / "out").exists() is False
+    png = faults_figure(log, str(tmp_path / "out"))
+    assert os.path.getsize(png) > 10_000

@@ -1,4 +1,5 @@
-"""`python -m services.analysis report FILE -o DIR` and `compare A B ... -o DIR` (files or run directories)."""
+"""`python -m services.analysis report FILE -o DIR`, `compare A B ... -o DIR` (files or run directories) and
+`faults FILE -o DIR`."""
 from __future__ import annotations
 
 import argparse
@@ -70,6 +71,9 @@ def main(argv=None) -> int:
     pp.add_argument("-o", "--out", required=True, help="output directory (runs go to OUT/runs/)")
     pp.add_argument("--readme", help="also replace the results block of this README")
     pp.add_argument("--reuse", action="store_true", help="analyse the runs already in OUT/runs/")
+    fl = sub.add_parser("faults", help="error and C_N against time with outages and fault events, from a log")
+    fl.add_argument("file", help="run.mcap or a run directory containing it")
+    fl.add_argument("-o", "--out", required=True, help="output directory (faults.png, faults.json)")
     args = p.parse_args(argv)
     try:
         if args.command == "report":
@@ -78,6 +82,10 @@ def main(argv=None) -> int:
             print(f"{m['scenario']} / {m['controller']} / delay {_delay(m['delay_s'])} s: x rms {e['x']['rms']:.2f} "
                   f"max {e['x']['max']:.2f} cm, y rms {e['y']['rms']:.2f} max {e['y']['max']:.2f} cm; "
                   f"wrote {args.out}/metrics.json")
+        elif args.command == "faults":
+            from services.analysis.faults import faults_figure
+
+            print(f"wrote {faults_figure(args.file, args.out)}")
         elif args.command == "paper":
             from services.analysis.paper import paper
 

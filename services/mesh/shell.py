@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from services import graph, messages
+from services import graph, messages, reports
 from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
 from services.mesh.node import Node, Pub, Subscription, run_service
 from services.mesh.zconfig import add_zenoh_args, config_from_args
@@ -29,7 +29,6 @@ from services.options import OptionError, build
 
 SERVICES = graph.SERVICES
 STALL_S = 60.0  # a lockstep wait longer than this (wall) means a peer is gone
-SERIES_PART_BYTES = 32_768  # raw bytes per Series part: ~44 kB of base64, under zenoh's 64 kB batch
 REPORT_ACK_S = 3.0  # how long a service waits for the launcher to confirm its report before it closes anyway
 START_DELAY_S = 0.3  # wall clock: t = 0 this long after the plant's announcement, so everyone has it
 
@@ -152,14 +151,10 @@ class Shell:
     async def report(self, suffix: str, columns: list[str], rows: np.ndarray) -> None:
         """Send this service's per-tick record to the launcher (a Series message). A session closed right after a
         large put may not have sent it all, so with --ack-reports wait for the launcher's confirmation."""
-        data = np.ascontiguousarray(rows, dtype="<f8")
         pub = self.publisher(suffix, required=False)
         t_ns = to_ns(self.clock.now())
-        step = max(1, SERIES_PART_BYTES // (8 * data.shape[1]))
-        for seq, i in enumerate(range(0, max(1, len(data)), step)):
-            part = data[i:i + step]
-            pub.put(messages.Series(stamp_ns=t_ns, seq=seq, service=self.name, columns=list(columns), first_row=i,
-                                    rows=len(part), total=len(data), data=part.tobytes()), t_ns)
+        for part in reports.split(self.name, columns, rows, t_ns):
+            pub.put(part, t_ns)
         if not self.args.ack_reports:
             return
         deadline = wall_seconds() + REPORT_ACK_S

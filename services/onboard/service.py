@@ -10,7 +10,7 @@ import numpy as np
 
 from services import graph
 from services.compose import make_onboard
-from services.inprocess import ONBOARD_COLUMNS
+from services.reports import ONBOARD_COLUMNS
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv
 

@@ -16,7 +16,8 @@ import numpy as np
 from services import graph
 from services.clock import to_ns, wall_seconds
 from services.compose import make_plant
-from services.inprocess import PLANT_COLUMNS, PLANT_ROW
+from services.inprocess import PLANT_ROW
+from services.reports import PLANT_COLUMNS
 from services.mesh.shell import main_for, recv
 
 PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
