@@ -191,13 +191,15 @@ def test_ctrl_c_stops_every_service_at_once(tmp_path, clock):
     assert not os.path.exists(os.path.join(out, "sock"))  # sockets and their lock files removed
 
 
-def test_wall_mode_runs_a_short_step_at_1x(tmp_path):
+def test_wall_mode_flies_a_short_step_at_1x_as_the_sim_clock_does(tmp_path):
     out = tmp_path / "wall"
-    proc = launch("step", "--clock", "wall", "--duration", "3", "--out", str(out), "--quiet")
+    proc = launch("step", "--clock", "wall", "--duration", "8", "--out", str(out), "--quiet")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["clock"] == "wall" and summary["sim_s"] == pytest.approx(3.0)
-    assert 3.0 <= summary["wall_s"] < 20.0
+    assert summary["clock"] == "wall" and summary["sim_s"] == pytest.approx(8.0) and 8.0 <= summary["wall_s"]
+    ref, _ = run_inprocess(build({"scenario": "step", "duration": 8.0}))
+    for axis in "xy":  # the outcome, not only the run time (open loop once gave metres)
+        assert summary["error_cm"][axis]["max"] <= 1.25 * ref["error_cm"][axis]["max"] + 0.5
     assert summary["error_cm"]["x"]["max"] < 5.0  # it flew: hover held while the ramp began
 
 
