@@ -77,3 +77,26 @@ def test_compensation_acts_as_a_reference_shift(lin):
 def test_bad_controller_option_is_named():
     with pytest.raises(ValueError, match="kp"):
         ControllerConfig(kp=-1.0)
+
+
+def test_the_design_needs_no_python_control_and_matches_it_bit_for_bit():
+    import subprocess
+    import sys
+
+    import control
+
+    from services.onboard.linear import augmented, design
+
+    d = design(delay=2)
+    sysd = control.c2d(control.ss(d.A, d.B, np.eye(6), 0), d.dt, "zoh")
+    Az, Bz = augmented(d.A, d.B, d.dt, 0)
+    assert np.array_equal(Az, np.asarray(sysd.A)) and np.array_equal(Bz, np.asarray(sysd.B))
+    Az, Bz = augmented(d.A, d.B, d.dt, 2)
+    Qz = np.zeros((10, 10))
+    Qz[:6, :6] = d.Q
+    K, _, _ = control.dlqr(Az, Bz, Qz, d.R)
+    assert np.array_equal(np.asarray(K), d.K)
+    code = ("import sys; from services.compose import make_onboard; from services.options import build; "
+            "make_onboard(build({'scenario': 'circle'})); print('control' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"  # the onboard's start-up path does not load python-control

@@ -64,13 +64,32 @@ class Design:
         return np.log(z.astype(complex)) / self.dt
 
 
+def c2d(A, B, dt: float):
+    """Zero-order-hold discretisation: expm of [[A, B], [0, 0]] dt, as python-control's c2d(..., "zoh") computes
+    it (scipy.signal.cont2discrete). Plain scipy.linalg: python-control takes over a second to import, on the
+    onboard's start-up path (tests/test_onboard.py checks the two agree)."""
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    em = np.zeros((n + m, n + m))
+    em[:n, :n], em[:n, n:] = A, B
+    ms = expm(em * dt)[:n, :]
+    return ms[:, :n], ms[:, n:]
+
+
+def dlqr(A, B, Q, R):
+    """Discrete LQR gain K (u = -K x) from the stabilising solution of the discrete Riccati equation, the way
+    python-control's dlqr does without slycot."""
+    from scipy.linalg import solve, solve_discrete_are
+
+    X = solve_discrete_are(A, B, Q, R, s=np.zeros((A.shape[0], B.shape[1])))
+    return solve(B.T @ X @ B + R, B.T @ X @ A)
+
+
 def augmented(A, B, dt: float, delay: int):
     """ZOH discretisation at dt with `delay` ticks of actuation delay as extra states:
     z = [x, u_{k-delay}, ..., u_{k-1}], z+ = Az z + Bz u_k (the oldest command is the one applied)."""
-    import control  # imported where used: it takes most of a second to load
-
-    sysd = control.c2d(control.ss(A, B, np.eye(A.shape[0]), 0), dt, "zoh")
-    Ad, Bd = np.asarray(sysd.A), np.asarray(sysd.B)
+    Ad, Bd = c2d(A, B, dt)
     if delay == 0:
         return Ad, Bd
     n, m = Bd.shape
@@ -101,12 +120,10 @@ def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DE
     B = B_full[np.ix_(idx, np.array(LQR_INPUTS))]
     Q = np.diag(q)
     R = r * np.eye(2)
-    import control  # imported where used: it takes most of a second to load
-
     Az, Bz = augmented(A, B, dt, delay)
     Qz = np.zeros((Az.shape[0],) * 2)
     Qz[:6, :6] = Q  # the delayed commands carry no weight of their own
-    K, _, _ = control.dlqr(Az, Bz, Qz, R)
+    K = dlqr(Az, Bz, Qz, R)
     return Design(dt=dt, trim_state=state, trim_controls=controls, A_full=A_full, B_full=B_full, A=A, B=B,
                   K=np.asarray(K), delay=delay, Q=Q, R=R)
 
