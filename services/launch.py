@@ -41,6 +41,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any option by its dotted name, e.g. --set rct.lr=0.005 --set link.up.delay=0.5")
     p.add_argument("--quiet", action="store_true", help="no progress lines on a mesh run")
+    p.add_argument("--live", metavar="[HOST:]PORT",
+                   help="mesh: serve a live Foxglove view of the run here (README, Live view)")
     return p
 
 
@@ -106,6 +108,16 @@ def main(argv=None) -> int:
     except OptionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.live is not None:
+        from services.viewer.server import AddressError, parse_address
+
+        try:
+            if opts.mode != "mesh":
+                raise AddressError("--live: the live view needs the mesh (drop --in-process)")
+            parse_address(args.live)
+        except AddressError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     out = opts.out or default_out(opts)
     if opts.mode == "in-process":
         from services.inprocess import run
@@ -115,7 +127,7 @@ def main(argv=None) -> int:
         from services.mesh_run import MeshError, run_mesh
 
         try:
-            summary, series = run_mesh(opts, out, quiet=args.quiet)
+            summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live)
         except MeshError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1

@@ -26,6 +26,7 @@ from services.mesh.supervisor import ChildFailed, Supervisor
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
 from services.options import RunOptions
+from services.viewer import hook as viewer_hook
 
 
 class MeshError(RuntimeError):
@@ -37,7 +38,7 @@ def service_names(logger: bool) -> list[str]:
     return ["logger", *names] if logger else names
 
 
-def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None):
+def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, live: str | None = None):
     os.makedirs(out, exist_ok=True)
     run_id = run_id or f"r{uuid.uuid4().hex[:12]}"
     if threading.current_thread() is threading.main_thread():
@@ -45,17 +46,17 @@ def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None
         # of a shell without job control).
         signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        return asyncio.run(_run(opts, os.path.abspath(out), run_id, quiet))
+        return asyncio.run(_run(opts, os.path.abspath(out), run_id, quiet, live))
     except KeyboardInterrupt:
         raise MeshError("interrupted (Ctrl-C): every service was stopped") from None
 
 
-async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
+async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool, live: str | None = None):
     options_path = os.path.join(out, "options.json")
     with open(options_path, "w") as f:
         json.dump(opts.to_tree(), f, indent=1)
     names = service_names(opts.logger)
-    topo = unix_mesh(out, ["launcher", *names])
+    topo = unix_mesh(out, ["launcher", *viewer_hook.names(live), *names])
     sup = Supervisor(out)
     reports: dict[str, dict] = {}
     t0 = wall_seconds()
@@ -64,6 +65,12 @@ async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
         async with Node(cfg, name="launcher") as node:
             ctl = node.subscribe(messages.key(run_id, graph.ctl("*")))
             common = ["--run", run_id, "--options", options_path, "--out", out, "--expect", ",".join(names)]
+            if live:  # the viewer serves before the flight starts, outside it (services/viewer/hook.py)
+                try:
+                    await viewer_hook.start(sup, ctl, live, common, topo["viewer"].args(),
+                                            lambda msg: _on_status(msg, reports, None))
+                except RuntimeError as exc:
+                    raise MeshError(str(exc)) from None
             for name in names:
                 module, extra = ("services.logger", ["record"]) if name == "logger" else (f"services.{name}", [])
                 sup.start(name, module, [*extra, *common, *topo[name].args()])

@@ -44,6 +44,8 @@ def data_stream(path: str) -> dict:
     the control plane (ctl/**) carries wall-clock progress and is left out."""
     out = {}
     for topic, log_ns, pub_ns, seq, data in iter_records(path):
+        if not topic.startswith("rotorlink/"):  # the live view's /view/* channels
+            continue
         suffix = topic.split("/", 2)[2]
         if not suffix.startswith("ctl/"):
             out.setdefault(suffix, []).append((log_ns, pub_ns, seq, bytes(data)))

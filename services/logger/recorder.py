@@ -42,6 +42,7 @@ class Recorder:
         self._writer.start(profile="", library="rotorlink")
         self._schemas: dict[str | None, int] = {}  # kind (None = unknown) -> schema id
         self._channels: dict[str, tuple[int, int]] = {}  # key -> (channel id, derived channel id or 0)
+        self._extra: dict[str, int] = {}  # topic -> channel id (record_extra)
         self.counts: dict[str, int] = {}  # topic -> messages written (derived channels included)
         self.derive_errors = 0  # pose payloads that could not be turned into a PoseInFrame
         self._flush_period = flush_period_s
@@ -68,6 +69,20 @@ class Recorder:
                 return
             self._writer.add_message(derived_id, log_time_ns, derived, publish_time_ns, sequence)
             self.counts[key + DERIVED_SUFFIX] += 1
+
+    def record_extra(self, topic: str, schema: dict, data: bytes, log_time_ns: int) -> None:
+        """A message of a channel not on the mesh (the live view's /view/* channels); `schema["title"]` names the
+        schema. Registered on first use; publish_time = log_time, no sequence."""
+        cid = self._extra.get(topic)
+        if cid is None:
+            name = schema["title"]
+            sid = self._schemas.get(name)
+            if sid is None:
+                sid = self._schemas[name] = self._writer.register_schema(name, "jsonschema", _schema_bytes(schema))
+            cid = self._extra[topic] = self._writer.register_channel(topic, "json", sid, {"kind": "view"})
+            self.counts[topic] = 0
+        self._writer.add_message(cid, log_time_ns, data, log_time_ns, 0)
+        self.counts[topic] += 1
 
     def flush_if_due(self, wall_now: float) -> bool:
         """Close the open chunk and flush the file when `flush_period_s` of wall time has passed since the

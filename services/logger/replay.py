@@ -2,7 +2,8 @@
 
 Messages go out in recorded log-time order, payload bytes unchanged, attachment = the recorded log_time, spaced
 by the recorded log-time differences divided by --rate (or back to back with --fast). Derived channels
-(`.../foxglove`) are skipped unless named in --topics. --prefix P replaces the leading `rotorlink/<run>` of every
+(`.../foxglove`, `/view/*`) are skipped unless named in --topics. With --live the file is served to Foxglove
+clients instead (services/viewer/replay.py). --prefix P replaces the leading `rotorlink/<run>` of every
 topic, so a replay can run next to a live run without cross-talk.
 """
 from __future__ import annotations
@@ -16,6 +17,7 @@ from mcap.reader import make_reader
 from services.clock import WallClock, to_ns
 from services.logger.reader import LogFileError, _corrupt, check_file, iter_records
 from services.logger.recorder import DERIVED_SUFFIX
+from services.viewer.core import PREFIX as VIEW_PREFIX
 
 YIELD_EVERY = 256  # --fast: let the event loop breathe this often
 
@@ -35,7 +37,7 @@ def file_topics(path: str) -> list[str]:
 def select_topics(topics: list[str], wanted: list[str] | None) -> list[str]:
     """Recorded topics to replay. `wanted` entries match a full topic or its tail after rotorlink/<run>/."""
     if not wanted:
-        return [t for t in topics if not t.endswith(DERIVED_SUFFIX)]
+        return [t for t in topics if not t.endswith(DERIVED_SUFFIX) and not t.startswith(VIEW_PREFIX)]
     out = [t for t in topics if any(t == w or t.endswith("/" + w.strip("/")) for w in wanted)]
     missing = [w for w in wanted if not any(t == w or t.endswith("/" + w.strip("/")) for t in topics)]
     if missing:
@@ -64,7 +66,7 @@ async def replay(args) -> int:
     async with Node(config_from_args(args), name="replay") as node:
         pubs = {t: node.publisher(retopic(t, args.prefix)) for t in topics}
         try:
-            await node.wait_matching(list(pubs.values()), args.wait)
+            await node.wait_matching(list(pubs.values()), 3.0 if args.wait is None else args.wait)
         except TimeoutError as exc:
             print(f"replay: {exc}; replaying anyway", file=sys.stderr)
         total = 0
@@ -98,6 +100,11 @@ def _cmd_replay(args) -> int:
     from services.mesh import run_service
 
     check_file(args.file)  # a bad file fails before any zenoh session opens
+    if args.live is not None:
+        from services.viewer.replay import serve_file
+
+        topics = file_topics(args.file)
+        return serve_file(args, select_topics(topics, args.topics) if args.topics else topics)
     try:
         return run_service(lambda: replay(args))
     except (KeyboardInterrupt, asyncio.CancelledError):
@@ -117,6 +124,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--end", type=float, help="up to this log time, run seconds (exclusive)")
     p.add_argument("--loop", action="store_true", help="repeat until interrupted")
     p.add_argument("--prefix", help="replace the leading rotorlink/<run> of each topic by this")
-    p.add_argument("--wait", type=float, default=3.0, help="wait this long for subscribers to match, s")
+    p.add_argument("--wait", type=float, help="wait this long for subscribers to match, s (default 3; with --live "
+                                             "30, for a Foxglove client to subscribe)")
+    p.add_argument("--live", metavar="[HOST:]PORT",
+                   help="serve the file to Foxglove clients (WebSocket) here instead of the mesh (README, Live view)")
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_replay)

@@ -2,7 +2,8 @@
 
 Subscribes to rotorlink/<run>/** (validating decode: bad payloads are counted by the Node and dropped), then joins
 the start-up barrier, so no first message is lost. Each sample is written with log_time = its attachment time,
-publish_time = stamp_ns, sequence = seq, payload bytes as received.
+publish_time = stamp_ns, sequence = seq, payload bytes as received. The live view's channels (/view/*, from
+services/viewer/core.py) are written beside them, so the Foxglove layout opens a log like the live server.
 
 End of run (drain protocol):
   - every expected service publishes on ctl/<service> Status(state="done",
@@ -26,6 +27,7 @@ from services import graph
 from services import messages
 from services.clock import wall_seconds
 from services.logger.recorder import Recorder, run_metadata
+from services.viewer.core import CHANNELS as VIEW_CHANNELS, ViewCore
 
 IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
 POLL_S = 0.002  # how often the FIFO is looked at
@@ -72,6 +74,7 @@ class Drain:
 
 async def record(args, tree: dict) -> int:
     from services.mesh import Node, config_from_args
+    from services.options import build
 
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, args.file)
@@ -81,18 +84,23 @@ async def record(args, tree: dict) -> int:
     drain = Drain(s for s in args.expect.split(",") if s)
     reason = "drained"
     rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
+    opts = build(tree)
+    view = ViewCore(opts.path, opts.run_seconds)  # the live view's /view/* channels, so one layout opens both
     try:
         async with Node(config_from_args(args), name=ME) as node:
             # Before the barrier: nothing published after it is missed. Read from zenoh's FIFO in batches (see
             # _poll) rather than one thread hand-off per message: the logger receives every message of the run.
             sub = node.subscribe(prefix + "**", blocking=True)
-            write, flush = rec.record, rec.flush_if_due
+            write, flush, write_view, feed_view = rec.record, rec.flush_if_due, rec.record_extra, view.feed
+            skip = len(prefix)
 
             def consume(items) -> None:
                 for item in items:
                     key, msg = item.key, item.msg
                     write(key, item.raw, item.t_ns, msg.stamp_ns, msg.seq)
                     counts[key] = counts.get(key, 0) + 1
+                    for topic, data in feed_view(key[skip:], msg, item.t_ns):
+                        write_view(topic, VIEW_CHANNELS[topic], data, item.t_ns)
                     if key.startswith(ctl):
                         drain.on_status(msg)
 

@@ -1,0 +1,94 @@
+"""`python -m services.logger replay FILE --live [HOST:]PORT`: serve a recorded MCAP to Foxglove clients.
+
+Every channel of the file (the run's keys, the derived pose channel and the live view's /view/* channels, which
+the logger writes) is advertised with its recorded schema; once a client has subscribed (or --wait has passed),
+the messages go out in log-time order with their recorded log times and payload bytes, spaced like the recording
+divided by --rate, or back to back with --fast. The same layout then shows the replay and the live run.
+"""
+from __future__ import annotations
+
+import asyncio
+import sys
+
+from mcap.reader import make_reader
+
+from services.clock import WallClock, to_ns, wall_seconds
+from services.logger.reader import _corrupt, check_file, iter_records
+from services.viewer.server import AddressError, LiveServer, parse_address
+
+BACKLOG = 1 << 16  # per client: a replay at --fast should not outrun a client that reads as it comes
+WAIT_S = 30.0  # default --wait with --live: time to open Foxglove and connect
+SETTLE_S = 0.5  # after the first subscription, for the client's other subscriptions to arrive
+LINGER_S = 1.0  # after the last message, before the server closes (queued messages leave)
+YIELD_EVERY = 256
+
+
+def file_channels(path: str) -> dict[str, tuple[str, bytes]]:
+    """{topic: (schema name, schema bytes)} of a finished MCAP file."""
+    check_file(path)
+    with open(path, "rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception as exc:
+            raise _corrupt(path, exc) from None
+    out = {}
+    for ch in (summary.channels.values() if summary else ()):
+        schema = summary.schemas.get(ch.schema_id)
+        out[ch.topic] = (schema.name, bytes(schema.data)) if schema else ("", b"{}")
+    return out
+
+
+async def _serve(args, server: LiveServer, topics: list[str]) -> int:
+    wait = WAIT_S if args.wait is None else args.wait
+    deadline = wall_seconds() + wait
+    while not server.subscribed and wall_seconds() < deadline:
+        await asyncio.sleep(0.05)
+    if server.subscribed:
+        await asyncio.sleep(SETTLE_S)
+    else:
+        print(f"replay: no client subscribed within {wait:g} s; serving anyway", file=sys.stderr)
+    start_ns = None if args.start is None else to_ns(args.start)
+    end_ns = None if args.end is None else to_ns(args.end)
+    rate = None if args.fast else args.rate
+    total = 0
+    while True:
+        clock, first, n = WallClock(), None, 0
+        for topic, log_ns, _pub, _seq, data in iter_records(args.file, topics, start_ns, end_ns):
+            if rate is not None:
+                if first is None:
+                    first = log_ns
+                    clock.start()
+                await clock.sleep_until((log_ns - first) * 1e-9 / rate)
+            elif n % YIELD_EVERY == 0:
+                await asyncio.sleep(0)
+            server.log(topic, data, log_ns)
+            n += 1
+        total += n
+        if not args.loop:
+            break
+    await asyncio.sleep(LINGER_S)
+    return total
+
+
+def serve_file(args, topics: list[str]) -> int:
+    """The replay command's --live path; topics: the recorded topics to serve."""
+    if args.rate is not None and not args.rate > 0:
+        raise SystemExit("error: --rate must be > 0")
+    try:
+        host, port = parse_address(args.live)
+        channels = file_channels(args.file)
+        server = LiveServer(host, port, {t: channels[t] for t in topics}, backlog=BACKLOG)
+    except AddressError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"replay: serving {args.file} on ws://{host}:{server.port}", file=sys.stderr, flush=True)
+    try:
+        total = asyncio.run(_serve(args, server, topics))
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        return 130
+    finally:
+        report = server.report()
+        server.close()
+    print(f"replay: {total} messages read, {sum(report['served'].values())} served to {report['clients']} "
+          f"client(s)", file=sys.stderr)
+    return 0

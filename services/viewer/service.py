@@ -1,0 +1,214 @@
+"""`python -m services.viewer --run RUN --options FILE --live [HOST:]PORT`: the viewer service.
+
+A peer like the logger (identity "viewer", graph.OBSERVERS) but outside the flight: it is in nobody's --expect,
+joins no barrier and announces no data keys, so nothing waits for it and the logger does not drain it. It serves
+the /view/* channels of services/viewer/core.py on a Foxglove WebSocket server.
+
+Never in the way of the flight:
+- it subscribes to the run's keys only while some Foxglove client is subscribed (no client: no traffic to it);
+- each key is read from a zenoh ring buffer (RingChannel) that overwrites the oldest sample when the viewer falls
+  behind, so a slow viewer never pushes back on a publisher; the overwritten ones are counted from seq gaps, and
+  the small rings of the per-tick keys (pose, cmd) thin them to about RING_TICK / POLL_S per second in a fast
+  sim-clock run;
+- foxglove-sdk drops the oldest message for a client whose queue is full (it never blocks).
+It ends when every expected flight service is done (or the launcher says stop) and reports in its done status
+(ctl/viewer): served messages per topic, clients, overwritten samples per key, bad payloads.
+
+Start-up: it publishes Status(state="serving", message=<ws url>) every READY_PERIOD_S until it has heard from a
+flight service; the launcher starts the flight after the first one (services/viewer/hook.py).
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import resource
+import sys
+
+import zenoh
+
+from services import graph
+from services import messages
+from services.clock import wall_seconds
+from services.mesh.node import Node, run_service
+from services.mesh.shell import load_options
+from services.mesh.zconfig import add_zenoh_args, config_from_args
+from services.options import OptionError
+from services.viewer.core import CHANNELS, ViewCore
+from services.viewer.server import AddressError, LiveServer, parse_address
+
+ME = "viewer"
+SERVING = "serving"
+POLL_S = 0.02  # how often the rings are read (50 Hz: the pose rate at 1x)
+RING_TICK = 8  # ring size of the per-tick keys (pose, cmd): 1x needs 1-2 per look
+RING = 1024  # every other key (10 Hz or rarer)
+TICK_KEYS = (graph.POSE, graph.CMD)
+IDLE_S = 1.0  # undeclare the subscribers this long after the last client subscription went away
+READY_PERIOD_S = 0.1
+STALE_S = 30.0  # no status from any flight service for this long: the run is gone
+NO_GAP_COUNT = tuple(dst for _src, dst in graph.LINKS.values())  # delivered keys: link loss and reordering
+
+
+class Feed:
+    """Ring-buffer subscribers on the core's keys, declared only while wanted."""
+
+    def __init__(self, node: Node, run: str, suffixes: list[str]):
+        self.node = node
+        self.run = run
+        self.suffixes = suffixes
+        self._subs: list[tuple[str, object]] = []
+        self._last_seq: dict[str, int] = {}
+        self.overwritten: dict[str, int] = {}
+        self.received = 0
+
+    @property
+    def declared(self) -> bool:
+        return bool(self._subs)
+
+    def declare(self) -> None:
+        if self._subs:
+            return
+        self._last_seq.clear()  # a gap across an idle period is not a drop
+        for s in self.suffixes:
+            cap = RING_TICK if s in TICK_KEYS else RING
+            z = self.node.session.declare_subscriber(messages.key(self.run, s), zenoh.handlers.RingChannel(cap))
+            self._subs.append((s, z))
+
+    def undeclare(self) -> None:
+        subs, self._subs = self._subs, []
+        for _s, z in subs:
+            z.undeclare()
+
+    def drain(self):
+        """(suffix, Received) of everything in the rings, key by key; bad payloads are counted by the node."""
+        out = []
+        convert = self.node._convert
+        for suffix, z in self._subs:
+            last = self._last_seq.get(suffix)
+            while (sample := z.try_recv()) is not None:
+                item = convert(sample, True)
+                if item is None:
+                    continue
+                seq = item.msg.seq
+                if last is not None and seq > last + 1 and suffix not in NO_GAP_COUNT:
+                    self.overwritten[suffix] = self.overwritten.get(suffix, 0) + seq - last - 1
+                last = seq if last is None else max(last, seq)
+                out.append((suffix, item))
+            if last is not None:
+                self._last_seq[suffix] = last
+        self.received += len(out)
+        return out
+
+
+class EndOfRun:
+    """Over when every expected flight service reported done or error, or the launcher said stop."""
+
+    def __init__(self, expected, now: float):
+        self.expected = set(expected) - set(graph.OBSERVERS)
+        self.done: set[str] = set()
+        self.heard = False
+        self.stop = False
+        self.last_heard = now
+
+    def on_status(self, st: messages.Status, now: float) -> None:
+        if st.service == "launcher" and st.state == "stop":
+            self.stop = True
+        elif st.service in self.expected:
+            self.heard = True
+            self.last_heard = now
+            if st.state in ("done", "error"):
+                self.done.add(st.service)
+
+    def over(self, now: float) -> str | None:
+        if self.stop:
+            return "stopped by launcher"
+        if self.expected <= self.done:
+            return "flight done"
+        if now - self.last_heard > STALE_S:
+            return f"no status from the flight for {STALE_S:.0f} s"
+        return None
+
+
+async def serve(args, server: LiveServer, core: ViewCore) -> dict:
+    run = args.run
+    async with Node(config_from_args(args), name=ME) as node:
+        feed = Feed(node, run, core.keys())
+        ctl = node.subscribe(messages.key(run, graph.ctl("*")))
+        end = EndOfRun([s for s in args.expect.split(",") if s], wall_seconds())
+        url = f"ws://{server.host}:{server.port}"
+        next_ready = 0.0
+        idle_since = None
+        log = server.log
+        feed_core = core.feed
+        try:
+            while True:
+                now = wall_seconds()
+                for item in ctl.drain():
+                    end.on_status(item.msg, now)
+                reason = end.over(now)
+                if reason:
+                    break
+                if not end.heard and now >= next_ready:
+                    node.status(run, ME, SERVING, url)
+                    next_ready = now + READY_PERIOD_S
+                if server.subscribed:
+                    feed.declare()
+                    idle_since = None
+                elif feed.declared:
+                    idle_since = idle_since or now
+                    if now - idle_since > IDLE_S:
+                        feed.undeclare()
+                for suffix, item in feed.drain():
+                    for topic, data in feed_core(suffix, item.msg, item.t_ns):
+                        log(topic, data, item.t_ns)
+                await asyncio.sleep(POLL_S)
+        except asyncio.CancelledError:
+            reason = "cancelled (SIGTERM/Ctrl-C)"
+        feed.undeclare()
+        use = resource.getrusage(resource.RUSAGE_SELF)
+        report = {**server.report(), "received": feed.received, "overwritten": feed.overwritten,
+                  "bad": dict(node.bad_counts), "reason": reason, "url": url,
+                  "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
+        node.status(run, ME, "done", json.dumps(report))
+        await asyncio.sleep(0.1)  # let the put leave before the session closes
+        return report
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m services.viewer", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--run", required=True, help="run id: the key prefix rotorlink/<run>/")
+    p.add_argument("--options", required=True, help="JSON options tree written by the launcher")
+    p.add_argument("--live", required=True, metavar="[HOST:]PORT", help="serve Foxglove WebSocket here")
+    p.add_argument("--out", default=".", help="run directory (unused; accepted like every service)")
+    p.add_argument("--expect", default=",".join(graph.SERVICES), help="the flight services whose end ends the view")
+    p.add_argument("--barrier-timeout", type=float, default=30.0, help="accepted like every service; unused")
+    add_zenoh_args(p)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format=f"{ME}: %(levelname)s %(message)s")
+    try:
+        opts = load_options(args.options)
+        host, port = parse_address(args.live)
+        core = ViewCore(opts.path, opts.run_seconds)
+        server = LiveServer(host, port, {t: (s["title"], s) for t, s in CHANNELS.items()})
+    except (OptionError, AddressError) as exc:
+        print(f"{ME}: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{ME}: Foxglove live view on ws://{host}:{server.port}", file=sys.stderr, flush=True)
+    try:
+        report = run_service(lambda: serve(args, server, core))
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        server.close()
+    print(f"{ME}: served {sum(report['served'].values())} messages to {report['clients']} client(s); "
+          f"overwritten {sum(report['overwritten'].values())} ({report['reason']})", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)  # as the other services: skip the interpreter's teardown of zenoh's and the server's threads
