@@ -1,0 +1,213 @@
+"""Live view: the pure core, the layout, and end to end over real processes with a headless Foxglove client
+(subprotocol foxglove.sdk.v1): a 1x run served live, a recorded MCAP replayed to a client, and --live leaving the
+sim-clock result bit for bit as it was."""
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+
+import jsonschema
+import numpy as np
+import pytest
+
+from services import graph
+from services import messages as m
+from services.ground.trajectory import Circle, Step
+from services.logger.reader import iter_records
+from services.mesh.topology import free_tcp_ports
+from services.viewer import core
+from services.viewer.layout import layout_json
+from services.viewer.server import AddressError, parse_address
+from tests.helpers.fox_client import collect_sync
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+LAYOUT = os.path.join(ROOT, "docs", "foxglove-layout.json")
+
+
+def pose(seq, t, x=0.0, y=0.0, psi=0.0):
+    return m.Pose(stamp_ns=round(t * 1e9), seq=seq, x=x, y=y, z=0.0, u=0.0, v=0.0, w=0.0, phi=0.0, theta=0.0,
+                  psi=psi, p=0.0, q=0.0, r=0.0)
+
+
+def check_schemas(out):
+    for topic, data in out:
+        jsonschema.validate(json.loads(data), core.CHANNELS[topic])
+
+
+# --- pure core ------------------------------------------------------------------------------------------------
+
+def test_pose_gives_transform_pose_track_and_periodic_scene():
+    view = core.ViewCore(Step(), 20.0)
+    first = view.feed(graph.POSE, pose(0, 0.0, x=0.01, psi=math.pi / 2), 0)
+    check_schemas(first)
+    topics = [t for t, _ in first]
+    assert topics.count(core.SCENE) == 1 and topics.count(core.TF) == 2  # world->heli and map->world
+    track = json.loads(dict(first)[core.TRACK])
+    assert track["x_d"] == 0.0 and track["ex_cm"] == pytest.approx(-1.0)  # desired - actual, cm
+    q = json.loads(dict(first)[core.POSE])["pose"]["orientation"]
+    assert (q["z"], q["w"]) == (pytest.approx(math.sqrt(0.5)), pytest.approx(math.sqrt(0.5)))  # yaw 90 deg
+    scenes = [t for k in range(1, 250) for t, _ in view.feed(graph.POSE, pose(k, k * 0.02), k) if t == core.SCENE]
+    assert len(scenes) == 2  # at 2 s and 4 s of run time
+    t7 = json.loads(dict(view.feed(graph.POSE, pose(350, 7.0, x=0.2), 0))[core.TRACK])
+    assert t7["x_d"] == pytest.approx(0.2) and t7["ex_cm"] == pytest.approx(0.0, abs=1e-9)  # on the step's ramp
+
+
+def test_link_delay_loss_cn_commands_and_faults():
+    view = core.ViewCore(Circle(), 10.0)
+    gps = m.Gps(stamp_ns=1_000_000_000, seq=0, x=0.0, y=0.0, z=0.0, vx=0.0, vy=0.0, vz=0.0, cn_x=0.1, comp=0.5)
+    out = view.feed(graph.GPS, gps, 1_250_000_000)  # delivered up 250 ms after it was sent
+    out += view.feed(graph.GPS_LOST, m.Lost(stamp_ns=1_100_000_000, seq=0, lost_seq=1), 1_100_000_000)
+    out += view.feed(graph.GPS_SENT, gps, 1_000_000_000)
+    out += view.feed(graph.CMD, m.Cmd(stamp_ns=0, seq=0, lat=0.1, lon=0.2, col=0.3, ped=0.4), 0)
+    out += view.feed(graph.FAULTS_AIR, m.Fault(stamp_ns=2_000_000_000, seq=0, source="onboard",
+                                               what="down link silent 0.50 s: failsafe"), 2_000_000_000)
+    out += view.feed(graph.ctl("plant"), m.Status(stamp_ns=0, seq=0, service="plant", state="running"), 0)
+    check_schemas(out)
+    got = [(t, json.loads(d)) for t, d in out]
+    link = [d for t, d in got if t == core.LINK["up"]]
+    assert link[0]["delay_ms"] == pytest.approx(250.0) and link[0]["loss_pct"] == 0.0
+    assert link[1]["lost"] == 1 and link[1]["loss_pct"] == pytest.approx(50.0)
+    assert dict(got)[core.CN_APPLIED] == {"t": 1.0, "cn_x": 0.1, "cn_y": 0.0, "comp": 0.5}
+    assert dict(got)[core.CMD]["ped"] == 0.4
+    assert dict(got)[core.FAULT]["source"] == "onboard" and dict(got)[core.LOG]["level"] == core.WARNING
+    assert len(got) == 6  # the status gave nothing
+
+
+def test_flat_channels_plot_by_field():
+    for topic, schema in core.CHANNELS.items():
+        assert topic.startswith(core.PREFIX) and schema["title"]
+        if schema["title"].startswith("rotorlink.view."):
+            kinds = {p["type"] for name, p in schema["properties"].items()}
+            assert kinds <= ({"number", "string"} if topic == core.FAULT else {"number"}), topic
+
+
+def test_live_address():
+    assert parse_address("8765") == ("127.0.0.1", 8765)
+    assert parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)
+    for bad in ("host:port", "70000", ":"):
+        with pytest.raises(AddressError, match="--live"):
+            parse_address(bad)
+
+
+def test_layout_file_is_generated_and_names_only_view_topics_and_fields():
+    with open(LAYOUT) as f:
+        text = f.read()
+    assert text == layout_json()  # regenerate: python -m services.viewer.layout docs/foxglove-layout.json
+    configs = json.loads(text)["configById"]
+    paths = [p["value"] for c in configs.values() for p in c.get("paths", [])]
+    assert len(paths) >= 15
+    for path in paths:
+        topic, field = path.split(".", 1)
+        assert field in core.CHANNELS[topic]["properties"], path
+    three_d = next(c for k, c in configs.items() if k.startswith("3D!"))
+    assert set(three_d["topics"]) <= set(core.CHANNELS) and three_d["followTf"] == core.MAP
+
+
+def test_live_needs_the_mesh(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "services.launch", "step", "--in-process", "--live", "8765",
+                        "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 2 and "--live" in r.stderr
+
+
+# --- end to end -------------------------------------------------------------------------------------------------
+
+def launch(out, *args):
+    return subprocess.Popen([sys.executable, "-m", "services.launch", *args, "--out", str(out), "--quiet"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def rate_hz(items) -> float:
+    """Messages per second over the receive-time span."""
+    t = [x[2] for x in items]
+    return (len(t) - 1) / (t[-1] - t[0])
+
+
+@pytest.fixture(scope="module")
+def live_wall_run(tmp_path_factory):
+    """An 8 s step at 1x with --live; one client reads everything, a second subscribes and never reads."""
+    out = tmp_path_factory.mktemp("live-wall")
+    port = free_tcp_ports(1)[0]
+    proc = launch(out, "step", "--clock", "wall", "--duration", "8", "--live", f"127.0.0.1:{port}")
+    url = f"ws://127.0.0.1:{port}"
+    stalled = threading.Thread(target=collect_sync, args=(url, 12.0), kwargs={"read": False}, daemon=True)
+    try:
+        got = collect_sync(url, 40.0, on_connect=stalled.start)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    with open(out / "summary.json") as f:
+        summary = json.load(f)
+    return out, got, summary
+
+
+@pytest.mark.timeout(120)
+def test_a_live_1x_run_serves_every_channel_at_its_rate(live_wall_run):
+    out, got, summary = live_wall_run
+    assert {c["topic"] for c in got.channels.values()} == set(core.CHANNELS)
+    assert {c["schemaName"] for c in got.channels.values() if c["topic"] == core.SCENE} == {"foxglove.SceneUpdate"}
+    by = got.by_topic()
+    poses = by[core.POSE]
+    assert poses[-1][2] - poses[0][2] > 5.0  # most of the 8 s flight was seen
+    for topic in (core.POSE, core.TF, core.TRACK, core.CMD):  # 50 Hz
+        assert rate_hz(by[topic]) >= 40.0, topic
+    for topic in (core.CN, core.CN_APPLIED, core.LINK["up"], core.LINK["down"]):  # 10 Hz GPS and path messages
+        assert 8.0 <= rate_hz(by[topic]) <= 12.0, topic
+    assert len(by[core.SCENE]) >= 3  # every 2 s of run time
+    stamps = [json.loads(d)["timestamp"] for _, d, _ in poses]
+    assert stamps == sorted(stamps, key=lambda s: (s["sec"], s["nsec"]))
+    report = summary["services"]["viewer"]
+    assert report["clients"] == 2 and report["served"][core.POSE] >= len(poses)
+    assert report["reason"] == "flight done" and sum(report["overwritten"].values()) == 0
+    assert summary["sim_s"] == pytest.approx(8.0)
+    with open(out / "options.json") as f:
+        assert "live" not in json.load(f)  # not a run option: the flight's options are the same without it
+
+
+@pytest.mark.timeout(120)
+def test_a_replay_with_live_serves_the_recorded_messages_in_order(live_wall_run):
+    out, _, _ = live_wall_run
+    log = str(out / "run.mcap")
+    recorded = [(topic, log_ns, bytes(data)) for topic, log_ns, _p, _s, data in iter_records(log)]
+    assert {t for t, _, _ in recorded} >= set(core.CHANNELS) - {core.FAULT, core.LOG}  # the logger's /view/*
+    port = free_tcp_ports(1)[0]
+    proc = subprocess.Popen([sys.executable, "-m", "services.logger", "replay", log, "--rate", "50",
+                             "--live", str(port)], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        got = collect_sync(f"ws://127.0.0.1:{port}", 60.0)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert [(t, log_ns, d) for t, log_ns, d, _ in got.messages] == recorded
+
+
+def run_sim(out, live: bool):
+    args = ["circle", "--duration", "40", "--delay", "0.1", "--loss", "5"]
+    client = None
+    if live:
+        port = free_tcp_ports(1)[0]
+        args += ["--live", str(port)]
+        client = threading.Thread(target=collect_sync, args=(f"ws://127.0.0.1:{port}", 30.0), daemon=True)
+    proc = launch(out, *args)
+    if client:
+        client.start()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    with open(out / "summary.json") as f:
+        return json.load(f), np.load(out / "timeseries.npz")
+
+
+@pytest.mark.timeout(180)
+def test_live_leaves_the_sim_clock_result_bit_identical(tmp_path):
+    ref_summary, ref = run_sim(tmp_path / "plain", live=False)
+    summary, series = run_sim(tmp_path / "live", live=True)
+    assert sorted(series.files) == sorted(ref.files)
+    for name in ref.files:
+        assert np.array_equal(series[name], ref[name]), name
+    assert summary["error_cm"] == ref_summary["error_cm"] and summary["link"] == ref_summary["link"]
+    assert "viewer" in summary["services"] and "viewer" not in ref_summary["services"]
+    logger = summary["services"]["logger"]
+    assert logger["reason"] == "drained" and logger["short"] == {}  # the viewer announced nothing to drain
