@@ -6,6 +6,8 @@ and guarantees the viewer sees the flight's done statuses however short the run.
 """
 from __future__ import annotations
 
+import sys
+
 from services.viewer.service import ME, SERVING
 
 READY_TIMEOUT_S = 30.0
@@ -28,6 +30,8 @@ async def start(sup, ctl, live: str, common: list[str], endpoint_args: list[str]
         item = await ctl.recv_timeout(0.1)
         if item is not None:
             if item.msg.service == ME and item.msg.state == SERVING:
+                print(f"live view: {item.msg.message} (Foxglove: open a Foxglove WebSocket connection there; "
+                      f"layout docs/foxglove-layout.json)", file=sys.stderr)
                 return
             on_status(item.msg)
         if child.proc.poll() is not None:

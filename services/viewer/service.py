@@ -49,6 +49,7 @@ IDLE_S = 1.0  # undeclare the subscribers this long after the last client subscr
 READY_PERIOD_S = 0.1
 STALE_S = 30.0  # no status from any flight service for this long: the run is gone
 NO_GAP_COUNT = tuple(dst for _src, dst in graph.LINKS.values())  # delivered keys: link loss and reordering
+NICE = 10  # on a busy machine the flight's processes go first; the view may lag, the flight may not
 
 
 class Feed:
@@ -142,6 +143,7 @@ async def serve(args, server: LiveServer, core: ViewCore) -> dict:
         idle_since = None
         log = server.log
         feed_core = core.feed
+        errors = 0
         try:
             while True:
                 now = wall_seconds()
@@ -161,15 +163,20 @@ async def serve(args, server: LiveServer, core: ViewCore) -> dict:
                     if now - idle_since > IDLE_S:
                         feed.undeclare()
                 for suffix, item in feed.drain():
-                    for topic, data in feed_core(suffix, item.msg, item.t_ns):
-                        log(topic, data, item.t_ns)
+                    try:
+                        for topic, data in feed_core(suffix, item.msg, item.t_ns):
+                            log(topic, data, item.t_ns)
+                    except Exception as exc:  # a view error must never end the run: count, report, go on
+                        errors += 1
+                        if errors == 1:
+                            print(f"{ME}: error on {suffix}: {exc!r} (counted, the view goes on)", file=sys.stderr)
                 await asyncio.sleep(POLL_S)
         except asyncio.CancelledError:
             reason = "cancelled (SIGTERM/Ctrl-C)"
         feed.undeclare()
         use = resource.getrusage(resource.RUSAGE_SELF)
         report = {**server.report(), "received": feed.received, "overwritten": feed.overwritten,
-                  "bad": dict(node.bad_counts), "reason": reason, "url": url,
+                  "bad": dict(node.bad_counts), "errors": errors, "reason": reason, "url": url,
                   "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
         node.status(run, ME, "done", json.dumps(report))
         await asyncio.sleep(0.1)  # let the put leave before the session closes
@@ -191,6 +198,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    try:
+        os.nice(NICE)
+    except OSError:
+        pass
     logging.basicConfig(level=logging.INFO, format=f"{ME}: %(levelname)s %(message)s")
     try:
         opts = load_options(args.options)
