@@ -54,6 +54,14 @@ def test_pose_gives_transform_pose_track_and_periodic_scene():
     assert t7["x_d"] == pytest.approx(0.2) and t7["ex_cm"] == pytest.approx(0.0, abs=1e-9)  # on the step's ramp
 
 
+def test_the_loggers_setting_keeps_every_nth_tick():
+    view = core.ViewCore(Circle(), 10.0, tick_every=5)
+    kept = [k for k in range(20) if view.feed(graph.POSE, pose(k, k * 0.02), 0)]
+    cmds = [k for k in range(20) if view.feed(graph.CMD, m.Cmd(stamp_ns=0, seq=k, lat=0.0, lon=0.0, col=0.0,
+                                                                ped=0.0), 0)]
+    assert kept == cmds == [0, 5, 10, 15]
+
+
 def test_link_delay_loss_cn_commands_and_faults():
     view = core.ViewCore(Circle(), 10.0)
     gps = m.Gps(stamp_ns=1_000_000_000, seq=0, x=0.0, y=0.0, z=0.0, vx=0.0, vy=0.0, vz=0.0, cn_x=0.1, comp=0.5)
@@ -126,12 +134,13 @@ def rate_hz(items) -> float:
 
 @pytest.fixture(scope="module")
 def live_wall_run(tmp_path_factory):
-    """An 8 s step at 1x with --live; one client reads everything, a second subscribes and never reads."""
+    """An 8 s step at 1x with --live; one client reads everything, a second subscribes, never reads and
+    disconnects mid-flight."""
     out = tmp_path_factory.mktemp("live-wall")
     port = free_tcp_ports(1)[0]
     proc = launch(out, "step", "--clock", "wall", "--duration", "8", "--live", f"127.0.0.1:{port}")
     url = f"ws://127.0.0.1:{port}"
-    stalled = threading.Thread(target=collect_sync, args=(url, 12.0), kwargs={"read": False}, daemon=True)
+    stalled = threading.Thread(target=collect_sync, args=(url, 5.0), kwargs={"read": False}, daemon=True)
     try:
         got = collect_sync(url, 40.0, on_connect=stalled.start)
         _, err = proc.communicate(timeout=60)

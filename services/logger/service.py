@@ -3,7 +3,8 @@
 Subscribes to rotorlink/<run>/** (validating decode: bad payloads are counted by the Node and dropped), then joins
 the start-up barrier, so no first message is lost. Each sample is written with log_time = its attachment time,
 publish_time = stamp_ns, sequence = seq, payload bytes as received. The live view's channels (/view/*, from
-services/viewer/core.py) are written beside them, so the Foxglove layout opens a log like the live server.
+services/viewer/core.py) are written beside them, so the Foxglove layout opens a log like the live server; pose
+and commands there at VIEW_HZ.
 
 End of run (drain protocol):
   - every expected service publishes on ctl/<service> Status(state="done",
@@ -33,6 +34,7 @@ IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
 POLL_S = 0.002  # how often the FIFO is looked at
 FLUSH_PERIOD_S = 1.0
 ME = "logger"
+VIEW_HZ = 10.0
 
 
 def run_record(tree: dict, run: str) -> dict[str, str]:
@@ -85,7 +87,9 @@ async def record(args, tree: dict) -> int:
     reason = "drained"
     rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
     opts = build(tree)
-    view = ViewCore(opts.path, opts.run_seconds)  # the live view's /view/* channels, so one layout opens both
+    # The live view's /view/* channels, so one layout opens a log and the live server; the per-tick ones at
+    # VIEW_HZ (each costs the logger an MCAP write; the raw keys keep every tick).
+    view = ViewCore(opts.path, opts.run_seconds, tick_every=max(1, round(1.0 / (VIEW_HZ * opts.dt))))
     try:
         async with Node(config_from_args(args), name=ME) as node:
             # Before the barrier: nothing published after it is missed. Read from zenoh's FIFO in batches (see

@@ -75,11 +75,15 @@ class _LinkCount:
 
 
 class ViewCore:
-    """`feed(suffix, msg, t_ns)` -> [(topic, json bytes)] for one decoded run message; other keys give []."""
+    """`feed(suffix, msg, t_ns)` -> [(topic, json bytes)] for one decoded run message; other keys give [].
 
-    def __init__(self, path, run_seconds: float, scene_period_s: float = SCENE_PERIOD_S):
+    `tick_every` N > 1 keeps the per-tick channels (pose and commands) to every N-th tick by seq: the logger's
+    setting, as its log already holds every tick on the raw keys."""
+
+    def __init__(self, path, run_seconds: float, scene_period_s: float = SCENE_PERIOD_S, tick_every: int = 1):
         self.path = path
         self.scene_period_s = scene_period_s
+        self.tick_every = tick_every
         n = PATH_POINTS
         pts = [path.sample(run_seconds * i / (n - 1))[0] for i in range(n)]
         self._path_points = [{"x": x, "y": y, "z": z} for x, y, z in pts]
@@ -108,6 +112,8 @@ class ViewCore:
 
     # --- per key ------------------------------------------------------------------------------------------
     def _pose(self, p, t_ns):
+        if p.seq % self.tick_every:
+            return []
         ns = p.stamp_ns
         t = ns * 1e-9
         (xd, yd, zd), _, _ = self.path.sample(t)
@@ -146,6 +152,8 @@ class ViewCore:
         return [(TF, _enc.encode(flip)), (SCENE, _enc.encode(scene))]
 
     def _cmd(self, c, t_ns):
+        if c.seq % self.tick_every:
+            return []
         return [(CMD, _enc.encode({"t": c.stamp_ns * 1e-9, "lat": c.lat, "lon": c.lon, "col": c.col,
                                    "ped": c.ped}))]
 
