@@ -8,8 +8,8 @@ Never in the way of the flight:
 - it subscribes to the run's keys only while some Foxglove client is subscribed (no client: no traffic to it);
 - each key is read from a zenoh ring buffer (RingChannel) that overwrites the oldest sample when the viewer falls
   behind, so a slow viewer never pushes back on a publisher; the overwritten ones are counted from seq gaps, and
-  the small rings of the per-tick keys (pose, cmd) thin them to about RING_TICK / POLL_S per second in a fast
-  sim-clock run;
+  in a fast sim-clock run the small rings of the per-tick keys (pose, cmd) thin them to about
+  RING_TICK["sim"] / POLL_S per second; at 1x their rings hold more than a second;
 - foxglove-sdk drops the oldest message for a client whose queue is full (it never blocks).
 It ends when every expected flight service is done (or the launcher says stop) and reports in its done status
 (ctl/viewer): served messages per topic, clients, overwritten samples per key, bad payloads.
@@ -42,7 +42,7 @@ from services.viewer.server import AddressError, LiveServer, parse_address
 ME = "viewer"
 SERVING = "serving"
 POLL_S = 0.02  # how often the rings are read (50 Hz: the pose rate at 1x)
-RING_TICK = 8  # ring size of the per-tick keys (pose, cmd): 1x needs 1-2 per look
+RING_TICK = {"sim": 8, "wall": 64}  # ring of the per-tick keys (pose, cmd): thins a fast sim run; at 1x > 1 s
 RING = 1024  # every other key (10 Hz or rarer)
 TICK_KEYS = (graph.POSE, graph.CMD)
 IDLE_S = 1.0  # undeclare the subscribers this long after the last client subscription went away
@@ -55,8 +55,9 @@ NICE = 10  # on a busy machine the flight's processes go first; the view may lag
 class Feed:
     """Ring-buffer subscribers on the core's keys, declared only while wanted."""
 
-    def __init__(self, node: Node, run: str, suffixes: list[str]):
+    def __init__(self, node: Node, run: str, suffixes: list[str], tick_ring: int):
         self.node = node
+        self.tick_ring = tick_ring
         self.run = run
         self.suffixes = suffixes
         self._subs: list[tuple[str, object]] = []
@@ -73,7 +74,7 @@ class Feed:
             return
         self._last_seq.clear()  # a gap across an idle period is not a drop
         for s in self.suffixes:
-            cap = RING_TICK if s in TICK_KEYS else RING
+            cap = self.tick_ring if s in TICK_KEYS else RING
             z = self.node.session.declare_subscriber(messages.key(self.run, s), zenoh.handlers.RingChannel(cap))
             self._subs.append((s, z))
 
@@ -132,10 +133,10 @@ class EndOfRun:
         return None
 
 
-async def serve(args, server: LiveServer, core: ViewCore) -> dict:
+async def serve(args, server: LiveServer, core: ViewCore, clock: str) -> dict:
     run = args.run
     async with Node(config_from_args(args), name=ME) as node:
-        feed = Feed(node, run, core.keys())
+        feed = Feed(node, run, core.keys(), RING_TICK[clock])
         ctl = node.subscribe(messages.key(run, graph.ctl("*")))
         end = EndOfRun([s for s in args.expect.split(",") if s], wall_seconds())
         url = f"ws://{server.host}:{server.port}"
@@ -162,17 +163,11 @@ async def serve(args, server: LiveServer, core: ViewCore) -> dict:
                     idle_since = idle_since or now
                     if now - idle_since > IDLE_S:
                         feed.undeclare()
-                for suffix, item in feed.drain():
-                    try:
-                        for topic, data in feed_core(suffix, item.msg, item.t_ns):
-                            log(topic, data, item.t_ns)
-                    except Exception as exc:  # a view error must never end the run: count, report, go on
-                        errors += 1
-                        if errors == 1:
-                            print(f"{ME}: error on {suffix}: {exc!r} (counted, the view goes on)", file=sys.stderr)
+                errors += _pass_on(feed.drain(), feed_core, log, errors)
                 await asyncio.sleep(POLL_S)
         except asyncio.CancelledError:
             reason = "cancelled (SIGTERM/Ctrl-C)"
+        errors += _pass_on(feed.drain(), feed_core, log, errors)  # the flight's last messages
         feed.undeclare()
         use = resource.getrusage(resource.RUSAGE_SELF)
         report = {**server.report(), "received": feed.received, "overwritten": feed.overwritten,
@@ -181,6 +176,20 @@ async def serve(args, server: LiveServer, core: ViewCore) -> dict:
         node.status(run, ME, "done", json.dumps(report))
         await asyncio.sleep(0.1)  # let the put leave before the session closes
         return report
+
+
+def _pass_on(items, feed_core, log, errors_so_far: int) -> int:
+    """Core to server for a batch; returns the number of errors (a view error must never end the run)."""
+    errors = 0
+    for suffix, item in items:
+        try:
+            for topic, data in feed_core(suffix, item.msg, item.t_ns):
+                log(topic, data, item.t_ns)
+        except Exception as exc:
+            errors += 1
+            if errors_so_far + errors == 1:
+                print(f"{ME}: error on {suffix}: {exc!r} (counted, the view goes on)", file=sys.stderr)
+    return errors
 
 
 def parser() -> argparse.ArgumentParser:
@@ -213,7 +222,7 @@ def main(argv=None) -> int:
         return 2
     print(f"{ME}: Foxglove live view on ws://{host}:{server.port}", file=sys.stderr, flush=True)
     try:
-        report = run_service(lambda: serve(args, server, core))
+        report = run_service(lambda: serve(args, server, core, opts.clock))
     except KeyboardInterrupt:
         return 130
     finally:
