@@ -54,6 +54,14 @@ def test_pose_gives_transform_pose_track_and_periodic_scene():
     assert t7["x_d"] == pytest.approx(0.2) and t7["ex_cm"] == pytest.approx(0.0, abs=1e-9)  # on the step's ramp
 
 
+def test_link_counts_survive_a_thinned_stream():
+    view = core.ViewCore(Circle(), 10.0)
+    gps = m.Gps(stamp_ns=0, seq=9, x=0.0, y=0.0, z=0.0, vx=0.0, vy=0.0, vz=0.0)
+    view.feed(graph.GPS_LOST, m.Lost(stamp_ns=0, seq=2, lost_seq=7), 0)  # the third loss; notices 0, 1 not seen
+    last = json.loads(view.feed(graph.GPS, gps, 0)[0][1])
+    assert (last["sent"], last["lost"], last["loss_pct"]) == (10, 3, pytest.approx(30.0))
+
+
 def test_the_loggers_setting_keeps_every_nth_tick():
     view = core.ViewCore(Circle(), 10.0, tick_every=5)
     kept = [k for k in range(20) if view.feed(graph.POSE, pose(k, k * 0.02), 0)]
@@ -76,7 +84,7 @@ def test_link_delay_loss_cn_commands_and_faults():
     got = [(t, json.loads(d)) for t, d in out]
     link = [d for t, d in got if t == core.LINK["up"]]
     assert link[0]["delay_ms"] == pytest.approx(250.0) and link[0]["loss_pct"] == 0.0
-    assert link[1]["lost"] == 1 and link[1]["loss_pct"] == pytest.approx(50.0)
+    assert link[1]["lost"] == 1 and link[1]["sent"] == 2 and link[1]["loss_pct"] == pytest.approx(50.0)
     assert dict(got)[core.CN_APPLIED] == {"t": 1.0, "cn_x": 0.1, "cn_y": 0.0, "comp": 0.5}
     assert dict(got)[core.CMD]["ped"] == 0.4
     assert dict(got)[core.FAULT]["source"] == "onboard" and dict(got)[core.LOG]["level"] == core.WARNING

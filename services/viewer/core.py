@@ -24,7 +24,7 @@ LINK = {d: f"/view/link/{d}" for d in graph.LINKS}  # per delivered or lost mess
 LINK_STATS = {d: f"/view/link/{d}/stats" for d in graph.LINKS}  # the link's own cumulative statistics
 HELI, MAP = "heli", "map"
 
-_link = S.flat("rotorlink.view.Link", "t", "delay_ms", "delivered", "lost", "loss_pct")
+_link = S.flat("rotorlink.view.Link", "t", "delay_ms", "sent", "lost", "loss_pct")
 _stats = S.flat("rotorlink.view.LinkStats", "t", "sent", "delivered", "dropped", "duplicated", "reordered",
                 "mean_delay_ms")
 CHANNELS: dict[str, dict] = {  # topic -> JSON schema (its title is the schema name)
@@ -67,10 +67,13 @@ def _entity(ns: int, frame: str, ident: str, *, cubes=(), arrows=(), lines=(), l
 
 
 class _LinkCount:
-    __slots__ = ("delivered", "lost", "delay_ms")
+    """From sequence numbers, so a thinned stream still counts right: `sent` = messages the sender sent so far
+    (highest sender seq seen, delivered or lost, + 1), `lost` = Lost notices so far (their own seq + 1)."""
+
+    __slots__ = ("sent", "lost", "delay_ms")
 
     def __init__(self):
-        self.delivered = self.lost = 0
+        self.sent = self.lost = 0
         self.delay_ms = 0.0
 
 
@@ -167,19 +170,20 @@ class ViewCore:
 
     def _delivered(self, d: str, msg, t_ns: int):
         c = self._links[d]
-        c.delivered += 1
+        c.sent = max(c.sent, msg.seq + 1)
         c.delay_ms = (t_ns - msg.stamp_ns) * 1e-6  # attachment = delivery time, stamp = send time
         return [self._link_msg(d, t_ns)]
 
     def _lost(self, d: str, m):
-        self._links[d].lost += 1
+        c = self._links[d]
+        c.sent = max(c.sent, m.lost_seq + 1)
+        c.lost = max(c.lost, m.seq + 1)
         return [self._link_msg(d, m.stamp_ns)]
 
     def _link_msg(self, d: str, t_ns: int):
         c = self._links[d]
-        total = c.delivered + c.lost
-        return (LINK[d], _enc.encode({"t": t_ns * 1e-9, "delay_ms": c.delay_ms, "delivered": c.delivered,
-                                      "lost": c.lost, "loss_pct": 100.0 * c.lost / total if total else 0.0}))
+        return (LINK[d], _enc.encode({"t": t_ns * 1e-9, "delay_ms": c.delay_ms, "sent": c.sent, "lost": c.lost,
+                                      "loss_pct": 100.0 * c.lost / c.sent if c.sent else 0.0}))
 
     def _stats(self, d: str, s):
         return [(LINK_STATS[d], _enc.encode({

@@ -7,9 +7,9 @@ the /view/* channels of services/viewer/core.py on a Foxglove WebSocket server.
 Never in the way of the flight:
 - it subscribes to the run's keys only while some Foxglove client is subscribed (no client: no traffic to it);
 - each key is read from a zenoh ring buffer (RingChannel) that overwrites the oldest sample when the viewer falls
-  behind, so a slow viewer never pushes back on a publisher; the overwritten ones are counted from seq gaps, and
-  in a fast sim-clock run the small rings of the per-tick keys (pose, cmd) thin them to about
-  RING_TICK["sim"] / POLL_S per second; at 1x their rings hold more than a second;
+  behind, so a slow viewer never pushes back on a publisher; the overwritten ones are counted from seq gaps. In a
+  fast sim-clock run small rings thin every key (faults aside) to about RING_SIM / POLL_S per second of wall
+  time; at 1x the rings hold more than a second;
 - foxglove-sdk drops the oldest message for a client whose queue is full (it never blocks).
 It ends when every expected flight service is done (or the launcher says stop) and reports in its done status
 (ctl/viewer): served messages per topic, clients, overwritten samples per key, bad payloads.
@@ -42,9 +42,13 @@ from services.viewer.server import AddressError, LiveServer, parse_address
 ME = "viewer"
 SERVING = "serving"
 POLL_S = 0.02  # how often the rings are read (50 Hz: the pose rate at 1x)
-RING_TICK = {"sim": 8, "wall": 64}  # ring of the per-tick keys (pose, cmd): thins a fast sim run; at 1x > 1 s
-RING = 1024  # every other key (10 Hz or rarer)
-TICK_KEYS = (graph.POSE, graph.CMD)
+# Ring sizes. Sim clock: the run goes many times 1x, so a ring of RING_SIM per key thins every key to about
+# RING_SIM / POLL_S per second of wall time (the viewer's and the client's work stay small). Wall clock: more
+# than a second of each key. Faults are never thinned.
+RING_SIM = 2
+RING_WALL = 1024
+RING_FAULTS = 1024
+FAULT_KEYS = (graph.FAULTS_AIR, graph.FAULTS_RUN)
 IDLE_S = 1.0  # undeclare the subscribers this long after the last client subscription went away
 READY_PERIOD_S = 0.1
 STALE_S = 30.0  # no status from any flight service for this long: the run is gone
@@ -55,9 +59,9 @@ NICE = 10  # on a busy machine the flight's processes go first; the view may lag
 class Feed:
     """Ring-buffer subscribers on the core's keys, declared only while wanted."""
 
-    def __init__(self, node: Node, run: str, suffixes: list[str], tick_ring: int):
+    def __init__(self, node: Node, run: str, suffixes: list[str], ring: int):
         self.node = node
-        self.tick_ring = tick_ring
+        self.ring = ring
         self.run = run
         self.suffixes = suffixes
         self._subs: list[tuple[str, object]] = []
@@ -74,7 +78,7 @@ class Feed:
             return
         self._last_seq.clear()  # a gap across an idle period is not a drop
         for s in self.suffixes:
-            cap = self.tick_ring if s in TICK_KEYS else RING
+            cap = RING_FAULTS if s in FAULT_KEYS else self.ring
             z = self.node.session.declare_subscriber(messages.key(self.run, s), zenoh.handlers.RingChannel(cap))
             self._subs.append((s, z))
 
@@ -136,7 +140,7 @@ class EndOfRun:
 async def serve(args, server: LiveServer, core: ViewCore, clock: str) -> dict:
     run = args.run
     async with Node(config_from_args(args), name=ME) as node:
-        feed = Feed(node, run, core.keys(), RING_TICK[clock])
+        feed = Feed(node, run, core.keys(), RING_SIM if clock == "sim" else RING_WALL)
         ctl = node.subscribe(messages.key(run, graph.ctl("*")))
         end = EndOfRun([s for s in args.expect.split(",") if s], wall_seconds())
         url = f"ws://{server.host}:{server.port}"
