@@ -225,6 +225,6 @@ def test_live_leaves_the_sim_clock_result_bit_identical(tmp_path):
     for name in ref.files:
         assert np.array_equal(series[name], ref[name]), name
     assert summary["error_cm"] == ref_summary["error_cm"] and summary["link"] == ref_summary["link"]
-    assert "viewer" in summary["services"] and "viewer" not in ref_summary["services"]
+    assert summary["services"]["viewer"]["reason"] == "flight done" and "viewer" not in ref_summary["services"]
     logger = summary["services"]["logger"]
     assert logger["reason"] == "drained" and logger["short"] == {}  # the viewer announced nothing to drain

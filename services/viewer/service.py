@@ -6,10 +6,12 @@ the /view/* channels of services/viewer/core.py on a Foxglove WebSocket server.
 
 Never in the way of the flight:
 - it subscribes to the run's keys only while some Foxglove client is subscribed (no client: no traffic to it);
+- in sim clock it subscribes DUTY_ON_S of every DUTY_PERIOD_S only (every message to a subscriber costs the
+  publisher a send in the lockstep), faults always;
 - each key is read from a zenoh ring buffer (RingChannel) that overwrites the oldest sample when the viewer falls
   behind, so a slow viewer never pushes back on a publisher; the overwritten ones are counted from seq gaps. In a
-  fast sim-clock run small rings thin every key (faults aside) to about RING_SIM / POLL_S per second of wall
-  time; at 1x the rings hold more than a second;
+  fast sim-clock run small rings thin every key (faults aside) to RING_SIM per look; at 1x the rings hold more
+  than a second;
 - foxglove-sdk drops the oldest message for a client whose queue is full (it never blocks).
 It ends when every expected flight service is done (or the launcher says stop) and reports in its done status
 (ctl/viewer): served messages per topic, clients, overwritten samples per key, bad payloads.
@@ -42,10 +44,11 @@ from services.viewer.server import AddressError, LiveServer, parse_address
 ME = "viewer"
 SERVING = "serving"
 POLL_S = 0.02  # how often the rings are read (50 Hz: the pose rate at 1x)
-# Ring sizes. Sim clock: the run goes many times 1x, so a ring of RING_SIM per key thins every key to about
-# RING_SIM / POLL_S per second of wall time (the viewer's and the client's work stay small). Wall clock: more
-# than a second of each key. Faults are never thinned.
-RING_SIM = 2
+# Ring sizes. Sim clock: the run goes many times 1x, so a ring of RING_SIM per key thins each key to at most
+# RING_SIM per look (the viewer's and the client's work stay small). Wall clock: more than a second of each key.
+# Faults are never thinned.
+RING_SIM = 6
+DUTY_PERIOD_S, DUTY_ON_S = 0.2, 0.04  # sim clock: subscribed 20 % of the time (class Duty)
 RING_WALL = 1024
 RING_FAULTS = 1024
 FAULT_KEYS = (graph.FAULTS_AIR, graph.FAULTS_RUN)
@@ -108,6 +111,24 @@ class Feed:
         return out
 
 
+class Duty:
+    """Sim clock: the run's keys are subscribed DUTY_ON_S out of every DUTY_PERIOD_S of wall time. Every message
+    to a subscriber costs its publisher a send on the flight's critical path, so a sampled view keeps the cost of
+    watching a run that goes many times 1x small; at 1x (wall clock) always on."""
+
+    def __init__(self, sampled: bool):
+        self.sampled = sampled
+        self.on_s = 0.0
+        self._last: float | None = None
+
+    def on(self, now: float) -> bool:
+        phase = not self.sampled or now % DUTY_PERIOD_S < DUTY_ON_S
+        if phase and self._last is not None:
+            self.on_s += min(now - self._last, POLL_S * 2)
+        self._last = now if phase else None
+        return phase
+
+
 class EndOfRun:
     """Over when every expected flight service reported done or error, or the launcher said stop."""
 
@@ -140,7 +161,10 @@ class EndOfRun:
 async def serve(args, server: LiveServer, core: ViewCore, clock: str) -> dict:
     run = args.run
     async with Node(config_from_args(args), name=ME) as node:
-        feed = Feed(node, run, core.keys(), RING_SIM if clock == "sim" else RING_WALL)
+        keys = core.keys()
+        faults = Feed(node, run, [k for k in keys if k in FAULT_KEYS], RING_FAULTS)
+        feed = Feed(node, run, [k for k in keys if k not in FAULT_KEYS], RING_SIM if clock == "sim" else RING_WALL)
+        duty = Duty(clock == "sim")
         ctl = node.subscribe(messages.key(run, graph.ctl("*")))
         end = EndOfRun([s for s in args.expect.split(",") if s], wall_seconds())
         url = f"ws://{server.host}:{server.port}"
@@ -161,20 +185,28 @@ async def serve(args, server: LiveServer, core: ViewCore, clock: str) -> dict:
                     node.status(run, ME, SERVING, url)
                     next_ready = now + READY_PERIOD_S
                 if server.subscribed:
-                    feed.declare()
+                    faults.declare()
                     idle_since = None
-                elif feed.declared:
+                    if duty.on(now):
+                        feed.declare()
+                    elif feed.declared:  # sim clock, off-phase: take what came, stop the traffic
+                        errors += _pass_on(feed.drain(), feed_core, log, errors)
+                        feed.undeclare()
+                elif faults.declared:
                     idle_since = idle_since or now
                     if now - idle_since > IDLE_S:
+                        faults.undeclare()
                         feed.undeclare()
-                errors += _pass_on(feed.drain(), feed_core, log, errors)
+                errors += _pass_on(faults.drain() + feed.drain(), feed_core, log, errors)
                 await asyncio.sleep(POLL_S)
         except asyncio.CancelledError:
             reason = "cancelled (SIGTERM/Ctrl-C)"
-        errors += _pass_on(feed.drain(), feed_core, log, errors)  # the flight's last messages
+        errors += _pass_on(faults.drain() + feed.drain(), feed_core, log, errors)  # the flight's last messages
+        faults.undeclare()
         feed.undeclare()
         use = resource.getrusage(resource.RUSAGE_SELF)
-        report = {**server.report(), "received": feed.received, "overwritten": feed.overwritten,
+        report = {**server.report(), "received": feed.received + faults.received,
+                  "overwritten": {**feed.overwritten, **faults.overwritten}, "sampled_s": round(duty.on_s, 3),
                   "bad": dict(node.bad_counts), "errors": errors, "reason": reason, "url": url,
                   "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
         node.status(run, ME, "done", json.dumps(report))
