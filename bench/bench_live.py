@@ -66,7 +66,7 @@ def sim(duration: float, repeat: int) -> None:
     v = last["services"]["viewer"]
     print(f"  with the client: viewer served {sum(v['served'].values())} messages "
           f"(client got {last['client_messages']}), ring-overwritten {sum(v['overwritten'].values())} "
-          f"(thinning of the per-tick keys), viewer CPU {v['cpu_s']:.2f} s")
+          f"(sim-clock thinning), viewer CPU {v['cpu_s']:.2f} s")
     v = runs["live"][-1]["services"]["viewer"]
     print(f"  with no client: viewer received {v['received']} messages, CPU {v['cpu_s']:.2f} s")
 
