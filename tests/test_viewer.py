@@ -4,6 +4,7 @@ sim-clock result bit for bit as it was."""
 import json
 import math
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -128,6 +129,18 @@ def test_live_needs_the_mesh(tmp_path):
 
 
 # --- end to end -------------------------------------------------------------------------------------------------
+
+def test_a_busy_port_fails_at_start_naming_live(tmp_path):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "services.launch", "step", "--duration", "2", "--quiet",
+                            "--out", str(tmp_path), "--live", str(port)], capture_output=True, text=True, cwd=ROOT,
+                           timeout=60)
+    assert r.returncode == 1 and f"--live 127.0.0.1:{port}" in r.stderr and "in use" in r.stderr
+    assert not (tmp_path / "summary.json").exists()
+
 
 def launch(out, *args):
     return subprocess.Popen([sys.executable, "-m", "services.launch", *args, "--out", str(out), "--quiet"],
