@@ -29,6 +29,7 @@ from services.mesh.supervisor import ChildFailed, Supervisor, describe
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
 from services.options import RunOptions
+from services.viewer import hook as viewer_hook
 
 MAX_RESPAWNS = 3
 BACKOFF_S = (0.2, 1.0, 3.0)  # before respawn 1, 2, 3
@@ -50,14 +51,15 @@ def service_names(logger: bool) -> list[str]:
     return [s for s in graph.SERVICES if logger or s != "logger"]
 
 
-def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None):
+def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, live: str | None = None):
+    """Fly `opts` on the mesh; `live` ([HOST:]PORT) also serves the flight to Foxglove (services/viewer)."""
     os.makedirs(out, exist_ok=True)
     run_id = run_id or f"r{uuid.uuid4().hex[:12]}"
     if threading.current_thread() is threading.main_thread():
         # Ctrl-C stops the run cleanly even when the launcher was started with SIGINT ignored (a background job
         # of a shell without job control).
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    run = Run(opts, os.path.abspath(out), run_id, quiet)
+    run = Run(opts, os.path.abspath(out), run_id, quiet, live)
     try:
         return asyncio.run(run.fly())
     except KeyboardInterrupt:
@@ -67,8 +69,8 @@ def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None
 class Run:
     """One mesh run's launcher state: reports, faults, respawns."""
 
-    def __init__(self, opts: RunOptions, out: str, run_id: str, quiet: bool):
-        self.opts, self.out, self.run_id, self.quiet = opts, out, run_id, quiet
+    def __init__(self, opts: RunOptions, out: str, run_id: str, quiet: bool, live: str | None = None):
+        self.opts, self.out, self.run_id, self.quiet, self.live = opts, out, run_id, quiet, live
         self.names = service_names(opts.logger)
         self.reports: dict[str, dict] = {}  # done status bodies
         self.series: dict[str, messages.Series] = {}
@@ -88,7 +90,7 @@ class Run:
         options_path = os.path.join(out, "options.json")
         with open(options_path, "w") as f:
             json.dump(opts.to_tree(), f, indent=1)
-        topo = unix_mesh(out, ["launcher", *self.names])
+        topo = unix_mesh(out, ["launcher", *viewer_hook.names(self.live), *self.names])
         sup = self.sup = Supervisor(out, grace=1.0)
         t0 = wall_seconds()
         try:
@@ -101,10 +103,16 @@ class Run:
                 self._common = ["--run", self.run_id, "--options", options_path, "--out", out,
                                 "--expect", ",".join(self.names)]
                 self._endpoints = {n: topo[n].args() for n in self.names}
+                progress = Progress(opts, self.quiet, t0)
+                if self.live:  # the viewer serves before the flight starts, outside it (services/viewer/hook.py)
+                    try:
+                        await viewer_hook.start(sup, ctl, self.live, self._common, topo["viewer"].args(),
+                                                lambda msg: self._on_status(msg, progress))
+                    except RuntimeError as exc:
+                        raise MeshError(str(exc), self.partial("aborted")) from None
                 for name in self.names:
                     sup.start(name, *self._command(name))
-                progress = Progress(opts, self.quiet, t0)
-                waiting = asyncio.ensure_future(sup.wait(self._on_failure if opts.clock == "wall" else None))
+                waiting = asyncio.ensure_future(sup.wait(self._on_failure))
                 watchdog = asyncio.ensure_future(self._stop_logger_when_alone())
                 try:
                     while not waiting.done():
@@ -143,9 +151,13 @@ class Run:
         return f"services.{name}", args
 
     async def _on_failure(self, child) -> str:
-        """Wall clock: a lost ground or logger is respawned (back-off, limited); anything else fails the run."""
+        """A lost viewer is a fault (the flight goes on without it). In wall clock a lost ground or logger is
+        respawned (back-off, limited); anything else fails the run."""
         name = child.name
-        if name in graph.AIRCRAFT or self.epoch is None:
+        if name == viewer_hook.ME:
+            self._fault(name, f"lost ({describe(child.proc.returncode)}): no live view for the rest of the run")
+            return "dropped"
+        if self.opts.clock != "wall" or name in graph.AIRCRAFT or self.epoch is None:
             return "fail"
         n = self.respawns.get(name, 0)
         if n >= MAX_RESPAWNS:
