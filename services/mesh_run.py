@@ -22,6 +22,7 @@ from services import messages
 from services.clock import wall_seconds
 from services.inprocess import make_summary, to_series
 from services.mesh.node import Node
+from services.mesh.statuses import StatusReader
 from services.mesh.supervisor import ChildFailed, Supervisor
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
@@ -69,14 +70,15 @@ async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
                 sup.start(name, module, [*extra, *common, *topo[name].args()])
             waiting = asyncio.ensure_future(sup.wait())
             progress = Progress(opts, quiet, t0)
+            statuses = StatusReader(run_id, names)
             try:
                 while not waiting.done():
                     item = await ctl.recv_timeout(0.2)
                     if item is not None:
-                        _on_status(item.msg, reports, progress)
+                        statuses.handle(item.msg, item.key, reports, progress)
                 await waiting  # raises ChildFailed
                 for item in ctl.drain():
-                    _on_status(item.msg, reports, progress)
+                    statuses.handle(item.msg, item.key, reports, progress)
             except ChildFailed as exc:
                 last = reports.get(exc.name, {}).get("error", "")
                 raise MeshError(f"{exc}" + (f"\nits last error: {last}" if last else "")) from None
@@ -93,21 +95,12 @@ async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
     if loop:  # wall_s counts from the launcher's start; this is the lockstep run alone, like in-process wall_s
         summary["loop_wall_s"] = loop
         summary["loop_speed_factor"] = summary["sim_s"] / loop
-    summary["services"] = reports
+    summary["services"] = {**reports, "launcher": {"rejected": statuses.rejected.merge(node.rejected)}}
     summary["link"] = {"up": reports.get("ground", {}).get("link_up"),
                        "down": reports.get("onboard", {}).get("link_down")}
     for name in ("plant.npy", "onboard.npy"):
         os.remove(os.path.join(out, name))
     return summary, series
-
-
-def _on_status(msg, reports: dict, progress: "Progress") -> None:
-    if msg.state == "done":
-        reports[msg.service] = json.loads(msg.message or "{}")
-    elif msg.state == "error":
-        reports.setdefault(msg.service, {})["error"] = msg.message
-    elif msg.state == "running" and msg.service == "plant":
-        progress.update(msg.t, json.loads(msg.message))
 
 
 class Progress:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from services.clock import from_ns, to_ns
 from services.messages import Gps, Ref
+from services.rejects import Rejected, check_message
 
 
 class GroundCore:
@@ -18,12 +19,20 @@ class GroundCore:
         self._fix_stamp = -1
         self._fresh = False
         self.fixes_used = 0
+        self.rejected: dict[str, int] = {}  # reason -> fixes refused (rejects.check_message)
         self.cn = (0.0, 0.0)
         self.cn_dot = (0.0, 0.0)
         self._seq = 0
 
     def on_gps(self, msg: Gps) -> None:
         """Keep the freshest fix by stamp, so arrival order and duplicates do not change the result."""
+        try:
+            check_message(msg, Gps)
+            if not 0.0 <= msg.comp <= 1.0:
+                raise Rejected("out of range", f"comp={msg.comp}")
+        except Rejected as exc:  # hostile or broken: counted, never learnt from
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            return
         if msg.stamp_ns > self._fix_stamp:
             self._fix, self._fix_stamp, self._fresh = msg, msg.stamp_ns, True
 

@@ -14,6 +14,7 @@ from services.mesh.shell import main_for, recv
 async def body(shell):
     opts = shell.opts
     ground = make_ground(opts)
+    shell.track(graph.GPS, ground.rejected)
     ref_pub = shell.publisher(graph.REF_SENT)
     up = LinkEnd(shell, "up")
     await shell.start()

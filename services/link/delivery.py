@@ -4,14 +4,21 @@ The link model runs where the message arrives (as netem on an ingress queue woul
 the seeded link core to each message in the order it was sent, and `Deliveries` holds the copies until the tick at
 which they become visible (visible_tick). Times are integer ns, as on the wire, so the in-process loop and the
 mesh compute from identical numbers.
+
+`arrive` first judges the message (`Rejected`, the message's fault, counted in `rejected`): the wrong type, an
+implausible stamp or seq, a stamp older than the last one (netem needs non-decreasing send times), one further
+ahead of the receiver's clock than the sender can legitimately be (`max_lead_ns`), and in lockstep (`strict_seq`)
+any seq but the next one (the sender's stream is in order and reliable per hop).
 """
 from __future__ import annotations
 
 import heapq
 import math
 
+from services import graph
 from services.clock import from_ns, to_ns
-from services.messages import LinkStats, Lost
+from services.messages import KINDS, LinkStats, Lost
+from services.rejects import Rejected, check_message
 
 from . import visible_tick
 from .config import LinkConfig
@@ -47,21 +54,52 @@ class LinkReceiver:
     """The link model at the receiving end, plus the notices that end publishes for a recorder (a Lost per
     lost message, LinkStats every STATS_EVERY messages): the mesh's LinkEnd and the in-process tap share them."""
 
-    def __init__(self, link: Link, dt: float, direction: str = "up"):
+    def __init__(self, link: Link, dt: float, direction: str = "up", *, strict_seq: bool = True,
+                 max_lead_ns: int | None = None):
         self.link = link
         self.direction = direction
         self.deliveries = Deliveries(dt)
         self.arrived_through = -1  # highest sender seq that has arrived (the sender's stream is in order)
         self.last_stamp_ns = 0
+        self.strict_seq = strict_seq
+        self.max_lead_ns = max_lead_ns
+        self.rejected: dict[str, int] = {}  # reason -> messages refused
+        self._cls = KINDS[graph.TOPICS[graph.LINKS[direction][0]].kind]
+        self._last_stamp = -1
         self._lost_seq = 0
         self._stats_seq = 0
 
-    def arrive(self, msg, nbytes: int) -> list[int]:
-        """Apply the link to a message sent at msg.stamp_ns; returns its delivery times in ns ([] = lost)."""
+    def check(self, msg, nbytes, now_ns: int | None = None) -> None:
+        """Raise Rejected (and count it) unless the link may take `msg` now (the receiver's clock at now_ns)."""
+        try:
+            check_message(msg, self._cls)
+            if type(nbytes) is not int or nbytes < 0:
+                raise Rejected("bad size", repr(nbytes))
+            stamp, seq = msg.stamp_ns, msg.seq
+            if stamp < self._last_stamp:
+                raise Rejected("stale stamp", f"{stamp} after {self._last_stamp}")
+            if self.strict_seq:
+                if seq <= self.arrived_through:
+                    raise Rejected("duplicate seq", f"{seq} after {self.arrived_through}")
+                if seq != self.arrived_through + 1:
+                    raise Rejected("seq gap", f"{seq} after {self.arrived_through}")
+            elif stamp == self._last_stamp and seq == self.arrived_through:
+                raise Rejected("duplicate seq", str(seq))
+            if self.max_lead_ns is not None and now_ns is not None and stamp > now_ns + self.max_lead_ns:
+                raise Rejected("future stamp", f"{stamp} ns, receiver at {now_ns} ns")
+        except Rejected as exc:
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            raise
+
+    def arrive(self, msg, nbytes: int, now_ns: int | None = None) -> list[int]:
+        """Apply the link to a message sent at msg.stamp_ns; returns its delivery times in ns ([] = lost).
+        Raises Rejected (counted) for a message the link must not take (see check)."""
+        self.check(msg, nbytes, now_ns)
+        self._last_stamp = msg.stamp_ns
         copies = [to_ns(t) for t in self.link.send(from_ns(msg.stamp_ns), nbytes)]
         for t_d_ns in copies:
             self.deliveries.add(msg, t_d_ns)
-        self.arrived_through = msg.seq
+        self.arrived_through = max(self.arrived_through, msg.seq) if not self.strict_seq else msg.seq
         self.last_stamp_ns = msg.stamp_ns
         return copies
 

@@ -26,6 +26,7 @@ from services import graph
 from services import messages
 from services.clock import wall_seconds
 from services.logger.recorder import Recorder, run_metadata
+from services.rejects import MAX_STAMP_NS, Rejected, Rejections, check_message
 
 IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
 POLL_S = 0.002  # how often the FIFO is looked at
@@ -39,28 +40,64 @@ def run_record(tree: dict, run: str) -> dict[str, str]:
     return run_metadata({**head, "run": run, "options_json": json.dumps(tree, sort_keys=True)})
 
 
-class Drain:
-    """End-of-run bookkeeping: who is done, what they announced, what is still missing."""
+def max_announced(tree: dict) -> int:
+    """The most messages any one key of this run can carry: one per tick, twice over for link duplicates."""
+    from services.options import build
 
-    def __init__(self, expected):
+    return 2 * build(tree).n_ticks + 16
+
+
+class Drain:
+    """End-of-run bookkeeping: who is done, what they announced, what is still missing.
+
+    A done report is believed only for what its sender owns (graph.published_by) and only up to `max_count`
+    messages per key (the run's ticks, twice over for link duplicates): a forged or broken announcement cannot make
+    the logger wait for its drain timeout. Refused statuses are counted in `rejected` (key -> reason -> n)."""
+
+    def __init__(self, expected, run: str | None = None, max_count: int | None = None):
         self.expected = set(expected) - {ME}
         self.done: set[str] = set()
         self.announced: dict[str, int] = {}
         self.stop = False
+        self.run = run
+        self.max_count = max_count
+        self.rejected = Rejections(ME)
 
-    def on_status(self, st: messages.Status) -> None:
-        if st.service == "launcher" and st.state == "stop":
-            self.stop = True
-        elif st.service in self.expected and st.state in ("done", "error") and st.service not in self.done:
-            self.done.add(st.service)
-            published = {}
-            if st.state == "done":
-                try:
-                    published = dict(json.loads(st.message).get("published", {}))
-                except (ValueError, AttributeError, TypeError):
-                    print(f"logger: unreadable done message from {st.service}: {st.message!r}", file=sys.stderr)
-            for key, n in published.items():
-                self.announced[key] = self.announced.get(key, 0) + int(n)
+    def on_status(self, st, key: str | None = None) -> None:
+        """One Status from ctl/<service> (`key`, the full key it came on, when known)."""
+        where = key or "ctl"
+        try:
+            check_message(st, messages.Status)
+            if key is not None and self.run is not None and key != messages.key(self.run, graph.ctl(st.service)):
+                raise Rejected("service mismatch", f"{st.service!r} on {key}")
+            if st.service == "launcher" and st.state == "stop":
+                self.stop = True
+            elif st.service in self.expected and st.state in ("done", "error") and st.service not in self.done:
+                announced = self._announced(st) if st.state == "done" else {}
+                self.done.add(st.service)
+                for k, n in announced.items():
+                    self.announced[k] = self.announced.get(k, 0) + n
+        except Rejected as exc:
+            self.rejected.reject(where, exc)
+
+    def _announced(self, st) -> dict[str, int]:
+        try:
+            published = json.loads(st.message).get("published", {})
+        except (ValueError, AttributeError, TypeError):
+            raise Rejected("unreadable done", repr(st.message[:80])) from None
+        if not isinstance(published, dict):
+            raise Rejected("unreadable done", "published is not an object")
+        owned = None
+        if self.run is not None:
+            owned = {messages.key(self.run, suffix) for suffix in graph.published_by(st.service)}
+        out = {}
+        for k, n in published.items():
+            if owned is not None and k not in owned:
+                raise Rejected("not owner", f"{st.service} announced {k}")
+            if type(n) is not int or n < 0 or (self.max_count is not None and n > self.max_count):
+                raise Rejected("absurd count", f"{k}: {n!r}")
+            out[k] = n
+        return out
 
     @property
     def all_done(self) -> bool:
@@ -78,7 +115,7 @@ async def record(args, tree: dict) -> int:
     prefix = messages.key(args.run, "")
     ctl = prefix + graph.ctl("")
     counts: dict[str, int] = {}
-    drain = Drain(s for s in args.expect.split(",") if s)
+    drain = Drain((s for s in args.expect.split(",") if s), args.run, max_announced(tree))
     reason = "drained"
     rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
     try:
@@ -91,10 +128,13 @@ async def record(args, tree: dict) -> int:
             def consume(items) -> None:
                 for item in items:
                     key, msg = item.key, item.msg
+                    if not (0 <= item.t_ns <= MAX_STAMP_NS and 0 <= msg.stamp_ns <= MAX_STAMP_NS):
+                        drain.rejected.add(key, "bad stamp", f"{item.t_ns} / {msg.stamp_ns}")  # MCAP times are u64
+                        continue
                     write(key, item.raw, item.t_ns, msg.stamp_ns, msg.seq)
                     counts[key] = counts.get(key, 0) + 1
                     if key.startswith(ctl):
-                        drain.on_status(msg)
+                        drain.on_status(msg, key)
 
             try:
                 await node.barrier(args.run, ME, drain.expected, args.barrier_timeout)
@@ -130,6 +170,7 @@ async def record(args, tree: dict) -> int:
                 return 143
             use = resource.getrusage(resource.RUSAGE_SELF)
             report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
+                      "rejected": drain.rejected.merge(node.rejected),
                       "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
             node.status(args.run, ME, "done", json.dumps(report))
             await asyncio.sleep(0.1)  # let the put leave before the session closes

@@ -35,7 +35,7 @@ async def run_barrier(node, run: str, me: str, expected: set[str], timeout: floa
         while True:
             for item in sub.drain():
                 m = item.msg
-                if m.service != me and m.state in PRESENT:
+                if m.service != me and m.state in PRESENT and item.key == messages.key(run, graph.ctl(m.service)):
                     seen.add(m.service)
             unmatched = [p.key for p in pubs if not p.matching]
             if expected <= seen and not unmatched:
@@ -61,8 +61,9 @@ async def run_barrier(node, run: str, me: str, expected: set[str], timeout: floa
 
 async def _responder(node, sub, run: str, me: str, seen: set[str]):
     while True:
-        m = (await sub.recv()).msg
-        if m.service == me or m.state not in PRESENT:
+        item = await sub.recv()
+        m = item.msg
+        if m.service == me or m.state not in PRESENT or item.key != messages.key(run, graph.ctl(m.service)):
             continue
         seen.add(m.service)
         if m.state == "ready" and me not in m.message.split(","):

@@ -10,8 +10,20 @@ from __future__ import annotations
 import asyncio
 
 from services import graph
+from services.clock import to_ns
 from services.compose import make_link
 from services.link.delivery import LinkReceiver, lookahead_ticks
+from services.rejects import Rejected
+
+LEAD_SLACK_S = 1.0  # beyond the lockstep's bound on how far the sender may run ahead of this end
+
+
+def max_lead_ns(opts) -> int:
+    """How far ahead of the receiver's clock a sender's stamp can legitimately be (ns): in lockstep each side
+    runs at most one link's lookahead plus one sampling period ahead of the other; on the wall clock the skew
+    is the start-up's. Anything further is a forged or broken stamp."""
+    ticks = lookahead_ticks(opts.link.up, opts.dt) + lookahead_ticks(opts.link.down, opts.dt) + 2 * opts.gps_every
+    return to_ns(LEAD_SLACK_S + (ticks + 2) * opts.dt)
 
 
 class LinkEnd:
@@ -19,9 +31,12 @@ class LinkEnd:
         opts = shell.opts
         self.shell = shell
         self.direction = direction
-        self.receiver = LinkReceiver(make_link(opts, direction), opts.dt, direction)
+        self.receiver = LinkReceiver(make_link(opts, direction), opts.dt, direction, strict_seq=shell.lockstep,
+                                     max_lead_ns=max_lead_ns(opts))
         self.lookahead = lookahead_ticks(getattr(opts.link, direction), opts.dt)
+        self._tick = 0  # lockstep: the tick this end is at (its clock for the future-stamp check)
         src, dst = graph.LINKS[direction]
+        self.src_key = shell.key(src)
         self.inp = shell.subscribe(src)
         self.out = shell.publisher(dst, required=False)
         self.lost_pub = shell.publisher(graph.LOST[direction], required=False)
@@ -29,7 +44,12 @@ class LinkEnd:
 
     def take(self, item) -> None:
         msg = item.msg
-        copies = self.receiver.arrive(msg, len(item.raw))
+        now_ns = to_ns(self._tick * self.shell.opts.dt) if self.shell.lockstep else to_ns(self.shell.clock.now())
+        try:
+            copies = self.receiver.arrive(msg, len(item.raw), now_ns)
+        except Rejected as exc:  # the message's fault: dropped, counted, the run goes on
+            self.shell.rejections.reject(self.src_key, exc)
+            return
         if not copies:
             self.lost_pub.put(self.receiver.lost_notice(msg), msg.stamp_ns)
         for t_d_ns in copies:
@@ -53,6 +73,7 @@ class LinkEnd:
     async def wait_visible(self, k: int, every: int, recv) -> None:
         """Lockstep: block until every message that could be visible at tick k has arrived. The sender sends one
         every `every` ticks (seq = tick // every), and none sent less than `lookahead` ticks ago can be visible."""
+        self._tick = max(self._tick, k)
         sent_by = k - self.lookahead
         if sent_by >= 0:
             await self.wait_through(sent_by // every, recv)
@@ -66,6 +87,7 @@ class LinkEnd:
         self.publish_stats()
 
     def due(self, k: int) -> list:
+        self._tick = max(self._tick, k)
         return self.receiver.due(k)
 
     def publish_stats(self) -> None:

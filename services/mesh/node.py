@@ -26,6 +26,7 @@ import zenoh
 from services import graph
 from services import messages
 from services.clock import wall_seconds
+from services.rejects import Rejections
 
 log = logging.getLogger("rotorlink.mesh")
 
@@ -188,6 +189,7 @@ class Node:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._lock = threading.Lock()
         self.bad_counts: dict[str, int] = {}
+        self.rejected = Rejections(name)  # the same drops per key and reason (undecodable, bad attachment, ...)
         self.callback_errors = 0
         self._bad_logged: dict[str, float] = {}
         self._tasks: set[asyncio.Task] = set()
@@ -291,18 +293,18 @@ class Node:
             att = sample.attachment
             att = att.to_bytes() if att is not None else b""
             if len(att) != 8:
-                self._bad(key, f"attachment must be 8 bytes (int64 LE ns), got {len(att)}")
+                self._bad(key, f"attachment must be 8 bytes (int64 LE ns), got {len(att)}", "bad attachment")
                 return None
             msg = None
             if decode:
                 kind = messages.kind_for_key(key)
                 if kind is None:
-                    self._bad(key, "no message kind for this key")
+                    self._bad(key, "no message kind for this key", "unknown key")
                     return None
                 try:
                     msg = messages.decode(kind, raw)
                 except messages.MessageError as exc:
-                    self._bad(key, str(exc))
+                    self._bad(key, str(exc), "undecodable")
                     return None
             return Received(key, msg, _T.unpack(att)[0], raw)
         except Exception as exc:  # zenoh would print and swallow it
@@ -310,7 +312,10 @@ class Node:
             return None
 
     # --- error accounting (any thread) --------------------------------------------------------------------
-    def _bad(self, key: str, reason: str) -> None:
+    def _bad(self, key: str, reason: str, category: str = "undecodable") -> None:
+        with self.rejected._lock:
+            per_key = self.rejected.counts.setdefault(key, {})
+            per_key[category] = per_key.get(category, 0) + 1
         with self._lock:
             n = self.bad_counts[key] = self.bad_counts.get(key, 0) + 1
             now = wall_seconds()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import resource
 import sys
@@ -23,6 +24,7 @@ from services.clock import SimClock, WallClock, epoch_in, wall_seconds
 from services.mesh.node import Node, Pub, Subscription, run_service
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
+from services.rejects import Rejected, Rejections, check_message
 
 SERVICES = graph.SERVICES
 STALL_S = 60.0  # a lockstep wait longer than this (wall) means a peer is gone
@@ -85,6 +87,8 @@ class Shell:
         self.clock = WallClock() if self.opts.clock == "wall" else SimClock()
         self.lockstep = self.opts.clock == "sim"
         self.published: dict[str, int] = {}
+        self.rejections = Rejections(name)  # inputs this service refused, per key and reason
+        self._tracked: list[tuple[str, dict]] = []
         self._pubs: list[CountingPub] = []
 
     def key(self, suffix: str) -> str:
@@ -121,9 +125,33 @@ class Shell:
                 if item is None:
                     raise Stalled("no start time from the plant")
                 if item.msg.state == "start":
-                    epoch = float(item.msg.message)
+                    epoch = self._epoch(item)
         self.clock.start(epoch)
         await self.clock.sleep_until(0.0)
+
+    def _epoch(self, item) -> float | None:
+        try:
+            if item.msg.service != "plant":
+                raise Rejected("service mismatch", item.msg.service)
+            epoch = float(item.msg.message)
+            if not math.isfinite(epoch):
+                raise ValueError(epoch)
+            return epoch
+        except (ValueError, Rejected) as exc:
+            self.rejections.add(item.key, "bad start", str(exc))
+            return None
+
+    def track(self, suffix: str, counts: dict) -> None:
+        """Report a core's own refusals (reason -> n, updated in place) under the key they came on."""
+        self._tracked.append((self.key(suffix), counts))
+
+    def rejected(self) -> dict:
+        out = self.rejections.merge(self.node.rejected)
+        for key, counts in self._tracked:
+            per = out.setdefault(key, {})
+            for reason, n in counts.items():
+                per[reason] = per.get(reason, 0) + n
+        return {k: v for k, v in out.items() if v}
 
     def progress(self, t: float, message: str = "") -> None:
         self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0)
@@ -131,6 +159,7 @@ class Shell:
     def done(self, extra: dict | None = None) -> None:
         use = resource.getrusage(resource.RUSAGE_SELF)  # all threads, zenoh's included
         body = {"published": self.published, "bad": self.node.bad_counts,
+                "rejected": self.rejected(),
                 "cpu_s": round(use.ru_utime + use.ru_stime, 3), **(extra or {})}
         self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
 
@@ -177,6 +206,20 @@ async def recv(sub: Subscription, what: str):
     return item
 
 
+async def recv_valid(shell: Shell, sub: Subscription, what: str, cls, seq: int | None = None):
+    """Next message of a lockstep input that is a valid `cls` (and in lockstep carries `seq`); refused ones are
+    counted per key and reason and skipped."""
+    while True:
+        item = await recv(sub, what)
+        try:
+            check_message(item.msg, cls)
+            if seq is not None and shell.lockstep and item.msg.seq != seq:
+                raise Rejected("stale seq" if item.msg.seq < seq else "seq gap", f"{item.msg.seq}, expected {seq}")
+            return item
+        except Rejected as exc:
+            shell.rejections.reject(item.key, exc)
+
+
 def main_for(name: str, doc: str, body) -> None:
     """Entry point of a service: parse, open the node, run `body(shell)`, report errors as one line."""
     args = parser(name, doc).parse_args()
@@ -206,4 +249,4 @@ def main_for(name: str, doc: str, body) -> None:
     os._exit(0)
 
 
-__all__ = ["Shell", "main_for", "recv", "wall_seconds", "SERVICES"]
+__all__ = ["Shell", "main_for", "recv", "recv_valid", "wall_seconds", "SERVICES"]

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from services.messages import Cmd, Gps, Pose, Ref
 from services.plant.model import world_velocity
+from services.rejects import Rejected, check_message
 
 from .controller import OnboardController, Reference
 
@@ -23,12 +24,18 @@ class OnboardCore:
         self._ref_stamp = -1
         self._ref_tick = 0
         self.refs_used = 0
+        self.rejected: dict[str, int] = {}  # reason -> path messages refused (rejects.check_message)
         self._cmd_seq = 0
         self._gps_seq = 0
 
     def on_ref(self, msg: Ref, k: int) -> None:
         """A path message visible at tick k. The freshest by sender stamp wins: order of arrival, duplicates and
         stale copies don't matter."""
+        try:
+            check_message(msg, Ref)
+        except Rejected as exc:  # hostile or broken: counted, never flown
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            return
         if msg.stamp_ns <= self._ref_stamp:
             return
         self._ref_stamp = msg.stamp_ns

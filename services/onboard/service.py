@@ -11,12 +11,14 @@ import numpy as np
 from services import graph
 from services.compose import make_onboard
 from services.mesh.linkend import LinkEnd
-from services.mesh.shell import main_for, recv
+from services.mesh.shell import main_for, recv, recv_valid
+from services.messages import Pose
 
 
 async def body(shell):
     opts = shell.opts
     onboard = make_onboard(opts)
+    shell.track(graph.REF, onboard.rejected)
     cmd_pub = shell.publisher(graph.CMD)
     gps_pub = shell.publisher(graph.GPS_SENT)
     poses = shell.subscribe(graph.POSE)
@@ -25,7 +27,7 @@ async def body(shell):
     n = opts.n_ticks
     cn = np.empty((n, 2))
     for k in range(n):
-        pose = (await recv(poses, f"pose {k}")).msg  # one per tick, in order, in both clocks
+        pose = (await recv_valid(shell, poses, f"pose {k}", Pose, k)).msg  # one per tick, in order, both clocks
         down.drain()
         if shell.lockstep:  # the ground sends a path message every gps_every ticks
             await down.wait_visible(k, opts.gps_every, recv)
