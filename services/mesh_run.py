@@ -21,6 +21,7 @@ from services import graph
 from services import messages
 from services.clock import wall_seconds
 from services.inprocess import make_summary, to_series
+from services.mesh import security
 from services.mesh.node import Node
 from services.mesh.statuses import StatusReader
 from services.mesh.supervisor import ChildFailed, Supervisor
@@ -38,7 +39,8 @@ def service_names(logger: bool) -> list[str]:
     return ["logger", *names] if logger else names
 
 
-def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None):
+def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, secure: bool = True):
+    """`secure`: per-run credentials and access control (services/mesh/security.py); off only for comparisons."""
     os.makedirs(out, exist_ok=True)
     run_id = run_id or f"r{uuid.uuid4().hex[:12]}"
     if threading.current_thread() is threading.main_thread():
@@ -46,28 +48,33 @@ def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None
         # of a shell without job control).
         signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        return asyncio.run(_run(opts, os.path.abspath(out), run_id, quiet))
+        with security.RunDirLock(out):
+            return asyncio.run(_run(opts, os.path.abspath(out), run_id, quiet, secure))
+    except security.SecurityError as exc:
+        raise MeshError(str(exc)) from None
     except KeyboardInterrupt:
         raise MeshError("interrupted (Ctrl-C): every service was stopped") from None
 
 
-async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool):
+async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool, secure: bool = True):
     options_path = os.path.join(out, "options.json")
     with open(options_path, "w") as f:
         json.dump(opts.to_tree(), f, indent=1)
     names = service_names(opts.logger)
     topo = unix_mesh(out, ["launcher", *names])
+    sec = security.RunSecurity(out, run_id, topo, secure)
     sup = Supervisor(out)
     reports: dict[str, dict] = {}
     t0 = wall_seconds()
     try:
-        cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect)
+        cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect,
+                           extra=sec.settings("launcher"))
         async with Node(cfg, name="launcher") as node:
             ctl = node.subscribe(messages.key(run_id, graph.ctl("*")))
             common = ["--run", run_id, "--options", options_path, "--out", out, "--expect", ",".join(names)]
             for name in names:
                 module, extra = ("services.logger", ["record"]) if name == "logger" else (f"services.{name}", [])
-                sup.start(name, module, [*extra, *common, *topo[name].args()])
+                sup.start(name, module, [*extra, *common, *topo[name].args(), *sec.args()])
             waiting = asyncio.ensure_future(sup.wait())
             progress = Progress(opts, quiet, t0)
             statuses = StatusReader(run_id, names)

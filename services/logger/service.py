@@ -119,7 +119,7 @@ async def record(args, tree: dict) -> int:
     reason = "drained"
     rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
     try:
-        async with Node(config_from_args(args), name=ME) as node:
+        async with Node(config_from_args(args, ME), name=ME) as node:
             # Before the barrier: nothing published after it is missed. Read from zenoh's FIFO in batches (see
             # _poll) rather than one thread hand-off per message: the logger receives every message of the run.
             sub = node.subscribe(prefix + "**", blocking=True)
@@ -211,10 +211,15 @@ def _cmd_record(args) -> int:
     except (OSError, ValueError, OptionError) as exc:
         print(f"logger: error: --options {args.options!r}: {exc}", file=sys.stderr)
         return 2
+    from services.mesh.security import SecurityError
+
     try:
         return run_service(lambda: record(args, tree))
     except KeyboardInterrupt:
         return 130
+    except SecurityError as exc:
+        print(f"logger: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -22,6 +22,7 @@ from services import graph
 from services import messages
 from services.clock import SimClock, WallClock, epoch_in, wall_seconds
 from services.mesh.node import Node, Pub, Subscription, run_service
+from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
 from services.rejects import Rejected, Rejections, check_message
@@ -226,7 +227,7 @@ def main_for(name: str, doc: str, body) -> None:
     logging.basicConfig(level=logging.INFO, format=f"{name}: %(levelname)s %(message)s")
 
     async def amain():
-        async with Node(config_from_args(args), name=name) as node:
+        async with Node(config_from_args(args, name), name=name) as node:
             shell = Shell(name, args, node)
             try:
                 await body(shell)
@@ -236,7 +237,7 @@ def main_for(name: str, doc: str, body) -> None:
 
     try:
         run_service(amain)
-    except OptionError as exc:
+    except (OptionError, SecurityError) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         raise SystemExit(2)
     except Stalled as exc:

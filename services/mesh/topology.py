@@ -51,10 +51,12 @@ def unix_mesh(run_dir: str | os.PathLike, names: Sequence[str]) -> Topology:
     longest = max((len(os.fsencode(n)) for n in names), default=0) + len(".sock") + 1
     sock_dir = os.path.join(os.path.abspath(run_dir), "sock")
     owned = False
-    if len(os.fsencode(sock_dir)) + longest > MAX_UNIX_PATH:
-        sock_dir, owned = tempfile.mkdtemp(prefix="rl-", dir="/tmp"), True
+    # zenoh reads '#' and '?' in an endpoint as the start of its config or metadata
+    if len(os.fsencode(sock_dir)) + longest > MAX_UNIX_PATH or "#" in sock_dir or "?" in sock_dir:
+        sock_dir, owned = tempfile.mkdtemp(prefix="rl-", dir="/tmp"), True  # mode 0700
     else:
-        os.makedirs(sock_dir, exist_ok=True)
+        os.makedirs(sock_dir, mode=0o700, exist_ok=True)
+        os.chmod(sock_dir, 0o700)  # only the owner may connect (makedirs honours the umask)
     for n in names:  # a stale socket file from an earlier run makes listen fail
         try:
             os.unlink(os.path.join(sock_dir, f"{n}.sock"))

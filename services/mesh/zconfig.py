@@ -19,11 +19,13 @@ import zenoh
 
 UNIX_PREFIX = "unixsock-stream/"
 TCP_PREFIX = "tcp/"
+TLS_PREFIX = "tls/"
 MAX_UNIX_PATH = 107  # sun_path is 108 bytes including the terminating NUL
 
 
 def validate_endpoint(endpoint: str) -> str:
-    """Return `endpoint` if it is `tcp/HOST:PORT` or `unixsock-stream/PATH`; raise ValueError naming it otherwise."""
+    """Return `endpoint` if it is `tcp/HOST:PORT`, `tls/HOST:PORT` or `unixsock-stream/PATH`; raise ValueError
+    naming it otherwise."""
     ep = endpoint.strip()
     if ep.startswith(UNIX_PREFIX):
         path = ep[len(UNIX_PREFIX):]
@@ -31,16 +33,20 @@ def validate_endpoint(endpoint: str) -> str:
             raise ValueError(f"invalid endpoint {endpoint!r}: empty unix socket path")
         if len(os.fsencode(path)) > MAX_UNIX_PATH:
             raise ValueError(f"invalid endpoint {endpoint!r}: unix socket path longer than {MAX_UNIX_PATH} bytes")
+        if "#" in path or "?" in path:  # zenoh reads them as the start of the endpoint's config or metadata
+            raise ValueError(f"invalid endpoint {endpoint!r}: '#' and '?' cannot appear in a unix socket path")
         return ep
-    if ep.startswith(TCP_PREFIX):
-        hostport = ep[len(TCP_PREFIX):]
+    for prefix in (TCP_PREFIX, TLS_PREFIX):
+        if not ep.startswith(prefix):
+            continue
+        hostport = ep[len(prefix):]
         host, sep, port = hostport.rpartition(":")
         if not sep or not host:
-            raise ValueError(f"invalid endpoint {endpoint!r}: expected tcp/HOST:PORT")
+            raise ValueError(f"invalid endpoint {endpoint!r}: expected {prefix}HOST:PORT")
         if not port.isdigit() or not 0 <= int(port) <= 65535:
             raise ValueError(f"invalid endpoint {endpoint!r}: port {port!r} is not an integer in 0..65535")
         return ep
-    raise ValueError(f"invalid endpoint {endpoint!r}: expected tcp/HOST:PORT or unixsock-stream/PATH")
+    raise ValueError(f"invalid endpoint {endpoint!r}: expected tcp/HOST:PORT, tls/HOST:PORT or unixsock-stream/PATH")
 
 
 def build_config(
@@ -94,14 +100,25 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="zenoh json5 config merged underneath the service's settings")
     g.add_argument("--no-lowlatency", dest="lowlatency", action="store_false",
                    help="use the default zenoh transport (QoS on) instead of lowlatency")
+    g.add_argument("--auth-dir", metavar="DIR", default=None,
+                   help="the run's credentials (the launcher's <out>/auth): authenticated peers, access control")
+    g.add_argument("--tls-dir", metavar="DIR", default=None,
+                   help="mutual TLS on tls/ endpoints: DIR/ca.pem, DIR/<service>.pem and .key "
+                        "(python -m services.certs DIR); access control by certificate")
     return parser
 
 
-def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+def config_from_args(args: argparse.Namespace, name: str | None = None) -> zenoh.Config:
+    """The service's config; with --auth-dir/--tls-dir it joins as identity `name` (services/mesh/security.py)."""
+    from services.mesh import security
+
     if args.zenoh_config and not os.path.isfile(args.zenoh_config):
         raise ValueError(f"--zenoh-config {args.zenoh_config!r}: no such file")
+    auth_dir, tls_dir = getattr(args, "auth_dir", None), getattr(args, "tls_dir", None)
+    extra = security.settings(name or "", getattr(args, "run", ""), auth_dir=auth_dir, tls_dir=tls_dir,
+                              connect=args.connect)
     return build_config(args.listen, args.connect, lowlatency=getattr(args, "lowlatency", True),
-                        config_file=args.zenoh_config)
+                        config_file=args.zenoh_config, extra=extra)
 
 
 def endpoint_args(listen: Sequence[str], connect: Sequence[str]) -> list[str]:

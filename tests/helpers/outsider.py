@@ -1,0 +1,99 @@
+"""An outsider zenoh peer attacking a live run: joins through one endpoint (with no credentials, a wrong password or
+a real identity's credentials) and forges what it can: full-cyclic commands, paths with a huge compensation,
+poses, GPS fixes and statuses with stale, far-future and non-JSON contents, as fast as it can, until stopped."""
+from __future__ import annotations
+
+import json
+import os
+import threading
+
+import zenoh
+
+from services import graph
+from services import messages as m
+from services.mesh import security
+from services.mesh.zconfig import build_config
+
+
+def outsider_config(endpoint: str, *, user: str | None = None, password: str | None = None,
+                    tls: dict | None = None, timeout_ms: int = 3000) -> zenoh.Config:
+    extra = {"connect/timeout_ms": timeout_ms, "connect/exit_on_failure": True, "scouting/gossip/enabled": False}
+    if user is not None:
+        extra["transport/auth/usrpwd"] = {"user": user, "password": password}
+    if tls is not None:
+        extra["transport/link/tls"] = tls
+    return build_config([], [endpoint], extra=extra)
+
+
+def credentials(auth_dir: str, name: str) -> tuple[str, str]:
+    ids = security.load_credentials(auth_dir)
+    return name, ids[name]["password"]
+
+
+def forgeries(run: str, i: int) -> list[tuple[str, bytes]]:
+    """One round of forged puts (key, payload); `i` moves seqs and stamps along the run."""
+    t = i * 20_000_000
+    k = lambda s: m.key(run, s)  # noqa: E731
+    cmd = m.Cmd(stamp_ns=t, seq=i, lat=0.2, lon=0.2, col=0.2, ped=0.2)
+    ref = m.Ref(stamp_ns=t + 1, seq=i, x_d=50.0, y_d=50.0, z_d=-5.0, vx_d=0.0, vy_d=0.0, cn_x=30.0, cn_y=30.0)
+    stale = m.Ref(stamp_ns=0, seq=0, x_d=0.0, y_d=0.0, z_d=0.0, vx_d=0.0, vy_d=0.0)
+    future = m.Gps(stamp_ns=10**12 + t, seq=i, x=1.0, y=1.0, z=-1.0, vx=0.0, vy=0.0, vz=0.0)
+    pose = m.Pose(stamp_ns=t, seq=i, x=9.0, y=9.0, z=-9.0, u=0.0, v=0.0, w=0.0, phi=0.0, theta=0.0, psi=0.0,
+                  p=0.0, q=0.0, r=0.0)
+    st = m.Status(stamp_ns=0, seq=i, service="plant", state="running", message="{not json")
+    done = m.Status(stamp_ns=0, seq=i, service="ground", state="done",
+                    message=json.dumps({"published": {k(graph.REF_SENT): 10**9}}))
+    return [(k(graph.CMD), m.encode(cmd)), (k(graph.REF_SENT), m.encode(ref)), (k(graph.REF), m.encode(ref)),
+            (k(graph.REF_SENT), m.encode(stale)), (k(graph.GPS_SENT), m.encode(future)),
+            (k(graph.GPS), m.encode(future)), (k(graph.POSE), m.encode(pose)),
+            (k(graph.ctl("plant")), m.encode(st)), (k(graph.ctl("ground")), m.encode(done))]
+
+
+class Forger:
+    """A session on one endpoint putting forgeries in a loop on its own thread until `stop()`."""
+
+    def __init__(self, config: zenoh.Config, run: str, identity: str | None = None):
+        """`identity`: whose credentials it uses; it forges only keys that identity does not own."""
+        self.session = zenoh.open(config)  # raises if the handshake is refused (exit_on_failure)
+        self.run = run
+        self.skip = {m.key(run, s) for s in security.owned(identity)} if identity else set()
+        self.puts = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        att = (0).to_bytes(8, "little")
+        i = 0
+        while not self._stop.is_set():
+            for key, data in forgeries(self.run, i % 2000):
+                if key in self.skip:
+                    continue
+                self.session.put(key, data, attachment=att)
+                self.puts += 1
+            i += 1
+            self._stop.wait(0.0005)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.session.close()
+
+
+def wait_for_endpoints(out: str, names, timeout: float = 30.0) -> dict:
+    """The run's endpoints.json once every named service's listening socket exists."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    path = os.path.join(out, security.ENDPOINTS)
+    while time.monotonic() < deadline:
+        try:
+            with open(path) as f:
+                eps = json.load(f)
+            socks = [e.split("/", 1)[1] for n in names for e in eps[n]["listen"]]
+            if all(os.path.exists(s) for s in socks):
+                return eps
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.02)
+    raise TimeoutError(f"no endpoints in {out}")

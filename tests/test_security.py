@@ -1,0 +1,129 @@
+"""A secured mesh: an outsider peer attacking a live run through each endpoint is refused (no or wrong credentials)
+or denied (real credentials of an identity that does not own the keys it forges), and the run flies bit for bit
+as the clean one; the run dir is private, a second launcher on a live run dir stops with one line."""
+import json
+import os
+import stat
+import threading
+
+import numpy as np
+import pytest
+
+from tests.helpers import outsider
+from services import graph
+from services.mesh import security
+from services.mesh_run import MeshError, run_mesh
+from services.options import build
+
+OPTS = {"scenario": "circle", "controller": "rct", "duration": 20.0, "mode": "mesh",
+        "link": {"delay": 0.1, "loss": 2.0}}
+LISTENERS = ["launcher", *graph.SERVICES]
+
+
+def data_stream(path):
+    from services.logger.reader import iter_records
+
+    out = {}
+    for topic, log_ns, pub_ns, seq, data in iter_records(path):
+        suffix = topic.split("/", 2)[2]
+        if not suffix.startswith("ctl/"):
+            out.setdefault(suffix, []).append((log_ns, pub_ns, seq, bytes(data)))
+    return {k: sorted(v) for k, v in out.items()}
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("clean"))
+    summary, series = run_mesh(build(OPTS), out, quiet=True, run_id="clean")
+    return out, summary, series
+
+
+AS_WHO = {"launcher": "ground", "logger": "plant", "ground": "logger", "onboard": "ground", "plant": "viewer"}
+
+
+def attack_one(out: str, run: str, name: str, found: dict) -> None:
+    """The outsider on one endpoint while the run is live: real credentials of an identity that owns none of the
+    forged keys (AS_WHO), forging until stopped; meanwhile no credentials and a wrong password, both refused."""
+    try:
+        ep = outsider.wait_for_endpoints(out, [name])[name]["listen"][0]
+        user, password = outsider.credentials(os.path.join(out, security.AUTH_DIR), AS_WHO[name])
+        forger = outsider.Forger(outsider.outsider_config(ep, user=user, password=password), run, user)
+        found.setdefault("forgers", []).append(forger)
+        for label, kw in (("none", {}), ("wrong", {"user": user, "password": "0" * 32})):
+            try:
+                outsider.Forger(outsider.outsider_config(ep, timeout_ms=500, **kw), run).stop()
+                found.setdefault("admitted", []).append((label, name))
+            except Exception:
+                found.setdefault("refused", []).append((label, name))
+        # The listener was alive through the refused attempts: the forger's link to it still stands.
+        found.setdefault("alive", []).append((name, len(forger.session.info.peers_zid()) > 0))
+    except Exception as exc:  # reported by the test
+        found.setdefault("error", []).append((name, repr(exc)))
+
+
+def test_outsider_is_refused_or_denied_and_the_run_is_unchanged(tmp_path, clean):
+    clean_out, clean_summary, clean_series = clean
+    out, found = str(tmp_path / "atk"), {}
+    os.makedirs(out)
+    threads = [threading.Thread(target=attack_one, args=(out, "atk", n, found), daemon=True) for n in LISTENERS]
+    for t in threads:
+        t.start()
+    try:
+        summary, series = run_mesh(build(OPTS), out, quiet=True, run_id="atk")
+    finally:
+        for t in threads:
+            t.join(30)
+        puts = 0
+        for f in found.get("forgers", []):
+            f.stop()
+            puts += f.puts
+    assert "error" not in found, found["error"]
+    assert not found.get("admitted"), found["admitted"]
+    assert len(found["refused"]) == 2 * len(LISTENERS)
+    assert sorted(found["alive"]) == [(n, True) for n in sorted(LISTENERS)]
+    assert len(found["forgers"]) == len(LISTENERS) and puts > 1000  # the forgers were busy during the run
+    for name in clean_series:
+        assert np.array_equal(series[name], clean_series[name]), name
+    assert summary["error_cm"] == clean_summary["error_cm"]
+    assert data_stream(os.path.join(out, "run.mcap")) == data_stream(os.path.join(clean_out, "run.mcap"))
+    for name, report in summary["services"].items():  # denied by zenoh: nothing forged ever reached a service
+        assert not report.get("rejected"), (name, report.get("rejected"))
+
+
+def test_run_dir_is_private_and_lists_endpoints(clean):
+    out = clean[0]
+    auth = os.path.join(out, security.AUTH_DIR)
+    assert stat.S_IMODE(os.stat(auth).st_mode) == 0o700
+    for f in os.listdir(auth):
+        assert stat.S_IMODE(os.stat(os.path.join(auth, f)).st_mode) == 0o600
+    assert stat.S_IMODE(os.stat(os.path.join(out, "sock")).st_mode) == 0o700
+    eps = json.loads(open(os.path.join(out, security.ENDPOINTS)).read())
+    assert set(eps) == set(LISTENERS)
+    assert all(e["listen"] for e in eps.values())
+
+
+def test_a_second_launcher_on_a_live_run_dir_stops_with_one_line(tmp_path):
+    out = str(tmp_path)
+    with security.RunDirLock(out):
+        (tmp_path / "options.json").write_text("live")
+        with pytest.raises(MeshError) as exc:
+            run_mesh(build({**OPTS, "duration": 1.0}), out, quiet=True)
+        assert "in use by a live run" in str(exc.value) and "\n" not in str(exc.value)
+        assert (tmp_path / "options.json").read_text() == "live"
+
+
+def test_hash_and_question_mark_in_the_out_path(tmp_path):
+    out = str(tmp_path / "a#b?c")
+    summary, _ = run_mesh(build({**OPTS, "controller": "pd", "duration": 1.0}), out, quiet=True)
+    assert summary["sim_s"] == pytest.approx(1.0)
+
+
+def test_acl_follows_the_graph():
+    cfg = security.acl("plant", "r", {"onboard": [{"usernames": ["onboard"]}], "ground": [{"usernames": ["ground"]}]})
+    assert cfg["default_permission"] == "deny"
+    rules = {r["id"]: r for r in cfg["rules"]}
+    assert "rotorlink/r/heli/cmd" in rules["put-onboard"]["key_exprs"]
+    assert "rotorlink/r/heli/cmd" not in rules["put-ground"]["key_exprs"]
+    assert rules["put-ground"]["key_exprs"] == ["rotorlink/r/" + s for s in security.owned("ground")]
+    assert security.reads("logger") == ["**"] and security.owned("viewer") == ["ctl/viewer"]
+    assert "launcher" in security.identities() and "viewer" in security.identities()
