@@ -83,3 +83,56 @@ def test_services_on_two_hosts_fly_the_in_process_run(hosts, tmp_path):
     assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9 and np.max(np.abs(series["y"] - ref["y"])) <= 1e-9
     topics = {t.split("/", 2)[2] for t, *_ in iter_records(os.path.join(out, "run.mcap"))}
     assert {"heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref"} <= topics
+
+
+def test_two_hosts_over_mtls_refuse_and_deny_outsiders(hosts, tmp_path):
+    """mTLS between the hosts, one certificate per service; an outsider on the ground host attacks each endpoint
+    with no certificate, another CA's certificate, and a real certificate of an identity that owns nothing it
+    forges: refused or denied, and the run equals the in-process one."""
+    from services import certs
+
+    heli, ground = hosts
+    out = str(tmp_path / "run")
+    os.makedirs(out)
+    tls, other = str(tmp_path / "tls"), str(tmp_path / "other")
+    certs.make_all(tls, (HELI, GROUND))
+    certs.make_all(other, (HELI, GROUND))
+    tree = {"scenario": "circle", "controller": "rct", "duration": 6.0, "mode": "mesh", "out": out,
+            "link": {"delay": 0.2, "loss": 5.0}}
+    with open(os.path.join(out, "options.json"), "w") as f:
+        json.dump(build(tree).to_tree(), f)
+    plant, onboard, gnd = f"tls/{HELI}:7447", f"tls/{HELI}:7448", f"tls/{GROUND}:7447"
+    common = ["--run", "mtls", "--options", os.path.join(out, "options.json"), "--out", out, "--tls-dir", tls]
+    services = {
+        "plant": (heli, ["services.plant", "--listen", plant]),
+        "onboard": (heli, ["services.onboard", "--listen", onboard, "--connect", plant]),
+        "ground": (ground, ["services.ground", "--listen", gnd, "--connect", plant, "--connect", onboard]),
+        "logger": (ground, ["services.logger", "record", "--connect", plant, "--connect", onboard,
+                            "--connect", gnd]),
+    }
+    attackers = {"plant": (plant, "viewer"), "onboard": (onboard, "plant"), "ground": (gnd, "onboard")}
+    procs, outsiders = {}, {}
+    try:
+        for name, (ep, who) in attackers.items():
+            outsiders[name] = subprocess.Popen(
+                ["ip", "netns", "exec", ground, sys.executable, "-m", "tests.helpers.outsider", "--run", "mtls",
+                 "--endpoint", ep, "--tls-dir", tls, "--other-ca-dir", other, "--as", who],
+                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, (ns, args) in services.items():
+            procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", *args, *common],
+                                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        results = {name: p.communicate(timeout=120) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            p.kill()
+        for p in outsiders.values():
+            p.kill()
+    for name, p in procs.items():
+        assert p.returncode == 0, (name, results[name][1][-2000:])
+    for name, p in outsiders.items():
+        lines = [json.loads(x) for x in p.communicate(timeout=10)[0].splitlines() if x.strip()]
+        assert {"no certificate": "refused"} in lines and {"other CA": "refused"} in lines, (name, lines)
+        assert any(x.get("alive") for x in lines), (name, lines)
+    series = merge_series(build(tree), out)
+    _, ref = run_inprocess(build({**tree, "mode": "in-process"}))
+    assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9 and np.max(np.abs(series["y"] - ref["y"])) <= 1e-9

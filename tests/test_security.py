@@ -55,6 +55,14 @@ def attack_one(out: str, run: str, name: str, found: dict) -> None:
                 found.setdefault("admitted", []).append((label, name))
             except Exception:
                 found.setdefault("refused", []).append((label, name))
+        if name == "plant":  # the plant opened its link to the onboard: claim the onboard's zenoh id as well
+            zid = security.load_credentials(os.path.join(out, security.AUTH_DIR))["onboard"]["zid"]
+            try:
+                spoof = outsider.Forger(outsider.outsider_config(ep, user=user, password=password, zid=zid,
+                                                                 timeout_ms=500), run, user)
+                found.setdefault("forgers", []).append(spoof)
+            except Exception:
+                pass  # refused (that id is already connected): as good as denied
         # The listener was alive through the refused attempts: the forger's link to it still stands.
         found.setdefault("alive", []).append((name, len(forger.session.info.peers_zid()) > 0))
     except Exception as exc:  # reported by the test
@@ -81,7 +89,7 @@ def test_outsider_is_refused_or_denied_and_the_run_is_unchanged(tmp_path, clean)
     assert not found.get("admitted"), found["admitted"]
     assert len(found["refused"]) == 2 * len(LISTENERS)
     assert sorted(found["alive"]) == [(n, True) for n in sorted(LISTENERS)]
-    assert len(found["forgers"]) == len(LISTENERS) and puts > 1000  # the forgers were busy during the run
+    assert len(found["forgers"]) >= len(LISTENERS) and puts > 1000  # the forgers were busy during the run
     for name in clean_series:
         assert np.array_equal(series[name], clean_series[name]), name
     assert summary["error_cm"] == clean_summary["error_cm"]

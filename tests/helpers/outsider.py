@@ -16,8 +16,11 @@ from services.mesh.zconfig import build_config
 
 
 def outsider_config(endpoint: str, *, user: str | None = None, password: str | None = None,
-                    tls: dict | None = None, timeout_ms: int = 3000) -> zenoh.Config:
+                    tls: dict | None = None, timeout_ms: int = 3000, zid: str | None = None) -> zenoh.Config:
+    """`zid`: claim this zenoh id (e.g. a real service's, to pass for it on links that service opened)."""
     extra = {"connect/timeout_ms": timeout_ms, "connect/exit_on_failure": True, "scouting/gossip/enabled": False}
+    if zid is not None:
+        extra["id"] = zid
     if user is not None:
         extra["transport/auth/usrpwd"] = {"user": user, "password": password}
     if tls is not None:
@@ -97,3 +100,54 @@ def wait_for_endpoints(out: str, names, timeout: float = 30.0) -> dict:
             pass
         time.sleep(0.02)
     raise TimeoutError(f"no endpoints in {out}")
+
+
+def tls_client(tls_dir: str, name: str | None, ca_dir: str | None = None) -> dict:
+    """Client TLS settings: `name`'s certificate from tls_dir (None: no certificate), trusting ca_dir's CA."""
+    out = {"root_ca_certificate": os.path.join(ca_dir or tls_dir, security.CA_CERT), "verify_name_on_connect": True}
+    if name is not None:
+        out.update(connect_certificate=os.path.join(tls_dir, f"{name}.pem"),
+                   connect_private_key=os.path.join(tls_dir, f"{name}.key"), enable_mtls=True)
+    return out
+
+
+def main() -> None:
+    """Across hosts (mTLS): wait for the endpoint, then try no certificate and another CA's certificate (both
+    must be refused), then forge with identity --as until killed; prints one JSON line per step."""
+    import argparse
+    import sys
+    import time
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--run", required=True)
+    p.add_argument("--endpoint", required=True)
+    p.add_argument("--tls-dir", required=True)
+    p.add_argument("--other-ca-dir", required=True, help="certificates of another CA (same identity names)")
+    p.add_argument("--as", dest="who", required=True)
+    p.add_argument("--wait", type=float, default=60.0)
+    a = p.parse_args()
+    deadline = time.monotonic() + a.wait
+    while True:
+        try:
+            forger = Forger(outsider_config(a.endpoint, tls=tls_client(a.tls_dir, a.who), timeout_ms=300), a.run,
+                            a.who)
+            break
+        except Exception:
+            if time.monotonic() > deadline:
+                print(json.dumps({"error": "endpoint never came up"}), flush=True)
+                sys.exit(1)
+    tries = {"no certificate": tls_client(a.tls_dir, None),
+             "other CA": tls_client(a.other_ca_dir, a.who, ca_dir=a.tls_dir)}
+    for label, tls in tries.items():
+        try:
+            Forger(outsider_config(a.endpoint, tls=tls, timeout_ms=500), a.run).stop()
+            print(json.dumps({label: "admitted"}), flush=True)
+        except Exception:
+            print(json.dumps({label: "refused"}), flush=True)
+    print(json.dumps({"forging": a.who, "alive": len(forger.session.info.peers_zid()) > 0}), flush=True)
+    while True:
+        time.sleep(0.5)
+
+
+if __name__ == "__main__":
+    main()
