@@ -23,7 +23,7 @@ from services.clock import wall_seconds
 from services.inprocess import make_summary, to_series
 from services.mesh import security
 from services.mesh.node import Node
-from services.mesh.statuses import StatusReader
+from services.mesh.statuses import StatusReader, max_announced
 from services.mesh.supervisor import ChildFailed, Supervisor
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
@@ -77,7 +77,7 @@ async def _run(opts: RunOptions, out: str, run_id: str, quiet: bool, secure: boo
                 sup.start(name, module, [*extra, *common, *topo[name].args(), *sec.args()])
             waiting = asyncio.ensure_future(sup.wait())
             progress = Progress(opts, quiet, t0)
-            statuses = StatusReader(run_id, names)
+            statuses = StatusReader(run_id, names, max_count=max_announced(opts))
             try:
                 while not waiting.done():
                     item = await ctl.recv_timeout(0.2)

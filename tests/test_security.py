@@ -98,6 +98,44 @@ def test_outsider_is_refused_or_denied_and_the_run_is_unchanged(tmp_path, clean)
         assert not report.get("rejected"), (name, report.get("rejected"))
 
 
+def test_hostile_payloads_on_an_open_mesh_change_nothing(tmp_path, clean):
+    """Without credentials (secure=False) anyone may put; still, nothing hostile stops a service or the launcher
+    and the flight is the clean one: each message is refused and counted by the service it reached."""
+    out, found, run = str(tmp_path / "open"), {}, "hostile"
+    os.makedirs(out)
+
+    def go(name):
+        try:
+            ep = outsider.wait_for_endpoints(out, [name])[name]["listen"][0]
+            found.setdefault("forgers", []).append(
+                outsider.Forger(outsider.outsider_config(ep), run, make=outsider.hostile, period=0.005))
+        except Exception as exc:
+            found.setdefault("error", []).append((name, repr(exc)))
+
+    threads = [threading.Thread(target=go, args=(n,), daemon=True) for n in LISTENERS]
+    for t in threads:
+        t.start()
+    try:
+        summary, series = run_mesh(build(OPTS), out, quiet=True, run_id=run, secure=False)
+    finally:
+        for t in threads:
+            t.join(30)
+        for f in found.get("forgers", []):
+            f.stop()
+    assert "error" not in found, found["error"]
+    for name in clean[2]:
+        assert np.array_equal(series[name], clean[2][name]), name
+    rej = {n: r.get("rejected", {}) for n, r in summary["services"].items()}
+    k = lambda s: f"rotorlink/{run}/{s}"  # noqa: E731
+    assert rej["onboard"][k(graph.REF_SENT)]
+    assert rej["onboard"][k(graph.POSE)]
+    assert rej["ground"][k(graph.GPS_SENT)].get("future stamp") and rej["ground"][k(graph.GPS_SENT)]["undecodable"]
+    assert rej["launcher"][k(graph.ctl("plant"))]["not JSON"] and rej["launcher"][k(graph.ctl("ground"))]["absurd count"]
+    assert rej["logger"][k(graph.ctl("ground"))]["absurd count"]
+    assert summary["services"]["logger"]["reason"] == "drained"
+    assert summary["services"]["ground"]["fixes_used"] == clean[1]["services"]["ground"]["fixes_used"]
+
+
 def test_run_dir_is_private_and_lists_endpoints(clean):
     out = clean[0]
     auth = os.path.join(out, security.AUTH_DIR)

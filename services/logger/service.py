@@ -41,10 +41,10 @@ def run_record(tree: dict, run: str) -> dict[str, str]:
 
 
 def max_announced(tree: dict) -> int:
-    """The most messages any one key of this run can carry: one per tick, twice over for link duplicates."""
+    from services.mesh.statuses import max_announced as most
     from services.options import build
 
-    return 2 * build(tree).n_ticks + 16
+    return most(build(tree))
 
 
 class Drain:
@@ -81,23 +81,13 @@ class Drain:
             self.rejected.reject(where, exc)
 
     def _announced(self, st) -> dict[str, int]:
+        from services.mesh.statuses import StatusReader, announced
+
         try:
-            published = json.loads(st.message).get("published", {})
-        except (ValueError, AttributeError, TypeError):
-            raise Rejected("unreadable done", repr(st.message[:80])) from None
-        if not isinstance(published, dict):
-            raise Rejected("unreadable done", "published is not an object")
-        owned = None
-        if self.run is not None:
-            owned = {messages.key(self.run, suffix) for suffix in graph.published_by(st.service)}
-        out = {}
-        for k, n in published.items():
-            if owned is not None and k not in owned:
-                raise Rejected("not owner", f"{st.service} announced {k}")
-            if type(n) is not int or n < 0 or (self.max_count is not None and n > self.max_count):
-                raise Rejected("absurd count", f"{k}: {n!r}")
-            out[k] = n
-        return out
+            report = StatusReader.object(st.message)
+        except Rejected as exc:
+            raise Rejected("unreadable done", str(exc)) from None
+        return announced(self.run, st.service, report, self.max_count)
 
     @property
     def all_done(self) -> bool:

@@ -52,13 +52,35 @@ def forgeries(run: str, i: int) -> list[tuple[str, bytes]]:
             (k(graph.ctl("plant")), m.encode(st)), (k(graph.ctl("ground")), m.encode(done))]
 
 
+def hostile(run: str, i: int) -> list[tuple[str, bytes]]:
+    """Messages no service may trip over, whoever sends them: stale and far-future stamps, impossible seqs,
+    a non-JSON status, a done announcing 10^9 messages, bytes that are no message at all."""
+    k = lambda s: m.key(run, s)  # noqa: E731
+    big = 10**9 + i
+    stale = m.Ref(stamp_ns=0, seq=big, x_d=50.0, y_d=50.0, z_d=-5.0, vx_d=0.0, vy_d=0.0, cn_x=30.0)
+    future = m.Gps(stamp_ns=1000 * 10**9, seq=0, x=1.0, y=1.0, z=-1.0, vx=0.0, vy=0.0, vz=0.0)
+    pose = m.Pose(stamp_ns=0, seq=big, x=9.0, y=9.0, z=-9.0, u=0.0, v=0.0, w=0.0, phi=0.0, theta=0.0, psi=0.0,
+                  p=0.0, q=0.0, r=0.0)
+    st = m.Status(stamp_ns=0, seq=i, service="plant", state="running", message="{not json")
+    done = m.Status(stamp_ns=0, seq=i, service="ground", state="done",
+                    message=json.dumps({"published": {k(graph.REF_SENT): 10**9}}))
+    return [(k(graph.REF_SENT), m.encode(stale)), (k(graph.GPS_SENT), m.encode(future)),
+            (k(graph.POSE), m.encode(pose)), (k(graph.ctl("plant")), m.encode(st)),
+            (k(graph.ctl("ground")), m.encode(done)), (k(graph.GPS_SENT), b"\xff not a message")]
+
+
 class Forger:
     """A session on one endpoint putting forgeries in a loop on its own thread until `stop()`."""
 
-    def __init__(self, config: zenoh.Config, run: str, identity: str | None = None):
+    def __init__(self, config: zenoh.Config, run: str, identity: str | None = None, make=None,
+                 period: float = 0.0005):
+        """`period` (s) between rounds: an open mesh has no defence against a flood filling a service's lockstep
+        queue (that is denial of service, which only authentication prevents), so keep it below that there."""
         """`identity`: whose credentials it uses; it forges only keys that identity does not own."""
         self.session = zenoh.open(config)  # raises if the handshake is refused (exit_on_failure)
         self.run = run
+        self.make = make or forgeries
+        self.period = period
         self.skip = {m.key(run, s) for s in security.owned(identity)} if identity else set()
         self.puts = 0
         self._stop = threading.Event()
@@ -69,13 +91,13 @@ class Forger:
         att = (0).to_bytes(8, "little")
         i = 0
         while not self._stop.is_set():
-            for key, data in forgeries(self.run, i % 2000):
+            for key, data in self.make(self.run, i % 2000):
                 if key in self.skip:
                     continue
                 self.session.put(key, data, attachment=att)
                 self.puts += 1
             i += 1
-            self._stop.wait(0.0005)
+            self._stop.wait(self.period)
 
     def stop(self) -> None:
         self._stop.set()
