@@ -102,7 +102,8 @@ def test_garbage_on_every_key_is_dropped_and_counted(tmp_path):
     tree = {"scenario": "step", "duration": 20.0, "mode": "mesh", "out": out, "controller": "rct"}
     ref_summary, ref = run_inprocess(build({**tree, "mode": "in-process"}))
     result = {}
-    runner = threading.Thread(target=lambda: result.update(r=run_mesh(build(tree), out, True, run_id="junk")))
+    runner = threading.Thread(target=lambda: result.update(r=run_mesh(build(tree), out, True, run_id="junk",
+                                                                            secure=False)))  # an open mesh
     runner.start()
     socks = os.path.join(out, "sock")
     keys = ["heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref", "air/ref/lost",

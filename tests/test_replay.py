@@ -121,17 +121,18 @@ def options_file(tmp_path):
 
 
 async def fake_service(mesh, run, n, done=True, stop=False, bad=True):
-    """A service 'fake': barrier with the logger, n poses, a bad payload, then done (or a launcher stop)."""
+    """A fake plant (heli/pose's owner, so the logger believes its count): barrier with the logger, n poses,
+    a bad payload, then done (or a launcher stop)."""
     async with Node(build_config(mesh["test"].listen, mesh["test"].connect), name="fake") as node:
         ctl = node.subscribe(m.key(run, "ctl/logger"))
         pub = node.publisher(m.key(run, "heli/pose"))
-        await node.barrier(run, "fake", ["logger"], 15.0, publishers=[pub])
+        await node.barrier(run, "plant", ["logger"], 15.0, publishers=[pub])
         for i in range(n):
             pub.put(pose(i, i * 20_000_000), i * 20_000_000 + 7)
         if bad:
             node.publisher(m.key(run, "heli/cmd")).put_raw(b"{not json", 0)
         if done:
-            node.status(run, "fake", "done", json.dumps({"published": {pub.key: n}}))
+            node.status(run, "plant", "done", json.dumps({"published": {pub.key: n}}))
         if stop:
             node.status(run, "launcher", "stop")
         while True:
@@ -143,7 +144,7 @@ async def fake_service(mesh, run, n, done=True, stop=False, bad=True):
 
 def start_logger(tmp_path, mesh, run, *extra):
     return spawn(["record", "--run", run, "--out", str(tmp_path / "out"), "--options", options_file(tmp_path),
-                  "--expect", "fake,logger", *extra], mesh)
+                  "--expect", "plant,logger", *extra], mesh)
 
 
 def test_logger_records_everything_and_drains(tmp_path, mesh):
@@ -166,7 +167,7 @@ def test_logger_records_everything_and_drains(tmp_path, mesh):
     assert all(r[1] == r[2] + 7 for r in rows)  # log_time = attachment, publish_time = stamp_ns
     assert rows[5][4] == m.encode(pose(5, 5 * 20_000_000))  # bytes as sent
     topics = {r[0] for r in iter_records(path)}
-    assert m.key("lg", "ctl/fake") in topics and m.key("lg", "heli/cmd") not in topics
+    assert m.key("lg", "ctl/plant") in topics and m.key("lg", "heli/cmd") not in topics
     meta = read_metadata(path)["run"]
     assert meta["run"] == "lg" and meta["seed"] == "7" and meta["mode"] == "mesh"
     assert json.loads(meta["options_json"])["scenario"] == "circle"
@@ -180,9 +181,9 @@ def test_logger_reports_short_keys_after_drain_timeout(tmp_path, mesh):
             async with Node(build_config(mesh["test"].listen, mesh["test"].connect), name="fake") as node:
                 ctl = node.subscribe(m.key("sh", "ctl/logger"))
                 pub = node.publisher(m.key("sh", "heli/pose"))
-                await node.barrier("sh", "fake", ["logger"], 15.0, publishers=[pub])
+                await node.barrier("sh", "plant", ["logger"], 15.0, publishers=[pub])
                 pub.put(pose(0, 0), 0)
-                node.status("sh", "fake", "done", json.dumps({"published": {pub.key: 5}}))
+                node.status("sh", "plant", "done", json.dumps({"published": {pub.key: 5}}))
                 item = await ctl.recv_timeout(15.0)
                 while item is not None and item.msg.state != "done":
                     item = await ctl.recv_timeout(15.0)
