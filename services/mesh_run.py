@@ -35,8 +35,8 @@ class MeshError(RuntimeError):
 
 
 def service_names(logger: bool) -> list[str]:
-    names = ["ground", "onboard", "plant"]
-    return ["logger", *names] if logger else names
+    """The launch order, from the graph (the recorder first, the pace-maker last)."""
+    return [n for n in graph.SERVICES if logger or n != "logger"]
 
 
 def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, secure: bool = True):

@@ -173,3 +173,15 @@ def test_acl_follows_the_graph():
     assert rules["put-ground"]["key_exprs"] == ["rotorlink/r/" + s for s in security.owned("ground")]
     assert security.reads("logger") == ["**"] and security.owned("viewer") == ["ctl/viewer"]
     assert "launcher" in security.identities() and "viewer" in security.identities()
+
+
+def test_credentials_readable_by_others_or_plain_links_with_tls_are_refused(tmp_path):
+    auth = security.make_credentials(str(tmp_path))
+    assert security.settings("plant", "r", auth_dir=auth)["transport/auth/usrpwd"]["user"] == "plant"
+    os.chmod(os.path.join(auth, security.IDENTITIES), 0o644)
+    with pytest.raises(security.SecurityError, match="identities.json"):
+        security.settings("plant", "r", auth_dir=auth)
+    with pytest.raises(security.SecurityError, match="unknown identity"):
+        security.settings("intruder", "r", auth_dir=auth)
+    with pytest.raises(security.SecurityError, match="not tls/HOST:PORT"):
+        security.settings("plant", "r", tls_dir=str(tmp_path), listen=["tcp/127.0.0.1:7447"])

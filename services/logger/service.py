@@ -220,7 +220,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run directory; the log is DIR/run.mcap")
     p.add_argument("--file", default="run.mcap", help="file name inside --out (default run.mcap)")
     p.add_argument("--options", required=True, help="JSON file of the run's options tree (for the metadata)")
-    p.add_argument("--expect", default="plant,onboard,ground",
+    p.add_argument("--expect", default=",".join(n for n in graph.SERVICES if n != ME),
                    help="comma-separated services to wait for at start and to drain at the end")
     p.add_argument("--barrier-timeout", type=float, default=30.0, help="start-up barrier timeout, s")
     p.add_argument("--drain-timeout", type=float, default=10.0,

@@ -190,13 +190,18 @@ def _tls(me: str, tls_dir: str, subjects: dict) -> dict:
         "verify_name_on_connect": True}}
 
 
-def settings(me: str, run: str, *, auth_dir: str | None = None, tls_dir: str | None = None, connect=()) -> dict:
+def settings(me: str, run: str, *, auth_dir: str | None = None, tls_dir: str | None = None, connect=(),
+             listen=()) -> dict:
     """The zenoh settings that make `me` an authenticated, access-controlled member of run `run` ({} when
     neither credentials nor certificates are given: an open mesh, as before)."""
     if not (auth_dir or tls_dir):
         return {}
     if me not in identities():
         raise SecurityError(f"unknown identity {me!r}: expected one of {identities()}")
+    if tls_dir and not auth_dir:
+        plain = [e for e in (*listen, *connect) if not e.startswith("tls/")]
+        if plain:  # such a link would carry no identity, and the access control would deny everything on it
+            raise SecurityError(f"--tls-dir: endpoint {plain[0]!r} is not tls/HOST:PORT (or add --auth-dir)")
     subjects: dict[str, list[dict]] = {n: [] for n in identities() if n != me}
     out: dict = {}
     if auth_dir:

@@ -116,7 +116,7 @@ def config_from_args(args: argparse.Namespace, name: str | None = None) -> zenoh
         raise ValueError(f"--zenoh-config {args.zenoh_config!r}: no such file")
     auth_dir, tls_dir = getattr(args, "auth_dir", None), getattr(args, "tls_dir", None)
     extra = security.settings(name or "", getattr(args, "run", ""), auth_dir=auth_dir, tls_dir=tls_dir,
-                              connect=args.connect)
+                              connect=args.connect, listen=args.listen)
     return build_config(args.listen, args.connect, lowlatency=getattr(args, "lowlatency", True),
                         config_file=args.zenoh_config, extra=extra)
 
