@@ -3,8 +3,9 @@
 A service is started as `python -m services.<name> --run RUN --options FILE.json [--listen/--connect ...]`;
 FILE.json is the options tree the launcher wrote (services.options.build reads it), so a service can also be
 started by hand on another machine. At the end each service publishes
-Status(state="done", message={"published": {key: count}, "bad": {key: count}}) on ctl/<name>: the logger drains
-until it has recorded that many messages per key.
+Status(state="done", message={"published": {key: count}, "bad": {key: count}, "rejected": {key: {reason: n}}})
+on ctl/<name>: the logger drains until it has recorded that many messages per key (believed only for keys the
+service owns, services/graph.py); `rejected` counts the inputs it refused (services/rejects.py).
 """
 from __future__ import annotations
 
