@@ -5,6 +5,7 @@ import json
 import os
 import stat
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -69,11 +70,35 @@ def attack_one(out: str, run: str, name: str, found: dict) -> None:
         found.setdefault("error", []).append((name, repr(exc)))
 
 
+def watch(out: str, found: dict) -> None:
+    """The viewer's way in: endpoints.json and its own credentials; it may read everything."""
+    import zenoh
+
+    from services.mesh.zconfig import build_config
+
+    try:
+        outsider.wait_for_endpoints(out, LISTENERS)
+        run, connect, extra = security.join_settings(out, "viewer")
+        found["viewed"] = 0
+
+        def seen(_sample):
+            found["viewed"] += 1
+
+        with zenoh.open(build_config([], connect, extra=extra)) as session:
+            session.declare_subscriber(f"rotorlink/{run}/**", seen)
+            deadline = time.monotonic() + 30
+            while found["viewed"] < 1000 and time.monotonic() < deadline:
+                time.sleep(0.02)
+    except Exception as exc:
+        found.setdefault("error", []).append(("viewer", repr(exc)))
+
+
 def test_outsider_is_refused_or_denied_and_the_run_is_unchanged(tmp_path, clean):
     clean_out, clean_summary, clean_series = clean
     out, found = str(tmp_path / "atk"), {}
     os.makedirs(out)
     threads = [threading.Thread(target=attack_one, args=(out, "atk", n, found), daemon=True) for n in LISTENERS]
+    threads.append(threading.Thread(target=watch, args=(out, found), daemon=True))
     for t in threads:
         t.start()
     try:
@@ -88,6 +113,7 @@ def test_outsider_is_refused_or_denied_and_the_run_is_unchanged(tmp_path, clean)
     assert "error" not in found, found["error"]
     assert not found.get("admitted"), found["admitted"]
     assert len(found["refused"]) == 2 * len(LISTENERS)
+    assert found["viewed"] > 100  # an observer with its own credentials sees the live run
     assert sorted(found["alive"]) == [(n, True) for n in sorted(LISTENERS)]
     assert len(found["forgers"]) >= len(LISTENERS) and puts > 1000  # the forgers were busy during the run
     for name in clean_series:

@@ -118,6 +118,21 @@ def write_endpoints(out: str, endpoints: dict[str, dict]) -> str:
     return path
 
 
+def join_settings(out: str, identity: str = "viewer") -> tuple[str, list[str], dict]:
+    """How a tool started by hand joins the live run in `out` as `identity` (an observer, say): the run id, the
+    endpoints to connect to (every service's listening one) and the zenoh settings (credentials, access control)."""
+    try:
+        with open(os.path.join(out, ENDPOINTS)) as f:
+            eps = json.load(f)
+        run = next(iter(eps.values()))["run"]
+        connect = [e for v in eps.values() for e in v["listen"]]
+    except (OSError, ValueError, KeyError, StopIteration, TypeError) as exc:
+        raise SecurityError(f"{out}: no readable {ENDPOINTS} ({exc})") from None
+    auth = os.path.join(out, AUTH_DIR)
+    extra = settings(identity, run, auth_dir=auth, connect=connect) if os.path.isdir(auth) else {}
+    return run, connect, extra
+
+
 def _endpoint_owners(auth_dir: str) -> dict[str, str]:
     """Listen endpoint -> service, from the run's endpoints.json (next to the auth dir), if there is one."""
     path = os.path.join(os.path.dirname(os.path.abspath(auth_dir)), ENDPOINTS)
@@ -222,7 +237,8 @@ class RunSecurity:
         self.run = run
         self.topo = topo
         self.auth_dir = make_credentials(out) if secure else None
-        write_endpoints(out, {n: {"listen": e.listen, "connect": e.connect} for n, e in topo.services.items()})
+        write_endpoints(out, {n: {"run": run, "listen": e.listen, "connect": e.connect}
+                              for n, e in topo.services.items()})
 
     def settings(self, name: str) -> dict:
         """zenoh settings for identity `name` (the launcher's own session)."""
