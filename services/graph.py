@@ -1,7 +1,7 @@
 """The run's graph, declared once: every key, its message kind, the service that owns it and who reads it.
 
 Key names (`rotorlink/<run>/<suffix>`), the message kind of each key, the launch order, the logger's drain counts
-and the access rules (services/mesh/acl.py) all derive from this table; no other module spells a key.
+and the access rules (services/mesh/security.py) all derive from this table; no other module spells a key.
 
 A key's owner is the only identity that may put on it. The link runs at its receiving end (docs/conventions.md),
 so the delivered side of each direction (`ground/gps`, `air/ref`) is put by the receiving service itself.
