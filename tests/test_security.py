@@ -156,7 +156,8 @@ def test_hostile_payloads_on_an_open_mesh_change_nothing(tmp_path, clean):
     assert rej["onboard"][k(graph.REF_SENT)]
     assert rej["onboard"][k(graph.POSE)]
     assert rej["ground"][k(graph.GPS_SENT)].get("future stamp") and rej["ground"][k(graph.GPS_SENT)]["undecodable"]
-    assert rej["launcher"][k(graph.ctl("plant"))]["not JSON"] and rej["launcher"][k(graph.ctl("ground"))]["absurd count"]
+    assert rej["launcher"][k(graph.ctl("plant"))]["not JSON"]
+    assert rej["launcher"][k(graph.ctl("ground"))]["absurd count"]
     assert rej["logger"][k(graph.ctl("ground"))]["absurd count"]
     assert summary["services"]["logger"]["reason"] == "drained"
     assert summary["services"]["ground"]["fixes_used"] == clean[1]["services"]["ground"]["fixes_used"]

@@ -152,7 +152,8 @@ def acl(me: str, run: str, subjects: dict[str, list[dict]]) -> dict:
     def keys(suffixes):
         return [messages.key(run, s) for s in suffixes]
 
-    rules = [{"id": "out", "permission": "allow", "flows": ["egress"], "messages": ["put"], "key_exprs": keys(owned(me))},
+    rules = [{"id": "out", "permission": "allow", "flows": ["egress"], "messages": ["put"],
+              "key_exprs": keys(owned(me))},
              {"id": "out-sub", "permission": "allow", "flows": ["egress"], "messages": ["declare_subscriber"],
               "key_exprs": keys(reads(me))}]
     subs, policies = [], []
