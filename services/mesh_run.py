@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -24,7 +25,9 @@ import uuid
 from services import graph, messages, reports
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
+from services.mesh import security
 from services.mesh.node import Node
+from services.mesh.statuses import StatusReader, max_announced
 from services.mesh.supervisor import ChildFailed, Supervisor, describe
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
@@ -48,20 +51,26 @@ class MeshError(RuntimeError):
 
 
 def service_names(logger: bool) -> list[str]:
+    """The launch order, from the graph (the recorder first, the pace-maker last)."""
     return [s for s in graph.SERVICES if logger or s != "logger"]
 
 
-def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, live: str | None = None):
-    """Fly `opts` on the mesh; `live` ([HOST:]PORT) also serves the flight to Foxglove (services/viewer)."""
+def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, live: str | None = None,
+             secure: bool = True):
+    """Fly `opts` on the mesh; `live` ([HOST:]PORT) also serves the flight to Foxglove (services/viewer).
+    `secure`: per-run credentials and access control (services/mesh/security.py); off only for comparisons."""
     os.makedirs(out, exist_ok=True)
     run_id = run_id or f"r{uuid.uuid4().hex[:12]}"
     if threading.current_thread() is threading.main_thread():
         # Ctrl-C stops the run cleanly even when the launcher was started with SIGINT ignored (a background job
         # of a shell without job control).
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    run = Run(opts, os.path.abspath(out), run_id, quiet, live)
+    run = Run(opts, os.path.abspath(out), run_id, quiet, live, secure)
     try:
-        return asyncio.run(run.fly())
+        with security.RunDirLock(out):
+            return asyncio.run(run.fly())
+    except security.SecurityError as exc:
+        raise MeshError(str(exc), run.partial("aborted")) from None
     except KeyboardInterrupt:
         raise MeshError("interrupted (Ctrl-C): every service was stopped", run.partial("interrupted")) from None
 
@@ -69,13 +78,13 @@ def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None
 class Run:
     """One mesh run's launcher state: reports, faults, respawns."""
 
-    def __init__(self, opts: RunOptions, out: str, run_id: str, quiet: bool, live: str | None = None):
-        self.opts, self.out, self.run_id, self.quiet, self.live = opts, out, run_id, quiet, live
+    def __init__(self, opts: RunOptions, out: str, run_id: str, quiet: bool, live: str | None = None,
+                 secure: bool = True):
+        self.opts, self.out, self.run_id, self.quiet, self.live, self.secure = opts, out, run_id, quiet, live, secure
         self.names = service_names(opts.logger)
         self.reports: dict[str, dict] = {}  # done status bodies
         self.series: dict[str, messages.Series] = {}
         self.faults: list[messages.Fault] = []
-        self.rejected: dict[str, int] = {}
         self.respawns: dict[str, int] = {}
         self.segments = ["run.mcap"] if opts.logger else []
         self.epoch: float | None = None
@@ -92,9 +101,13 @@ class Run:
             json.dump(opts.to_tree(), f, indent=1)
         topo = unix_mesh(out, ["launcher", *viewer_hook.names(self.live), *self.names])
         sup = self.sup = Supervisor(out, grace=1.0)
+        self.statuses = StatusReader(self.run_id, [*self.names, *viewer_hook.names(self.live)],
+                                     max_count=max_announced(opts))
         t0 = wall_seconds()
         try:
-            cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect)
+            sec = security.RunSecurity(out, self.run_id, topo, self.secure)
+            cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect,
+                               extra=sec.settings("launcher"))
             async with Node(cfg, name="launcher") as node:
                 ctl = node.subscribe(self.key(graph.ctl("*")))
                 inputs = [node.subscribe(self.key(s)) for s in graph.read_by("launcher")]
@@ -102,11 +115,11 @@ class Run:
                 self._fault_pub = node.publisher(self.key(graph.FAULTS_RUN))
                 self._common = ["--run", self.run_id, "--options", options_path, "--out", out,
                                 "--expect", ",".join(self.names)]
-                self._endpoints = {n: topo[n].args() for n in self.names}
+                self._endpoints = {n: [*topo[n].args(), *sec.args()] for n in topo.services if n != "launcher"}
                 progress = Progress(opts, self.quiet, t0)
                 if self.live:  # the viewer serves before the flight starts, outside it (services/viewer/hook.py)
                     try:
-                        await viewer_hook.start(sup, ctl, self.live, self._common, topo["viewer"].args(),
+                        await viewer_hook.start(sup, ctl, self.live, self._common, self._endpoints["viewer"],
                                                 lambda msg: self._on_status(msg, progress))
                     except RuntimeError as exc:
                         raise MeshError(str(exc), self.partial("aborted")) from None
@@ -118,11 +131,11 @@ class Run:
                     while not waiting.done():
                         item = await ctl.recv_timeout(0.1)
                         if item is not None:
-                            self._on_status(item.msg, progress)
+                            self._on_status(item.msg, progress, item.key)
                         self._take(inputs)
                     await waiting  # raises ChildFailed
                     for item in ctl.drain():
-                        self._on_status(item.msg, progress)
+                        self._on_status(item.msg, progress, item.key)
                     await self._await_reports(inputs)
                 except ChildFailed as exc:
                     last = self.reports.get(exc.name, {}).get("error", "")
@@ -185,23 +198,21 @@ class Run:
         self._node.status(self.run_id, "launcher", "stop")
 
     # --- what arrives ---------------------------------------------------------------------------------------
-    def _on_status(self, msg, progress: "Progress") -> None:
-        try:
-            if msg.state == "done":
-                body = json.loads(msg.message or "{}")
-                if not isinstance(body, dict):
-                    raise ValueError("done body is not a JSON object")
-                self.reports[msg.service] = body
-            elif msg.state == "error":
-                self.reports.setdefault(msg.service, {})["error"] = msg.message
-            elif msg.state == "start" and msg.service == "plant" and self.epoch is None:
-                self.epoch = float(msg.message)
-                self.clock.start(self.epoch)
-            elif msg.state == "running" and msg.service == "plant":
-                pos = json.loads(msg.message)
-                progress.update(float(msg.t), float(pos["x"]), float(pos["y"]))
-        except (ValueError, TypeError, KeyError) as exc:
-            self._reject(graph.ctl(msg.service), f"{msg.state}: {exc}")
+    def _on_status(self, msg, progress: "Progress", key: str | None = None) -> None:
+        """Reports and progress go through the StatusReader (whatever arrives is parsed or refused, never
+        raised); the plant's start time is the wall clock's epoch, needed to respawn a service mid-run."""
+        if msg.state == "start" and msg.service == "plant" and self.epoch is None:
+            try:
+                epoch = float(msg.message)
+                if not math.isfinite(epoch):
+                    raise ValueError(epoch)
+            except (TypeError, ValueError) as exc:
+                self.statuses.rejected.add(key or graph.ctl("plant"), "bad start", str(exc))
+                return
+            self.epoch = epoch
+            self.clock.start(epoch)
+            return
+        self.statuses.handle(msg, key, self.reports, progress)
 
     def _take(self, inputs) -> None:
         for sub in inputs:
@@ -211,7 +222,9 @@ class Run:
                     self.faults.append(msg)
                 elif isinstance(msg, messages.Series) and item.key == self.key(graph.report(msg.service)):
                     parts = self.series.setdefault(msg.service, reports.Parts())
-                    if parts.add(msg) and parts.complete:
+                    if not parts.add(msg):
+                        self.statuses.rejected.add(item.key, "bad series part", f"rows {msg.first_row}+{msg.rows}")
+                    elif parts.complete:
                         self._node.status(self.run_id, "launcher", "received", msg.service)
 
     async def _await_reports(self, inputs) -> None:
@@ -221,11 +234,6 @@ class Run:
             if all(s in self.series and self.series[s].complete for s in ("plant", "onboard")):
                 return
             await asyncio.sleep(0.01)
-
-    def _reject(self, key: str, why: str) -> None:
-        self.rejected[key] = self.rejected.get(key, 0) + 1
-        if self.rejected[key] == 1:
-            log.warning("launcher: rejected a message on %s: %s", key, why)
 
     def _fault(self, source: str, what: str) -> None:
         t = self.clock.now() if self.epoch is not None else 0.0
@@ -251,7 +259,8 @@ class Run:
         if loop:  # wall_s counts from the launcher's start; this is the lockstep run alone, like in-process wall_s
             summary["loop_wall_s"] = loop
             summary["loop_speed_factor"] = summary["sim_s"] / loop
-        summary["services"] = self.reports
+        summary["services"] = {**self.reports, "launcher": {"rejected": self.statuses.rejected.merge(
+            self._node.rejected)}}
         summary["link"] = {"up": self.reports.get("ground", {}).get("link_up"),
                            "down": self.reports.get("onboard", {}).get("link_down")}
         summary.update(self._fault_part())
@@ -266,8 +275,6 @@ class Run:
         part = {"faults": fault_list(self.faults), "respawns": dict(self.respawns)}
         if self.segments:
             part["log_segments"] = list(self.segments)
-        if self.rejected:
-            part["launcher_rejected"] = dict(self.rejected)
         return part
 
     def partial(self, status: str, failed: str | None = None) -> dict:
@@ -304,7 +311,7 @@ class Progress:
         self._next = t0 + 2.0
         self._path = opts.path
 
-    def update(self, t: float, x: float, y: float) -> None:
+    def update(self, t: float, pos: dict) -> None:
         now = wall_seconds()
         if self.quiet or now < self._next:
             return
@@ -312,4 +319,4 @@ class Progress:
         (xd, yd, _), _, _ = self._path.sample(t)
         total = self.opts.run_seconds
         print(f"  t = {t:6.1f} / {total:.0f} s   {t / max(now - self.t0, 1e-9):5.0f}x   "
-              f"error x {100 * (xd - x):6.2f} cm  y {100 * (yd - y):6.2f} cm", file=sys.stderr)
+              f"error x {100 * (xd - pos['x']):6.2f} cm  y {100 * (yd - pos['y']):6.2f} cm", file=sys.stderr)

@@ -29,6 +29,7 @@ from services import messages
 from services.clock import wall_seconds
 from services.logger.recorder import Recorder, run_metadata
 from services.viewer.core import CHANNELS as VIEW_CHANNELS, ViewCore
+from services.rejects import MAX_STAMP_NS, Rejected, Rejections, check_message
 
 IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
 POLL_S = 0.002  # how often the FIFO is looked at
@@ -43,28 +44,54 @@ def run_record(tree: dict, run: str) -> dict[str, str]:
     return run_metadata({**head, "run": run, "options_json": json.dumps(tree, sort_keys=True)})
 
 
-class Drain:
-    """End-of-run bookkeeping: who is done, what they announced, what is still missing."""
+def max_announced(tree: dict) -> int:
+    from services.mesh.statuses import max_announced as most
+    from services.options import build
 
-    def __init__(self, expected):
+    return most(build(tree))
+
+
+class Drain:
+    """End-of-run bookkeeping: who is done, what they announced, what is still missing.
+
+    A done report is believed only for what its sender owns (graph.published_by) and only up to `max_count`
+    messages per key (the run's ticks, twice over for link duplicates): a forged or broken announcement cannot make
+    the logger wait for its drain timeout. Refused statuses are counted in `rejected` (key -> reason -> n)."""
+
+    def __init__(self, expected, run: str | None = None, max_count: int | None = None):
         self.expected = set(expected) - {ME}
         self.done: set[str] = set()
         self.announced: dict[str, int] = {}
         self.stop = False
+        self.run = run
+        self.max_count = max_count
+        self.rejected = Rejections(ME)
 
-    def on_status(self, st: messages.Status) -> None:
-        if st.service == "launcher" and st.state == "stop":
-            self.stop = True
-        elif st.service in self.expected and st.state in ("done", "error") and st.service not in self.done:
-            self.done.add(st.service)
-            published = {}
-            if st.state == "done":
-                try:
-                    published = dict(json.loads(st.message).get("published", {}))
-                except (ValueError, AttributeError, TypeError):
-                    print(f"logger: unreadable done message from {st.service}: {st.message!r}", file=sys.stderr)
-            for key, n in published.items():
-                self.announced[key] = self.announced.get(key, 0) + int(n)
+    def on_status(self, st, key: str | None = None) -> None:
+        """One Status from ctl/<service> (`key`, the full key it came on, when known)."""
+        where = key or "ctl"
+        try:
+            check_message(st, messages.Status)
+            if key is not None and self.run is not None and key != messages.key(self.run, graph.ctl(st.service)):
+                raise Rejected("service mismatch", f"{st.service!r} on {key}")
+            if st.service == "launcher" and st.state == "stop":
+                self.stop = True
+            elif st.service in self.expected and st.state in ("done", "error") and st.service not in self.done:
+                announced = self._announced(st) if st.state == "done" else {}
+                self.done.add(st.service)
+                for k, n in announced.items():
+                    self.announced[k] = self.announced.get(k, 0) + n
+        except Rejected as exc:
+            self.rejected.reject(where, exc)
+
+    def _announced(self, st) -> dict[str, int]:
+        from services.mesh.statuses import StatusReader, announced
+
+        try:
+            report = StatusReader.object(st.message)
+        except Rejected as exc:
+            raise Rejected("unreadable done", str(exc)) from None
+        return announced(self.run, st.service, report, self.max_count)
 
     @property
     def all_done(self) -> bool:
@@ -83,7 +110,7 @@ async def record(args, tree: dict) -> int:
     prefix = messages.key(args.run, "")
     ctl = prefix + graph.ctl("")
     counts: dict[str, int] = {}
-    drain = Drain(s for s in args.expect.split(",") if s)
+    drain = Drain((s for s in args.expect.split(",") if s), args.run, max_announced(tree))
     reason = "drained"
     rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
     opts = build(tree)
@@ -91,7 +118,7 @@ async def record(args, tree: dict) -> int:
     # VIEW_HZ (each costs the logger an MCAP write; the raw keys keep every tick).
     view = ViewCore(opts.path, opts.run_seconds, tick_every=max(1, round(1.0 / (VIEW_HZ * opts.dt))))
     try:
-        async with Node(config_from_args(args), name=ME) as node:
+        async with Node(config_from_args(args, ME), name=ME) as node:
             # Before the barrier: nothing published after it is missed. Read from zenoh's FIFO in batches (see
             # _poll) rather than one thread hand-off per message: the logger receives every message of the run.
             sub = node.subscribe(prefix + "**", blocking=True)
@@ -101,12 +128,15 @@ async def record(args, tree: dict) -> int:
             def consume(items) -> None:
                 for item in items:
                     key, msg = item.key, item.msg
+                    if not (0 <= item.t_ns <= MAX_STAMP_NS and 0 <= msg.stamp_ns <= MAX_STAMP_NS):
+                        drain.rejected.add(key, "bad stamp", f"{item.t_ns} / {msg.stamp_ns}")  # MCAP times are u64
+                        continue
                     write(key, item.raw, item.t_ns, msg.stamp_ns, msg.seq)
                     counts[key] = counts.get(key, 0) + 1
                     for topic, data in feed_view(key[skip:], msg, item.t_ns):
                         write_view(topic, VIEW_CHANNELS[topic], data, item.t_ns)
                     if key.startswith(ctl):
-                        drain.on_status(msg)
+                        drain.on_status(msg, key)
 
             try:
                 await node.barrier(args.run, ME, drain.expected, args.barrier_timeout)
@@ -142,6 +172,7 @@ async def record(args, tree: dict) -> int:
                 return 143
             use = resource.getrusage(resource.RUSAGE_SELF)
             report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
+                      "rejected": drain.rejected.merge(node.rejected),
                       "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
             node.status(args.run, ME, "done", json.dumps(report))
             await asyncio.sleep(0.1)  # let the put leave before the session closes
@@ -182,10 +213,15 @@ def _cmd_record(args) -> int:
     except (OSError, ValueError, OptionError) as exc:
         print(f"logger: error: --options {args.options!r}: {exc}", file=sys.stderr)
         return 2
+    from services.mesh.security import SecurityError
+
     try:
         return run_service(lambda: record(args, tree))
     except KeyboardInterrupt:
         return 130
+    except SecurityError as exc:
+        print(f"logger: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -196,7 +232,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run directory; the log is DIR/run.mcap")
     p.add_argument("--file", default="run.mcap", help="file name inside --out (default run.mcap)")
     p.add_argument("--options", required=True, help="JSON file of the run's options tree (for the metadata)")
-    p.add_argument("--expect", default="plant,onboard,ground",
+    p.add_argument("--expect", default=",".join(n for n in graph.SERVICES if n != ME),
                    help="comma-separated services to wait for at start and to drain at the end")
     p.add_argument("--barrier-timeout", type=float, default=30.0, help="start-up barrier timeout, s")
     p.add_argument("--drain-timeout", type=float, default=10.0,

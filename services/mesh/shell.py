@@ -3,8 +3,9 @@
 A service is started as `python -m services.<name> --run RUN --options FILE.json [--listen/--connect ...]`;
 FILE.json is the options tree the launcher wrote (services.options.build reads it), so a service can also be
 started by hand on another machine. At the end each service publishes
-Status(state="done", message={"published": {key: count}, "bad": {key: count}}) on ctl/<name>: the logger drains
-until it has recorded that many messages per key.
+Status(state="done", message={"published": {key: count}, "bad": {key: count}, "rejected": {key: {reason: n}}})
+on ctl/<name>: the logger drains until it has recorded that many messages per key (believed only for keys the
+service owns, services/graph.py); `rejected` counts the inputs it refused (services/rejects.py).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import argparse
 import asyncio
 import json
 import logging
+import math
 import os
 import resource
 import signal
@@ -24,8 +26,10 @@ import numpy as np
 from services import graph, messages, reports
 from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
 from services.mesh.node import Node, Pub, Subscription, run_service
+from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
+from services.rejects import Rejected, Rejections, check_message
 
 SERVICES = graph.SERVICES
 STALL_S = 60.0  # a lockstep wait longer than this (wall) means a peer is gone
@@ -96,6 +100,8 @@ class Shell:
         self.lockstep = self.opts.clock == "sim"
         self.published: dict[str, int] = {}
         self.deadline_misses = 0  # wall clock: ticks whose input or turn came too late (see each service)
+        self.rejections = Rejections(name)  # inputs this service refused, per key and reason
+        self._tracked: list[tuple[str, dict]] = []
         self._pubs: list[CountingPub] = []
         # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
         # event loop: no Python signal handler would run there. A service keeps nothing it must write at a stop,
@@ -141,9 +147,33 @@ class Shell:
                 if item is None:
                     raise Stalled("no start time from the plant")
                 if item.msg.state == "start":
-                    epoch = float(item.msg.message)
+                    epoch = self._epoch(item)
         self.clock.start(epoch)
         await self.clock.sleep_until(0.0)
+
+    def _epoch(self, item) -> float | None:
+        try:
+            if item.msg.service != "plant":
+                raise Rejected("service mismatch", item.msg.service)
+            epoch = float(item.msg.message)
+            if not math.isfinite(epoch):
+                raise ValueError(epoch)
+            return epoch
+        except (ValueError, Rejected) as exc:
+            self.rejections.add(item.key, "bad start", str(exc))
+            return None
+
+    def track(self, suffix: str, counts: dict) -> None:
+        """Report a core's own refusals (reason -> n, updated in place) under the key they came on."""
+        self._tracked.append((self.key(suffix), counts))
+
+    def rejected(self) -> dict:
+        out = self.rejections.merge(self.node.rejected)
+        for key, counts in self._tracked:
+            per = out.setdefault(key, {})
+            for reason, n in counts.items():
+                per[reason] = per.get(reason, 0) + n
+        return {k: v for k, v in out.items() if v}
 
     def progress(self, t: float, message: str = "") -> None:
         self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0)
@@ -172,6 +202,7 @@ class Shell:
     def done(self, extra: dict | None = None) -> None:
         use = resource.getrusage(resource.RUSAGE_SELF)  # all threads, zenoh's included
         body = {"published": self.published, "bad": self.node.bad_counts,
+                "rejected": self.rejected(),
                 "cpu_s": round(use.ru_utime + use.ru_stime, 3), **(extra or {})}
         if not self.lockstep:
             body["deadline_misses"] = self.deadline_misses
@@ -220,13 +251,27 @@ async def recv(sub: Subscription, what: str):
     return item
 
 
+async def recv_valid(shell: Shell, sub: Subscription, what: str, cls, seq: int | None = None):
+    """Next message of a lockstep input that is a valid `cls` (and in lockstep carries `seq`); refused ones are
+    counted per key and reason and skipped."""
+    while True:
+        item = await recv(sub, what)
+        try:
+            check_message(item.msg, cls)
+            if seq is not None and shell.lockstep and item.msg.seq != seq:
+                raise Rejected("stale seq" if item.msg.seq < seq else "seq gap", f"{item.msg.seq}, expected {seq}")
+            return item
+        except Rejected as exc:
+            shell.rejections.reject(item.key, exc)
+
+
 def main_for(name: str, doc: str, body) -> None:
     """Entry point of a service: parse, open the node, run `body(shell)`, report errors as one line."""
     args = parser(name, doc).parse_args()
     logging.basicConfig(level=logging.INFO, format=f"{name}: %(levelname)s %(message)s")
 
     async def amain():
-        async with Node(config_from_args(args), name=name) as node:
+        async with Node(config_from_args(args, name), name=name) as node:
             shell = Shell(name, args, node)
             try:
                 await body(shell)
@@ -239,7 +284,7 @@ def main_for(name: str, doc: str, body) -> None:
     except (asyncio.CancelledError, KeyboardInterrupt):  # SIGTERM or Ctrl-C: the session is closed; go now
         sys.stderr.flush()
         os._exit(143)
-    except OptionError as exc:
+    except (OptionError, SecurityError) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         raise SystemExit(2)
     except Stalled as exc:
@@ -252,4 +297,4 @@ def main_for(name: str, doc: str, body) -> None:
     os._exit(0)
 
 
-__all__ = ["Shell", "main_for", "recv", "wall_seconds", "SERVICES"]
+__all__ = ["Shell", "main_for", "recv", "recv_valid", "wall_seconds", "SERVICES"]

@@ -18,7 +18,9 @@ from services.clock import to_ns, wall_seconds
 from services.compose import make_plant
 from services.inprocess import PLANT_ROW
 from services.reports import PLANT_COLUMNS
-from services.mesh.shell import main_for, recv
+from services.mesh.shell import main_for, recv_valid
+from services.messages import Cmd
+from services.rejects import Rejected, check_message
 
 PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
 
@@ -67,16 +69,16 @@ async def body(shell):
         if j < 0:
             cmd = plant.hold_command()
         elif shell.lockstep:
-            while True:
-                item = await recv(cmds, f"command for tick {j}")
-                if item.msg.seq == j:
-                    cmd = item.msg
-                    break
+            cmd = (await recv_valid(shell, cmds, f"command for tick {j}", Cmd, j)).msg
         else:
             if delay == 0:
                 await shell.clock.sleep_until(t + 0.5 * dt)
             for item in cmds.drain():
-                queue.add(item.msg)
+                try:
+                    check_message(item.msg, Cmd)
+                    queue.add(item.msg)
+                except Rejected as exc:
+                    shell.rejections.reject(item.key, exc)
             cmd = queue.due(j)
             if cmd is None or cmd.seq != j:
                 shell.deadline_misses += 1
