@@ -169,7 +169,14 @@ def test_run_dir_is_private_and_lists_endpoints(clean):
     assert stat.S_IMODE(os.stat(auth).st_mode) == 0o700
     for f in os.listdir(auth):
         assert stat.S_IMODE(os.stat(os.path.join(auth, f)).st_mode) == 0o600
-    assert stat.S_IMODE(os.stat(os.path.join(out, "sock")).st_mode) == 0o700
+    assert not os.path.exists(os.path.join(out, "sock"))  # removed with the run
+    from services.mesh.topology import unix_mesh
+
+    topo = unix_mesh(os.path.join(out, "again"), ["a", "b"])
+    try:
+        assert stat.S_IMODE(os.stat(topo.sock_dir).st_mode) == 0o700  # the sockets' directory is private
+    finally:
+        topo.cleanup()
     eps = json.loads(open(os.path.join(out, security.ENDPOINTS)).read())
     assert set(eps) == set(LISTENERS)
     assert all(e["listen"] for e in eps.values())

@@ -160,7 +160,7 @@ class EndOfRun:
 
 async def serve(args, server: LiveServer, core: ViewCore, clock: str) -> dict:
     run = args.run
-    async with Node(config_from_args(args), name=ME) as node:
+    async with Node(config_from_args(args, ME), name=ME) as node:
         keys = core.keys()
         faults = Feed(node, run, [k for k in keys if k in FAULT_KEYS], RING_FAULTS)
         feed = Feed(node, run, [k for k in keys if k not in FAULT_KEYS], RING_SIM if clock == "sim" else RING_WALL)
