@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 from services.ground.core import GroundCore
+from services.link.clock_model import ClockModel
+from services.link.delivery import LinkReceiver
 from services.link.netem import Link
 from services.onboard.controller import OnboardController
 from services.onboard.core import OnboardCore
@@ -32,7 +34,15 @@ def make_ground(opts: RunOptions) -> GroundCore:
 
         configure_torch()
         rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)  # v = kp e + kd e_dot uses the onboard's kp
-    return GroundCore(opts.path, opts.dt, rct)
+    if opts.controller == "rct-da":
+        from services.ground.rct import configure_torch
+        from services.ground.rct_da import RCTDA, GroundCoreDA
+
+        configure_torch()
+        design = make_onboard(opts).controller.design  # the onboard's own linear model and LQR
+        rct_da = RCTDA(opts.rct_da, opts.seed, opts.rct, design, opts.onboard.kp, opts.dt)
+        return GroundCoreDA(opts.path, opts.dt, opts.gps_every, rct_da, make_clock(opts))
+    return GroundCore(opts.path, opts.dt, rct, make_clock(opts))
 
 
 def make_cores(opts: RunOptions):
@@ -47,3 +57,16 @@ def make_link(opts: RunOptions, direction: str) -> Link:
 
 def make_links(opts: RunOptions):
     return make_link(opts, "up"), make_link(opts, "down")
+
+
+def make_clock(opts: RunOptions) -> ClockModel:
+    """The ground's clock against the helicopter's (the run's time)."""
+    return ClockModel(opts.link.clock_offset, opts.link.clock_drift_ppm)
+
+
+def make_receiver(opts: RunOptions, direction: str, link: Link | None = None) -> LinkReceiver:
+    """One direction's receiving end; the down link's sender (the ground) stamps in its own clock."""
+    link = link or make_link(opts, direction)
+    clock = make_clock(opts)
+    send_ns = clock.true_ns if direction == "down" and not clock.identity else None
+    return LinkReceiver(link, opts.dt, direction, send_ns)

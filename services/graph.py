@@ -21,6 +21,7 @@ GPS_LOST = "ground/gps/lost"
 REF_LOST = "air/ref/lost"
 UP_STATS = "link/up/stats"
 DOWN_STATS = "link/down/stats"
+DELAY = "ground/delay"  # rct-da: the ground's estimate of the link's delays and the clocks' offset
 FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes
 FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher saw them
 CTL = "ctl"  # ctl/<service>: each service's Status
@@ -50,6 +51,7 @@ TOPICS: dict[str, Topic] = {t.suffix: t for t in (
     Topic(UP_STATS, "link_stats", "ground", ()),
     Topic(DOWN_STATS, "link_stats", "onboard", ()),
     Topic(FAULTS_AIR, "fault", "onboard", ("launcher",)),
+    Topic(DELAY, "delay", "ground", ()),
     Topic(FAULTS_RUN, "fault", "launcher", ()),
 )}
 

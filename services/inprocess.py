@@ -71,7 +71,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     plant, onboard, ground = compose.make_cores(opts)
     link_up, link_down = compose.make_links(opts)
-    up, down = LinkReceiver(link_up, opts.dt, "up"), LinkReceiver(link_down, opts.dt, "down")
+    up, down = compose.make_receiver(opts, "up", link_up), compose.make_receiver(opts, "down", link_down)
     n = opts.n_ticks
     rows = np.empty((n, PLANT_ROW))
     cn = np.empty((n, 2))
@@ -83,10 +83,10 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
         pose = plant.pose()
         if tap is not None:
             tap.on(graph.POSE, pose, pose.stamp_ns)
-        for msg in up.due(k):
-            ground.on_gps(msg)
-        for msg in down.due(k):
-            onboard.on_ref(msg, k)
+        for msg, t_d_ns in up.due_timed(k):
+            ground.on_gps(msg, t_d_ns)
+        for msg, t_d_ns in down.due_timed(k):
+            onboard.on_ref(msg, k, t_d_ns)
         if k % opts.gps_every == 0:  # the ground samples at the GPS rate
             _through(down, ground.tick(k), tap)
         cmd, gps = onboard.tick(k, pose)

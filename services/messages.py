@@ -90,6 +90,10 @@ class Gps(_Msg, tag="gps"):
     cn_y: float = 0.0
     comp: float = 1.0
     ref_stamp_ns: int = -1
+    # The last path message to arrive before this fix: its stamp (ground's clock) and its arrival time (this
+    # clock); with the fix's own stamp and its arrival at the ground, the four stamps of an NTP exchange.
+    rx_ref_stamp_ns: int = -1
+    rx_ref_ns: int = -1
 
 
 class Ref(_Msg, tag="ref"):
@@ -104,6 +108,7 @@ class Ref(_Msg, tag="ref"):
     cn_y: float = 0.0
     cn_dot_x: float = 0.0
     cn_dot_y: float = 0.0
+    at_ns: int = -1  # rct-da preview: the helicopter-clock time this sample is for (-1: fly it now)
 
 
 class Lost(_Msg, tag="lost"):
@@ -137,6 +142,25 @@ class Fault(_Msg, tag="fault"):
     what: str
 
 
+class DelayEstimate(_Msg, tag="delay"):
+    """The ground's Kalman estimate of the link (services/ground/delay_estimator.py), with 1-sigma uncertainties:
+    clock offset (s) and drift (ppm) of the ground's clock against the helicopter's, each direction's mean delay
+    and jitter (s), and the playout delay (s) the ground previews the path by."""
+
+    offset_s: float
+    offset_std_s: float
+    drift_ppm: float
+    drift_std_ppm: float
+    up_delay_s: float
+    up_delay_std_s: float
+    up_jitter_s: float
+    down_delay_s: float
+    down_delay_std_s: float
+    down_jitter_s: float
+    playout_s: float
+    samples: int
+
+
 class Status(_Msg, tag="status"):
     """Control plane: a service's state ('ready', 'running', 'done', 'error') and a message."""
 
@@ -154,6 +178,7 @@ KINDS: dict[str, type[_Msg]] = {
     "lost": Lost,
     "link_stats": LinkStats,
     "fault": Fault,
+    "delay": DelayEstimate,
     "status": Status,
 }
 

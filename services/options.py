@@ -13,16 +13,18 @@ import tomllib
 from dataclasses import dataclass, field
 
 from services.ground.rct_config import RCTConfig
+from services.ground.rct_da_config import RCTDAConfig
 from services.ground.trajectory import SCENARIOS
 from services.link.config import LinkPair
 from services.onboard.controller import ControllerConfig
 from services.plant.disturbance import DisturbanceConfig
 from services.plant.params import XCellParams
 
-CONTROLLERS = ("pd", "rct")
+CONTROLLERS = ("pd", "rct", "rct-da")
 MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
-TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig}
+TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig,
+          "rct_da": RCTDAConfig}
 
 
 class OptionError(ValueError):
@@ -47,6 +49,7 @@ class RunOptions:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     onboard: ControllerConfig = field(default_factory=ControllerConfig)
     rct: RCTConfig = field(default_factory=RCTConfig)
+    rct_da: RCTDAConfig = field(default_factory=RCTDAConfig)
     link: LinkPair = field(default_factory=LinkPair)
 
     def __post_init__(self):
@@ -108,7 +111,7 @@ class RunOptions:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(value, LinkPair):
-                tree[f.name] = {"up": value.up.to_dict(), "down": value.down.to_dict()}
+                tree[f.name] = value.to_dict()
             elif dataclasses.is_dataclass(value):
                 tree[f.name] = dataclasses.asdict(value)
             else:

@@ -10,8 +10,9 @@ from services.messages import Gps, Ref
 
 
 class GroundCore:
-    def __init__(self, path, dt: float, rct=None):
+    def __init__(self, path, dt: float, rct=None, clock=None):
         self.path = path
+        self.clock = clock  # the ground's clock model (services/link/clock_model.py): its stamps are in it
         self.dt = dt
         self.rct = rct
         self._fix: Gps | None = None
@@ -22,7 +23,7 @@ class GroundCore:
         self.cn_dot = (0.0, 0.0)
         self._seq = 0
 
-    def on_gps(self, msg: Gps) -> None:
+    def on_gps(self, msg: Gps, t_rx_ns: int | None = None) -> None:
         """Keep the freshest fix by stamp, so arrival order and duplicates do not change the result."""
         if msg.stamp_ns > self._fix_stamp:
             self._fix, self._fix_stamp, self._fresh = msg, msg.stamp_ns, True
@@ -42,7 +43,8 @@ class GroundCore:
             self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
             self.fixes_used += 1
         self._fresh = False
-        msg = Ref(stamp_ns=to_ns(t), seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
+        stamp = to_ns(t) if self.clock is None else self.clock.ground_ns(to_ns(t))
+        msg = Ref(stamp_ns=stamp, seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
                   cn_x=self.cn[0], cn_y=self.cn[1], cn_dot_x=self.cn_dot[0], cn_dot_y=self.cn_dot[1])
         self._seq += 1
         return msg

@@ -24,8 +24,8 @@ async def body(shell):
         else:
             await shell.clock.sleep_until(t)
         up.drain()
-        for msg in up.due(k):
-            ground.on_gps(msg)
+        for msg, t_d_ns in up.due_timed(k):
+            ground.on_gps(msg, t_d_ns)
         ref_pub.put(ground.tick(k), to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
     await up.finish(opts.n_samples, recv)
     extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}

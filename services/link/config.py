@@ -134,17 +134,32 @@ def _outages(value) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
+CLOCK_FIELDS = ("clock_offset", "clock_drift_ppm")
+
+
 @dataclass(frozen=True)
 class LinkPair:
-    """Both directions: `up` = helicopter -> ground, `down` = ground -> helicopter."""
+    """Both directions: `up` = helicopter -> ground, `down` = ground -> helicopter; and the two hosts' clocks:
+    clock_offset (s) and clock_drift_ppm of the ground's clock against the helicopter's (link/clock_model.py)."""
 
     up: LinkConfig = field(default_factory=LinkConfig)
     down: LinkConfig = field(default_factory=LinkConfig)
+    clock_offset: float = 0.0
+    clock_drift_ppm: float = 0.0
+
+    def __post_init__(self):
+        from .clock_model import ClockModel
+
+        ClockModel(self.clock_offset, self.clock_drift_ppm)  # validates, naming the field
+        for name in CLOCK_FIELDS:
+            object.__setattr__(self, name, float(getattr(self, name)))
 
     @classmethod
     def from_dict(cls, d: dict) -> LinkPair:
-        """{"up": {...}, "down": {...}, key: value, ...}: top-level keys apply to both, per-direction ones win."""
-        common = {k: v for k, v in d.items() if k not in ("up", "down")}
+        """{"up": {...}, "down": {...}, key: value, ...}: top-level keys apply to both, per-direction ones win;
+        clock_offset and clock_drift_ppm are the pair's own."""
+        clock = {k: d[k] for k in CLOCK_FIELDS if k in d}
+        common = {k: v for k, v in d.items() if k not in ("up", "down") + CLOCK_FIELDS}
         out = {}
         for direction in ("up", "down"):
             sub = d.get(direction, {})
@@ -154,7 +169,8 @@ class LinkPair:
                 out[direction] = LinkConfig.from_dict({**common, **sub})
             except ValueError as exc:
                 raise ValueError(f"{direction}: {exc}") from None
-        return cls(**out)
+        return cls(**out, **clock)
 
     def to_dict(self) -> dict:
-        return {"up": self.up.to_dict(), "down": self.down.to_dict()}
+        return {"up": self.up.to_dict(), "down": self.down.to_dict(),
+                **{name: getattr(self, name) for name in CLOCK_FIELDS}}

@@ -26,17 +26,24 @@ class Deliveries:
         self._heap: list = []
         self._n = 0  # tie-breaker: heap order never compares messages
 
-    def add(self, msg, t_d_ns: int) -> None:
-        tick = visible_tick(from_ns(t_d_ns), from_ns(msg.stamp_ns), self.dt)
+    def add(self, msg, t_d_ns: int, t_s_ns: int | None = None) -> None:
+        """t_s_ns: the true send time (default the message's stamp, when the sender's clock is the run's)."""
+        t_s_ns = msg.stamp_ns if t_s_ns is None else t_s_ns
+        tick = visible_tick(from_ns(t_d_ns), from_ns(t_s_ns), self.dt)
         heapq.heappush(self._heap, (tick, t_d_ns, self._n, msg))
         self._n += 1
 
     def due(self, k: int) -> list:
         """Messages visible at tick k not handed out before, in delivery order."""
+        return [msg for msg, _ in self.due_timed(k)]
+
+    def due_timed(self, k: int) -> list:
+        """(message, delivery time in ns of the run's clock) visible at tick k, in delivery order."""
         out = []
         h = self._heap
         while h and h[0][0] <= k:
-            out.append(heapq.heappop(h)[3])
+            item = heapq.heappop(h)
+            out.append((item[3], item[1]))
         return out
 
 
@@ -47,8 +54,10 @@ class LinkReceiver:
     """The link model at the receiving end, plus the notices that end publishes for a recorder (a Lost per
     lost message, LinkStats every STATS_EVERY messages): the mesh's LinkEnd and the in-process tap share them."""
 
-    def __init__(self, link: Link, dt: float, direction: str = "up"):
+    def __init__(self, link: Link, dt: float, direction: str = "up", send_ns=None):
+        """send_ns: the sender's stamp -> true send time (ns); None when the sender writes the run's time."""
         self.link = link
+        self._send_ns = send_ns
         self.direction = direction
         self.deliveries = Deliveries(dt)
         self.arrived_through = -1  # highest sender seq that has arrived (the sender's stream is in order)
@@ -58,15 +67,19 @@ class LinkReceiver:
 
     def arrive(self, msg, nbytes: int) -> list[int]:
         """Apply the link to a message sent at msg.stamp_ns; returns its delivery times in ns ([] = lost)."""
-        copies = [to_ns(t) for t in self.link.send(from_ns(msg.stamp_ns), nbytes)]
+        t_s_ns = msg.stamp_ns if self._send_ns is None else self._send_ns(msg.stamp_ns)
+        copies = [to_ns(t) for t in self.link.send(from_ns(t_s_ns), nbytes)]
         for t_d_ns in copies:
-            self.deliveries.add(msg, t_d_ns)
+            self.deliveries.add(msg, t_d_ns, t_s_ns)
         self.arrived_through = msg.seq
-        self.last_stamp_ns = msg.stamp_ns
+        self.last_stamp_ns = t_s_ns
         return copies
 
     def due(self, k: int) -> list:
         return self.deliveries.due(k)
+
+    def due_timed(self, k: int) -> list:
+        return self.deliveries.due_timed(k)
 
     def lost_notice(self, msg) -> Lost:
         notice = Lost(stamp_ns=msg.stamp_ns, seq=self._lost_seq, lost_seq=msg.seq)

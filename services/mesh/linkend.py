@@ -10,8 +10,8 @@ from __future__ import annotations
 import asyncio
 
 from services import graph
-from services.compose import make_link
-from services.link.delivery import LinkReceiver, lookahead_ticks
+from services.compose import make_receiver
+from services.link.delivery import lookahead_ticks
 
 
 class LinkEnd:
@@ -19,7 +19,7 @@ class LinkEnd:
         opts = shell.opts
         self.shell = shell
         self.direction = direction
-        self.receiver = LinkReceiver(make_link(opts, direction), opts.dt, direction)
+        self.receiver = make_receiver(opts, direction)
         self.lookahead = lookahead_ticks(getattr(opts.link, direction), opts.dt)
         src, dst = graph.LINKS[direction]
         self.inp = shell.subscribe(src)
@@ -67,6 +67,10 @@ class LinkEnd:
 
     def due(self, k: int) -> list:
         return self.receiver.due(k)
+
+    def due_timed(self, k: int) -> list:
+        """(message, delivery time ns) visible at tick k."""
+        return self.receiver.due_timed(k)
 
     def publish_stats(self) -> None:
         t_ns = self.receiver.last_stamp_ns

@@ -5,6 +5,7 @@ from services.messages import Cmd, Gps, Pose, Ref
 from services.plant.model import world_velocity
 
 from .controller import OnboardController, Reference
+from .playout import Playout
 
 
 class OnboardCore:
@@ -25,10 +26,17 @@ class OnboardCore:
         self.refs_used = 0
         self._cmd_seq = 0
         self._gps_seq = 0
+        self.playout = Playout()  # rct-da's preview (path messages with at_ns >= 0)
+        self._rx = (-1, -1)  # the last path message to arrive: its stamp and arrival time (ns), echoed in fixes
 
-    def on_ref(self, msg: Ref, k: int) -> None:
-        """A path message visible at tick k. The freshest by sender stamp wins: order of arrival, duplicates and
-        stale copies don't matter."""
+    def on_ref(self, msg: Ref, k: int, t_rx_ns: int | None = None) -> None:
+        """A path message visible at tick k, arrived at t_rx_ns (this clock; default the tick). The freshest by
+        sender stamp wins: order of arrival, duplicates and stale copies don't matter."""
+        t_rx_ns = round(k * self.dt * 1e9) if t_rx_ns is None else t_rx_ns
+        if t_rx_ns > self._rx[1]:
+            self._rx = (msg.stamp_ns, t_rx_ns)
+        if msg.at_ns >= 0:
+            self.playout.add(msg, t_rx_ns)
         if msg.stamp_ns <= self._ref_stamp:
             return
         self._ref_stamp = msg.stamp_ns
@@ -47,6 +55,9 @@ class OnboardCore:
         f.vx_d, f.vy_d = r.vx_d, r.vy_d
         f.cn_x, f.cn_y = r.cn_x + r.cn_dot_x * tau, r.cn_y + r.cn_dot_y * tau
         f.cn_dot_x, f.cn_dot_y = r.cn_dot_x, r.cn_dot_y
+        ref_stamp = self._ref_stamp
+        if self.playout.fill(pose.stamp_ns, f):  # a preview sample is due: fly it at its own time
+            ref_stamp = self.playout.current.stamp_ns
         lat, lon, col, ped = self.controller.command(s, f)
         cmd = Cmd(stamp_ns=pose.stamp_ns, seq=self._cmd_seq, lat=lat, lon=lon, col=col, ped=ped)
         self._cmd_seq += 1
@@ -54,6 +65,7 @@ class OnboardCore:
         if k % self.gps_every == 0:
             vx, vy, vz = world_velocity(s)
             gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vx, vy=vy, vz=vz,
-                      cn_x=f.cn_x, cn_y=f.cn_y, comp=1.0, ref_stamp_ns=self._ref_stamp)
+                      cn_x=f.cn_x, cn_y=f.cn_y, comp=1.0, ref_stamp_ns=ref_stamp,
+                      rx_ref_stamp_ns=self._rx[0], rx_ref_ns=self._rx[1])
             self._gps_seq += 1
         return cmd, gps

@@ -29,8 +29,8 @@ async def body(shell):
         down.drain()
         if shell.lockstep:  # the ground sends a path message every gps_every ticks
             await down.wait_visible(k, opts.gps_every, recv)
-        for msg in down.due(k):
-            onboard.on_ref(msg, k)
+        for msg, t_d_ns in down.due_timed(k):
+            onboard.on_ref(msg, k, t_d_ns)
         cmd, gps = onboard.tick(k, pose)
         t_ns = pose.stamp_ns if shell.lockstep else round(shell.clock.now() * 1e9)
         cmd_pub.put(cmd, t_ns)

@@ -1,0 +1,126 @@
+"""The link's delays and the two hosts' clocks, estimated on line by a Kalman filter from message stamps (the
+paper's future work: "time delay should be estimated by the optimal filters").
+
+Each fix that reaches the ground closes an NTP exchange (Mills, IEEE Trans. Commun. 1991): the last path message
+to reach the helicopter before the fix was sent at T1 (ground clock) and arrived at T2 (helicopter clock); the fix
+was sent at T3 (helicopter) and arrived at T4 (ground). With theta the ground's clock minus the helicopter's,
+
+    a = T2 - T1 = d_down - theta,        b = T4 - T3 = d_up + theta.
+
+State x = [theta (s), rho (drift, s/s), m (mean one-way delay, s), delta (half the asymmetry, s)], so that
+d_up = m + delta, d_down = m - delta; theta follows the drift, theta' = rho (Giorgi & Narduzzi, IEEE TIM 2011).
+From one direction alone a one-way delay is not observable, and from both only theta + delta is: the filter
+splits them by its priors, delta ~ N(0, asym_std^2) (NTP's symmetric-path assumption) and theta wide. With a
+common clock (`common_clock`), theta = rho = 0 is known and the two delays are separate. The measurement noise
+of each direction is its jitter, estimated from the innovations (gain 1/16, as RFC 3550's jitter).
+Times in ns in, seconds out. Pure: no clock, no I/O.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+H_DOWN = np.array([-1.0, 0.0, 1.0, -1.0])
+H_UP = np.array([1.0, 0.0, 1.0, 1.0])
+JITTER_GAIN = 1.0 / 16.0
+GATE = 6.0  # innovations beyond this many sigma are down-weighted (pareto tails, reordering)
+
+
+class DelayEstimator:
+    def __init__(self, common_clock: bool = False, asym_std: float = 0.01, jitter_init: float = 0.05,
+                 delay_walk: float = 1e-3):
+        """delay_walk (s/sqrt(s)): how fast the mean delays may wander; jitter_init (s): first guess of jitter."""
+        self.common_clock = common_clock
+        self.x = np.zeros(4)
+        if common_clock:
+            self.P = np.diag([1e-18, 1e-24, 100.0, 100.0])
+        else:
+            self.P = np.diag([100.0, 1e-6, 100.0, asym_std ** 2])
+        self._q = np.array([0.0 if common_clock else 1e-10, 0.0 if common_clock else 1e-16, delay_walk ** 2,
+                            delay_walk ** 2 * 0.01])
+        self._var = {"up": jitter_init ** 2, "down": jitter_init ** 2}
+        self._t = None  # helicopter-clock time (s) of the state
+        self._last_down = -1
+        self._seen_up: set[int] = set()
+        self.samples = 0
+
+    # ---------------------------------------------------------------- measurements
+
+    def on_fix(self, fix, t4_ns: int) -> None:
+        """A fix that arrived at the ground at t4_ns (ground clock): one up sample, and one down sample when it
+        echoes a path message not used before."""
+        if fix.seq in self._seen_up:
+            return  # a duplicate copy: the same measurement again
+        if len(self._seen_up) > 4096:
+            self._seen_up.clear()
+        self._seen_up.add(fix.seq)
+        if fix.rx_ref_stamp_ns >= 0 and fix.rx_ref_ns >= 0 and fix.rx_ref_stamp_ns != self._last_down:
+            self._last_down = fix.rx_ref_stamp_ns
+            self._update("down", H_DOWN, (fix.rx_ref_ns - fix.rx_ref_stamp_ns) * 1e-9, fix.rx_ref_ns * 1e-9)
+        self._update("up", H_UP, (t4_ns - fix.stamp_ns) * 1e-9, fix.stamp_ns * 1e-9)
+
+    def _update(self, direction: str, H, z: float, t: float) -> None:
+        self._predict(t)
+        x, P = self.x, self.P
+        PH = P @ H
+        hph = float(H @ PH)
+        innov = z - float(H @ x)
+        var = self._var[direction]
+        if self.samples > 20 and innov * innov > GATE * GATE * (var + hph):
+            var = innov * innov / (GATE * GATE)  # an outlier: weigh it as such, do not let it set the jitter
+        else:
+            self._var[direction] += JITTER_GAIN * (max(innov * innov - hph, 0.0) - self._var[direction])
+        S = hph + max(var, 1e-12)
+        K = PH / S
+        self.x = x + K * innov
+        self.P = P - np.outer(K, PH)
+        self.P = 0.5 * (self.P + self.P.T)
+        self.samples += 1
+
+    def _predict(self, t: float) -> None:
+        if self._t is None:
+            self._t = t
+            return
+        dt = t - self._t
+        if dt <= 0:
+            return  # out of order: use it at the state's time
+        self._t = t
+        self.x[0] += self.x[1] * dt
+        F = np.eye(4)
+        F[0, 1] = dt
+        self.P = F @ self.P @ F.T + np.diag(self._q * dt)
+
+    # ---------------------------------------------------------------- estimates
+
+    @property
+    def ready(self) -> bool:
+        return self.samples >= 4
+
+    @property
+    def offset(self) -> float:
+        return float(self.x[0])
+
+    def direction(self, name: str) -> tuple[float, float, float]:
+        """(mean delay, its 1-sigma uncertainty, jitter std), s."""
+        s = 1.0 if name == "up" else -1.0
+        mean = float(self.x[2] + s * self.x[3])
+        P = self.P
+        var = P[2, 2] + P[3, 3] + 2 * s * P[2, 3]
+        return mean, math.sqrt(max(var, 0.0)), math.sqrt(self._var[name])
+
+    def heli_time(self, ground_ns: int) -> float:
+        """The helicopter's time (s) at which the ground's clock reads ground_ns, by the estimate."""
+        tg = ground_ns * 1e-9
+        if self._t is None:
+            return tg
+        th, rho = float(self.x[0]), float(self.x[1])  # theta at self._t, drift
+        return (tg - th + rho * self._t) / (1.0 + rho)
+
+    def summary(self) -> dict:
+        up, down = self.direction("up"), self.direction("down")
+        return {"offset_s": self.offset, "offset_std_s": math.sqrt(max(self.P[0, 0], 0.0)),
+                "drift_ppm": float(self.x[1]) * 1e6, "drift_std_ppm": math.sqrt(max(self.P[1, 1], 0.0)) * 1e6,
+                "up_delay_s": up[0], "up_delay_std_s": up[1], "up_jitter_s": up[2],
+                "down_delay_s": down[0], "down_delay_std_s": down[1], "down_jitter_s": down[2],
+                "samples": self.samples}

@@ -1,0 +1,254 @@
+"""Delay-aware RCT (`--controller rct-da`): the paper's network, taught through a model of the loop and flown on
+time. Beside `rct` (services/ground/rct.py), which stays the paper's reproduction.
+
+Why: the paper's on-line update is adaptive integral action on the training signal; inside a round trip T an
+integrator of gain K is stable only for K T < pi/2, so the delay bounds the learning rate (delay-compensation.md).
+
+What it does at each ground sample (10 Hz), t_g on the ground's clock:
+1. Time. A Kalman filter (delay_estimator.py) estimates the clocks' offset and drift and each direction's delay
+   and jitter from the stamps of the fixes (NTP-style); it gives the helicopter's time now and the playout
+   delay D = down delay + 4 jitter + margin.
+2. Preview (packet-based control). The path sample and C_N are computed for t_at = now + D and stamped with it;
+   the onboard plays each at its own time from a buffer (services/onboard/playout.py), so the path no longer
+   arrives late and the down delay is a known constant.
+3. Learning through the loop (modified filtered-x LMS, Lopes & Piedade 2004; a Smith predictor in the learning
+   law). The fix echoes the C_N the onboard flew at its time; the ground runs the linear closed loop
+   (loop_model.py, from the project's eq. 10 and LQR) on that echoed C_N and rebuilds the error the helicopter
+   would have had without compensation, d = e + S*C_applied. The error the current weights would give at
+   t_at is then d(t_at) - C_N(t_at), with d extrapolated along its (low-passed) rate: no loop delay is left
+   inside the update, only in the slow d, so lr can be 6x the paper's.
+4. Safety: C_N low-passed and clamped, weight leakage, the network's own divergence guard; learning only from
+   fixes flown with this ground's compensation (comp >= 1).
+Pure core: no I/O, no clock.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from services.clock import from_ns, to_ns
+from services.messages import DelayEstimate, Gps, Ref
+
+from .delay_estimator import DelayEstimator
+from .loop_model import LoopModel
+from .rct_da_config import RCTDAConfig
+
+ESTIMATE_EVERY = 10  # ground samples between two DelayEstimate messages (1 s at 10 Hz)
+
+
+class RCTDA:
+    """The delay-aware compensator: `observe(fix, ...)` learns from one fix, `output(...)` gives C_N for a time.
+
+    Built from its config and seed; `net_config` is the network's RCTConfig ([rct]: form, hidden, ...), `design`
+    the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
+
+    def __init__(self, config: RCTDAConfig, seed: int, net_config, design, kp: float, dt: float):
+        from .rct import RCT
+
+        self.config = c = config
+        self.net = RCT(replace(net_config, lr=c.lr, kp=kp, kd=0.0, max_output=c.max_output,
+                               max_rate=c.max_rate), seed)
+        self.model = LoopModel(design, kp)
+        self.dt = dt
+        self._t_model = None  # time (s) the loop model's state is at
+        self._c_prev = np.zeros(2)  # applied C_N at _t_model
+        self._rate = np.zeros(2)  # low-passed rate of the rebuilt error d (m/s)
+        self._d_prev = None
+        self._out = np.zeros(2)  # low-passed C_N
+        self._sent: list = []  # (t_at, C_N, C_N rate) the ground sent: the record when echo is off
+        # The path's own response through the loop (no C_N), run ahead to the play time: the lag of the path the
+        # loop will show, known in advance; L[tick] = x_d - y_path at that tick.
+        self.path_model = LoopModel(design, kp)
+        self._path_tick = 0
+        self._lag: dict[int, np.ndarray] = {}
+        self._t_start = None  # when the onboard began to fly the ground's path messages (s)
+        self.learned = 0
+        self.path = None  # set by the ground core: the path known in advance
+
+    def applied(self, fix: Gps, t_fix: float) -> np.ndarray:
+        """The compensation flown at t_fix: the fix's echo, or (echo off) the ground's record of what it sent."""
+        if self.config.echo:
+            return np.array([fix.cn_x, fix.cn_y])
+        best = None
+        for item in self._sent:
+            if item[0] <= t_fix + 1e-9:
+                best = item
+        if best is None:
+            return np.zeros(2)
+        return best[1] + best[2] * min(t_fix - best[0], 2.0)
+
+    def path_lag(self, t: float, path) -> np.ndarray:
+        """x_d - (the loop's response to the path alone) at time t (s), running the path model ahead to t."""
+        k = int(round(t / self.dt))
+        w = np.empty(4)
+        while self._path_tick <= k:
+            tk = self._path_tick * self.dt
+            (x, y, _), (vx, vy, _), _ = path.sample(tk)
+            if self._t_start is None or tk < self._t_start:  # the onboard hovers at the origin until then
+                x = y = vx = vy = 0.0
+            self._lag[self._path_tick] = np.array([x, y]) - self.path_model.position
+            w[:] = x, y, vx, vy
+            self.path_model.advance(w)
+            self._path_tick += 1
+        if len(self._lag) > 2000:
+            for old in [j for j in self._lag if j < k - 1500]:
+                del self._lag[old]
+        return self._lag.get(k, np.zeros(2))
+
+    def observe(self, fix: Gps, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
+        """One fix measured at t_fix (helicopter time, s): e = path(t_fix) - fix position, edot likewise for
+        velocity (m, m/s); xd vd ad: the path at t_at, the time the next C_N will be flown. `learn` false: only
+        the loop model follows what was flown (a fix flown in the failsafe)."""
+        c = self.config
+        e, edot = np.asarray(e, float), np.asarray(edot, float)
+        ca = self.applied(fix, t_fix)
+        if c.model:
+            self._advance_model(t_fix, ca)
+            d = e + self.model.position  # what PD alone would have left at t_fix
+        else:
+            d = e
+        lag_at = np.zeros(2)
+        if self._t_start is None and fix.ref_stamp_ns >= 0 and fix.rx_ref_ns >= 0:
+            # The first fix flown on a path message: from the echoed arrival, restart the path's response there.
+            self._t_start = from_ns(fix.rx_ref_ns)
+            self.path_model.reset()
+            self._path_tick = 0
+            self._lag.clear()
+        if c.model and c.path_model and self.path is not None:
+            # What is left: the disturbance (slow) and the model's error.
+            d = d - self.path_lag(t_fix, self.path)
+            if self._t_start is not None:
+                lag_at = self.path_lag(t_at, self.path)
+        if self._d_prev is not None and t_fix > self._d_prev[0]:
+            h = t_fix - self._d_prev[0]
+            g = 1.0 - math.exp(-h / c.rate_tau)
+            self._rate += g * ((d - self._d_prev[1]) / h - self._rate)
+        self._d_prev = (t_fix, d)
+        if not learn:
+            return
+        if c.model:
+            horizon = min(t_at - t_fix, c.predict_max)
+            target = lag_at + d + (self._rate * horizon if c.predict else 0.0)
+            cn, _ = self.net.predict(xd, vd, ad)
+            e_hat = target - cn  # the error the current weights would leave at t_at
+        else:
+            e_hat = e
+        self.net.step(xd, vd, ad, e_hat, np.zeros(2))
+        if c.leak > 0 and self.net.active:
+            self.net._theta.mul_(1.0 - c.leak)
+        self.learned += 1
+
+    def _advance_model(self, t_fix: float, ca: np.ndarray) -> None:
+        """Run the loop model from its time to t_fix on the applied C_N, linear between two echoes."""
+        if self._t_model is None:
+            self._t_model, self._c_prev = t_fix, ca
+            return
+        n = int(round((t_fix - self._t_model) / self.dt))
+        if n <= 0:
+            return
+        slope = (ca - self._c_prev) / (n * self.dt)
+        w = np.empty(4)
+        w[2:] = slope
+        for i in range(n):
+            w[:2] = self._c_prev + slope * (i * self.dt)
+            self.model.advance(w)
+        self._t_model, self._c_prev = t_fix, ca
+
+    def output(self, t_at: float, xd, vd, ad, period: float) -> tuple[np.ndarray, np.ndarray]:
+        """C_N (m) and its rate (m/s) to fly at t_at: the network's, low-passed over `period` s and clamped."""
+        c = self.config
+        cn, _ = self.net.predict(xd, vd, ad)
+        g = 1.0 if c.lowpass_tau == 0 else 1.0 - math.exp(-period / c.lowpass_tau)
+        prev = self._out
+        self._out = np.clip(prev + g * (cn - prev), -c.max_output, c.max_output)
+        rate = np.clip((cn - self._out) / c.lowpass_tau if c.lowpass_tau > 0 else (self._out - prev) / period,
+                       -c.max_rate, c.max_rate)
+        if not c.echo:
+            self._sent.append((t_at, self._out.copy(), rate))
+            if len(self._sent) > 600:
+                del self._sent[:300]
+        return self._out.copy(), rate
+
+    @property
+    def diverged(self) -> bool:
+        return self.net.diverged
+
+
+class GroundCoreDA:
+    """The ground station for rct-da: GroundCore's role (path, freshest fix, Ref every sample) with the delay
+    estimator, the preview and the delay-aware learner. `gps_latency` (s): the fix's age when it is sent."""
+
+    def __init__(self, path, dt: float, gps_every: int, rct: RCTDA, clock, gps_latency: float = 0.0):
+        self.path = path
+        self.dt = dt
+        self.period = dt * gps_every
+        self.rct = rct
+        rct.path = path
+        self.clock = clock
+        self.gps_latency = gps_latency
+        c = rct.config
+        self.estimator = DelayEstimator(c.common_clock, c.asym_std, c.jitter_init)
+        self._fix: Gps | None = None
+        self._fix_stamp = -1
+        self._fresh = False
+        self.fixes_used = 0
+        self.playout_s = 0.0
+        self._seq = 0
+        self._est_seq = 0
+        self._samples = 0
+        self.estimate: DelayEstimate | None = None  # the latest, when one is due this tick (else None)
+        self.history: list = []  # (t, summary) once a second: for the run's summary and figures
+
+    def on_gps(self, msg: Gps, t_rx_ns: int | None = None) -> None:
+        """A fix delivered at t_rx_ns (run time; the ground reads it on its own clock)."""
+        if t_rx_ns is not None:
+            self.estimator.on_fix(msg, self.clock.ground_ns(t_rx_ns))
+        if msg.stamp_ns > self._fix_stamp:
+            self._fix, self._fix_stamp, self._fresh = msg, msg.stamp_ns, True
+
+    def playout_delay(self) -> float:
+        c = self.rct.config
+        if not c.preview:
+            return 0.0
+        est = self.estimator
+        if not est.ready:
+            return 0.0
+        mean, _, jitter = est.direction("down")
+        return min(max(mean + c.playout_sigmas * jitter + c.playout_margin, 0.0), c.playout_max)
+
+    def tick(self, k: int) -> Ref:
+        t_g_ns = self.clock.ground_ns(to_ns(k * self.dt))
+        now = self.estimator.heli_time(t_g_ns)
+        self.playout_s = self.playout_delay()
+        t_at = now + self.playout_s
+        est = self.estimator
+        # When the C_N sent now will be flown: at t_at with the preview, on arrival without it.
+        t_fly = t_at if self.rct.config.preview or not est.ready else now + max(est.direction("down")[0], 0.0)
+        (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t_at)
+        if self._fresh:
+            fix = self._fix
+            t_fix = from_ns(fix.stamp_ns) - self.gps_latency
+            (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(t_fix)
+            # Learn from a fix flown with this ground's compensation as sent, on one of its path messages (before
+            # the first, the start-up lag of the path dominates and will not recur).
+            learn = fix.comp >= 1.0 and fix.ref_stamp_ns >= 0
+            self.rct.observe(fix, t_fix, (fx - fix.x, fy - fix.y), (fvx - fix.vx, fvy - fix.vy), t_fly,
+                             (xd, yd), (vxd, vyd), (axd, ayd), learn)
+            self.fixes_used += learn
+        self._fresh = False
+        cn, rate = self.rct.output(t_at, (xd, yd), (vxd, vyd), (axd, ayd), self.period)
+        at_ns = to_ns(t_at) if self.rct.config.preview else -1
+        msg = Ref(stamp_ns=t_g_ns, seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
+                  cn_x=float(cn[0]), cn_y=float(cn[1]), cn_dot_x=float(rate[0]), cn_dot_y=float(rate[1]),
+                  at_ns=at_ns)
+        self._seq += 1
+        self._samples += 1
+        self.estimate = None
+        if self._samples % ESTIMATE_EVERY == 0:
+            s = self.estimator.summary()
+            self.estimate = DelayEstimate(stamp_ns=t_g_ns, seq=self._est_seq, playout_s=self.playout_s, **s)
+            self._est_seq += 1
+            self.history.append((k * self.dt, {**s, "playout_s": self.playout_s}))
+        return msg

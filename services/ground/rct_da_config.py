@@ -1,0 +1,67 @@
+"""Options of the delay-aware RCT, `[rct_da]` (torch-free, so reading options does not import torch). The
+network's own shape (form, hidden, activation, input scales, on_diverge) is the `[rct]` table's."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RCTDAConfig:
+    """lr: NLMS step on the rebuilt error (each update moves C_N by lr of it); with the loop model in the learning
+        law the delay no longer bounds it (the paper's rct needs lr <= 0.05 at 1 s).
+    model: learn through the loop model (modified filtered-x LMS); false = train on the delayed error (as rct).
+    echo: pair the error with the compensation the onboard echoes in the fix; false = with the ground's own
+        record of what it sent for that time.
+    preview: send the path and C_N ahead, stamped with the time they are for, played by the onboard's buffer.
+    path_model: take the path's own lag through the loop model (known ahead) out of the error before predicting.
+    predict: extrapolate the rebuilt error from the fix's time to the time the new C_N will be flown, over at
+        most predict_max (s).
+    playout_sigmas, playout_margin (s), playout_max (s): playout delay = estimated down delay + sigmas x its
+        jitter + margin, at most playout_max.
+    rate_tau (s): low-pass of the error's rate used to predict; lowpass_tau (s): low-pass of C_N (safety).
+    max_output (m), max_rate (m/s): clamps on C_N and its rate. leak: per-update weight leakage (sigma-mod.).
+    common_clock: both ends share a clock (the delay estimator then need not estimate offset and drift).
+    asym_std (s): prior on half the up/down delay asymmetry (NTP's symmetric-path assumption).
+    jitter_init (s): the estimator's first guess of each direction's jitter.
+    """
+
+    lr: float = 0.3
+    model: bool = True
+    echo: bool = True
+    preview: bool = True
+    predict: bool = True
+    path_model: bool = True
+    predict_max: float = 4.0
+    playout_sigmas: float = 4.0
+    playout_margin: float = 0.05
+    playout_max: float = 10.0
+    rate_tau: float = 2.0
+    lowpass_tau: float = 0.2
+    max_output: float = 1.0
+    max_rate: float = 0.5
+    leak: float = 0.0
+    common_clock: bool = False
+    asym_std: float = 0.01
+    jitter_init: float = 0.05
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type == "bool":
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"{f.name} must be true or false, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+            if f.name in ("lowpass_tau", "leak", "playout_margin", "playout_sigmas"):
+                if v < 0:
+                    raise ValueError(f"{f.name} must be >= 0, got {v!r}")
+            elif v <= 0:
+                raise ValueError(f"{f.name} must be > 0, got {v!r}")
+        if self.lr > 1.5:
+            raise ValueError(f"lr must be <= 1.5 (an NLMS step above 2 diverges), got {self.lr!r}")
+        if self.leak >= 1:
+            raise ValueError(f"leak must be < 1, got {self.leak!r}")
