@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from services import compose, graph, messages
-from services.clock import wall_seconds
+from services.clock import to_ns, wall_seconds
 from services.link.delivery import LinkReceiver
 from services.metrics import tracking_error
 from services.options import RunOptions
@@ -89,6 +89,8 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
             onboard.on_ref(msg, k, t_d_ns)
         if k % opts.gps_every == 0:  # the ground samples at the GPS rate
             _through(down, ground.tick(k), tap)
+            if tap is not None and getattr(ground, "estimate", None) is not None:
+                tap.on(graph.DELAY, ground.estimate, to_ns(t))
         cmd, gps = onboard.tick(k, pose)
         if tap is not None:
             tap.on(graph.CMD, cmd, cmd.stamp_ns)
@@ -108,6 +110,8 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}
     if ground.rct is not None:
         summary["rct"] = {"fixes_used": ground.fixes_used, "diverged": bool(ground.rct.diverged)}
+    if hasattr(ground, "estimator"):
+        summary["delay_estimate"] = ground.estimator.summary()
     return summary, series
 
 

@@ -175,6 +175,10 @@ class RCTDA:
     def diverged(self) -> bool:
         return self.net.diverged
 
+    @property
+    def last_message(self) -> str | None:
+        return self.net.last_message
+
 
 class GroundCoreDA:
     """The ground station for rct-da: GroundCore's role (path, freshest fix, Ref every sample) with the delay

@@ -16,6 +16,7 @@ async def body(shell):
     ground = make_ground(opts)
     ref_pub = shell.publisher(graph.REF_SENT)
     up = LinkEnd(shell, "up")
+    est_pub = shell.publisher(graph.DELAY, required=False) if hasattr(ground, "estimator") else None
     await shell.start()
     for k in range(0, opts.n_ticks, opts.gps_every):  # the ground samples at the GPS rate
         t = k * opts.dt
@@ -26,9 +27,14 @@ async def body(shell):
         up.drain()
         for msg, t_d_ns in up.due_timed(k):
             ground.on_gps(msg, t_d_ns)
-        ref_pub.put(ground.tick(k), to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
+        t_ns = to_ns(t) if shell.lockstep else to_ns(shell.clock.now())
+        ref_pub.put(ground.tick(k), t_ns)
+        if est_pub is not None and ground.estimate is not None:  # rct-da: the link estimate, once a second
+            est_pub.put(ground.estimate, t_ns)
     await up.finish(opts.n_samples, recv)
     extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
+    if hasattr(ground, "estimator"):
+        extra["delay_estimate"] = ground.estimator.summary()
     if ground.rct is not None:
         extra["rct"] = {"diverged": bool(ground.rct.diverged), "message": ground.rct.last_message}
     shell.done(extra)
