@@ -24,7 +24,13 @@ def make_plant(opts: RunOptions) -> PlantCore:
 
 def make_onboard(opts: RunOptions) -> OnboardCore:
     heli = Helicopter(opts.plant, opts.plant_dt)
-    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard, delay=opts.actuation_delay), opts.gps_every)
+    controller = OnboardController(heli, opts.dt, opts.onboard, delay=opts.actuation_delay)
+    sensing = None
+    if not opts.sensors.ideal:
+        from services.onboard.sensors import Sensing
+
+        sensing = Sensing(opts.sensors, opts.seed, controller.design, opts.dt)
+    return OnboardCore(controller, opts.gps_every, sensing)
 
 
 def make_ground(opts: RunOptions) -> GroundCore:

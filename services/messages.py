@@ -94,6 +94,7 @@ class Gps(_Msg, tag="gps"):
     # clock); with the fix's own stamp and its arrival at the ground, the four stamps of an NTP exchange.
     rx_ref_stamp_ns: int = -1
     rx_ref_ns: int = -1
+    age_ns: int = 0  # how old position and velocity are when sent (GPS latency; more through a dropout)
 
 
 class Ref(_Msg, tag="ref"):

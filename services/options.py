@@ -17,6 +17,7 @@ from services.ground.rct_da_config import RCTDAConfig
 from services.ground.trajectory import SCENARIOS
 from services.link.config import LinkPair
 from services.onboard.controller import ControllerConfig
+from services.onboard.sensors import SensorConfig
 from services.plant.disturbance import DisturbanceConfig
 from services.plant.params import XCellParams
 
@@ -24,7 +25,7 @@ CONTROLLERS = ("pd", "rct", "rct-da")
 MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
 TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig,
-          "rct_da": RCTDAConfig}
+          "rct_da": RCTDAConfig, "sensors": SensorConfig}
 
 
 class OptionError(ValueError):
@@ -50,6 +51,7 @@ class RunOptions:
     onboard: ControllerConfig = field(default_factory=ControllerConfig)
     rct: RCTConfig = field(default_factory=RCTConfig)
     rct_da: RCTDAConfig = field(default_factory=RCTDAConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
     link: LinkPair = field(default_factory=LinkPair)
 
     def __post_init__(self):

@@ -1,5 +1,5 @@
 """rct-da on the mesh of real processes equals the in-process loop (1e-9 m) over a link with jitter, loss,
-duplicates and skewed clocks; the delay estimate is published and logged."""
+duplicates and skewed clocks, with noisy, late GPS and IMU; the delay estimate is published and logged."""
 import json
 import os
 
@@ -12,12 +12,15 @@ from services.logger.reader import iter_records
 from services.mesh_run import run_mesh
 from services.options import build
 
+SENSORS = {"gps_std": 0.02, "gps_vel_std": 0.01, "gps_latency": 0.1, "gps_dropout": 5.0, "att_std": 0.002,
+           "rate_std": 0.01}
 LINK = {"delay": 0.3, "jitter": 0.1, "loss": 10.0, "duplicate": 2.0, "up": {"delay": 0.4},
         "clock_offset": 0.5, "clock_drift_ppm": 100.0}
 
 
 def test_rct_da_mesh_equals_in_process_to_1e_9(tmp_path):
-    tree = {"scenario": "circle", "controller": "rct-da", "duration": 12.0, "seed": 5, "link": LINK}
+    tree = {"scenario": "circle", "controller": "rct-da", "duration": 12.0, "seed": 5, "link": LINK,
+            "sensors": SENSORS}
     out = str(tmp_path)
     summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
     estimates = []

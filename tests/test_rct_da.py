@@ -39,12 +39,44 @@ def test_circle_at_1s_each_way(circle_1s):
     assert np.max(np.abs(s["cn_x"])) > 0.05  # the compensation is really flown
 
 
-@pytest.mark.xfail(strict=True, reason="measured 6.80 cm in x against PD/3 = 6.15 cm (y: 2.96 against 4.48)")
+@pytest.mark.xfail(strict=True, reason="measured 8.3 cm in x against PD/3 = 6.1 cm (y: 3.1 against 4.5): the max is "
+                   "in the first 15 s, the disturbance's ramp-in, before a compensation can make the 6.6 s round trip")
 def test_circle_3s_jitter_loss_cuts_pd_to_a_third_per_axis():
     pd = fly("circle", "pd", LOSSY_3S)[0]["error_cm"]
     da = fly("circle", "rct-da", LOSSY_3S)[0]["error_cm"]
     for axis in "xy":
         assert da[axis]["max"] <= pd[axis]["max"] / 3, (axis, da[axis]["max"], pd[axis]["max"])
+
+
+def test_gps_noise_and_latency_at_1s_cut_pd_to_a_third_on_the_circle():
+    sensors = {"gps_std": 0.02, "gps_latency": 0.1}
+    pd = fly("circle", "pd", {"delay": 1.0}, sensors=sensors)[0]["error_cm"]
+    da = fly("circle", "rct-da", {"delay": 1.0}, sensors=sensors)[0]["error_cm"]
+    for axis in "xy":
+        assert da[axis]["max"] <= pd[axis]["max"] / 3, (axis, da[axis]["max"], pd[axis]["max"])
+
+
+def test_onboard_estimate_beats_the_raw_gps():
+    from services import compose
+
+    opts = build({"scenario": "circle", "sensors": {"gps_std": 0.02, "gps_latency": 0.1, "gps_dropout": 10.0,
+                                                    "att_std": 0.002, "rate_std": 0.01}})
+    plant, onboard, _ = compose.make_cores(opts)
+    in_flight = [plant.hold_command()] * opts.actuation_delay
+    est_err, gps_err = [], []
+    for k in range(1500):
+        pose = plant.pose()
+        cmd, gps = onboard.tick(k, pose)
+        s = onboard.sensing.estimator.x
+        est_err.append(np.hypot(s[0][0] - pose.x, s[1][0] - pose.y))
+        if gps is not None and gps.age_ns == 100_000_000:
+            true = onboard.sensing.sensors._past[0][1]
+            gps_err.append(np.hypot(gps.x - true[0], gps.y - true[1]))
+        in_flight.append(cmd)
+        plant.advance(in_flight.pop(0))
+    assert onboard.sensing.sensors.dropouts > 0
+    rms = lambda a: float(np.sqrt(np.mean(np.square(a[len(a) // 5:]))))  # noqa: E731
+    assert rms(est_err) < 0.5 * rms(gps_err), (rms(est_err), rms(gps_err))
 
 
 def test_circle_5s_each_way_never_worse_than_pd():
@@ -83,5 +115,7 @@ def test_bad_rct_da_option_names_the_field():
         build({"scenario": "step", "rct_da": {"lr": 5.0}})
     with pytest.raises(OptionError, match="rct_da: unknown key"):
         build({"scenario": "step", "rct_da": {"bogus": 1}})
+    with pytest.raises(OptionError, match="sensors: .*gps_dropout"):
+        build({"scenario": "step", "sensors": {"gps_dropout": 120.0}})
     with pytest.raises(OptionError, match="clock_drift_ppm"):
         build({"scenario": "step", "link": {"clock_drift_ppm": 5000.0}})

@@ -80,7 +80,8 @@ class RCTDA:
         return best[1] + best[2] * min(t_fix - best[0], 2.0)
 
     def path_lag(self, t: float, path) -> np.ndarray:
-        """x_d - (the loop's response to the path alone) at time t (s), running the path model ahead to t."""
+        """x_d - (the loop's response to the path alone) at time t (s), running the path model ahead to t:
+        [x, y] (m) then [vx, vy] (m/s)."""
         k = int(round(t / self.dt))
         w = np.empty(4)
         while self._path_tick <= k:
@@ -88,14 +89,15 @@ class RCTDA:
             (x, y, _), (vx, vy, _), _ = path.sample(tk)
             if self._t_start is None or tk < self._t_start:  # the onboard hovers at the origin until then
                 x = y = vx = vy = 0.0
-            self._lag[self._path_tick] = np.array([x, y]) - self.path_model.position
+            self._lag[self._path_tick] = np.array([x, y, vx, vy]) - np.concatenate(
+                (self.path_model.position, self.path_model.velocity))
             w[:] = x, y, vx, vy
             self.path_model.advance(w)
             self._path_tick += 1
         if len(self._lag) > 2000:
             for old in [j for j in self._lag if j < k - 1500]:
                 del self._lag[old]
-        return self._lag.get(k, np.zeros(2))
+        return self._lag.get(k, np.zeros(4))
 
     def observe(self, fix: Gps, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
         """One fix measured at t_fix (helicopter time, s): e = path(t_fix) - fix position, edot likewise for
@@ -107,8 +109,9 @@ class RCTDA:
         if c.model:
             self._advance_model(t_fix, ca)
             d = e + self.model.position  # what PD alone would have left at t_fix
+            dv = edot + self.model.velocity  # and its rate, from the fix's velocity
         else:
-            d = e
+            d, dv = e, edot
         lag_at = np.zeros(2)
         if self._t_start is None and fix.ref_stamp_ns >= 0 and fix.rx_ref_ns >= 0:
             # The first fix flown on a path message: from the echoed arrival, restart the path's response there.
@@ -118,19 +121,29 @@ class RCTDA:
             self._lag.clear()
         if c.model and c.path_model and self.path is not None:
             # What is left: the disturbance (slow) and the model's error.
-            d = d - self.path_lag(t_fix, self.path)
+            lag = self.path_lag(t_fix, self.path)
+            d, dv = d - lag[:2], dv - lag[2:]
             if self._t_start is not None:
-                lag_at = self.path_lag(t_at, self.path)
-        if self._d_prev is not None and t_fix > self._d_prev[0]:
+                lag_at = self.path_lag(t_at, self.path)[:2]
+        horizon = min(t_at - t_fix, c.predict_max)
+        # The prediction multiplies the rate by the horizon: filter it over at least horizon x rate_share, so
+        # the loop model's error in d (while C_N moves) is not amplified round the loop.
+        tau = max(c.rate_tau, c.rate_share * (t_at - t_fix))
+        if fix.ref_stamp_ns < 0:
+            pass  # flown before any path message of ours: the path's start-up lag, not the disturbance
+        elif c.rate_from_velocity:  # the fix's velocity: no difference quotient of noisy positions
+            if self._d_prev is None or t_fix > self._d_prev[0]:
+                h = self.dt * 5 if self._d_prev is None else t_fix - self._d_prev[0]
+                self._rate += (1.0 - math.exp(-h / tau)) * (dv - self._rate)
+        elif self._d_prev is not None and t_fix > self._d_prev[0]:
             h = t_fix - self._d_prev[0]
-            g = 1.0 - math.exp(-h / c.rate_tau)
-            self._rate += g * ((d - self._d_prev[1]) / h - self._rate)
+            self._rate += (1.0 - math.exp(-h / tau)) * ((d - self._d_prev[1]) / h - self._rate)
+        d_now, rate = d, self._rate
         self._d_prev = (t_fix, d)
         if not learn:
             return
         if c.model:
-            horizon = min(t_at - t_fix, c.predict_max)
-            target = lag_at + d + (self._rate * horizon if c.predict else 0.0)
+            target = lag_at + d_now + (rate * horizon if c.predict else 0.0)
             cn, _ = self.net.predict(xd, vd, ad)
             e_hat = target - cn  # the error the current weights would leave at t_at
         else:
@@ -163,8 +176,10 @@ class RCTDA:
         g = 1.0 if c.lowpass_tau == 0 else 1.0 - math.exp(-period / c.lowpass_tau)
         prev = self._out
         self._out = np.clip(prev + g * (cn - prev), -c.max_output, c.max_output)
-        rate = np.clip((cn - self._out) / c.lowpass_tau if c.lowpass_tau > 0 else (self._out - prev) / period,
-                       -c.max_rate, c.max_rate)
+        # The onboard carries C_N on along this rate until the next sample: the line through the last two samples
+        # (what the loop model assumes between two echoes). A low-pass derivative here spikes and the loop
+        # model, fed by the echoes, would not see it.
+        rate = np.clip((self._out - prev) / period, -c.max_rate, c.max_rate)
         if not c.echo:
             self._sent.append((t_at, self._out.copy(), rate))
             if len(self._sent) > 600:
@@ -182,16 +197,15 @@ class RCTDA:
 
 class GroundCoreDA:
     """The ground station for rct-da: GroundCore's role (path, freshest fix, Ref every sample) with the delay
-    estimator, the preview and the delay-aware learner. `gps_latency` (s): the fix's age when it is sent."""
+    estimator, the preview and the delay-aware learner. A fix is taken at its own time, stamp - age_ns."""
 
-    def __init__(self, path, dt: float, gps_every: int, rct: RCTDA, clock, gps_latency: float = 0.0):
+    def __init__(self, path, dt: float, gps_every: int, rct: RCTDA, clock):
         self.path = path
         self.dt = dt
         self.period = dt * gps_every
         self.rct = rct
         rct.path = path
         self.clock = clock
-        self.gps_latency = gps_latency
         c = rct.config
         self.estimator = DelayEstimator(c.common_clock, c.asym_std, c.jitter_init)
         self._fix: Gps | None = None
@@ -209,8 +223,9 @@ class GroundCoreDA:
         """A fix delivered at t_rx_ns (run time; the ground reads it on its own clock)."""
         if t_rx_ns is not None:
             self.estimator.on_fix(msg, self.clock.ground_ns(t_rx_ns))
-        if msg.stamp_ns > self._fix_stamp:
-            self._fix, self._fix_stamp, self._fresh = msg, msg.stamp_ns, True
+        t_fix_ns = msg.stamp_ns - msg.age_ns  # the time the fix is of (a dropout repeats an old one)
+        if t_fix_ns > self._fix_stamp:
+            self._fix, self._fix_stamp, self._fresh = msg, t_fix_ns, True
 
     def playout_delay(self) -> float:
         c = self.rct.config
@@ -233,7 +248,7 @@ class GroundCoreDA:
         (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t_at)
         if self._fresh:
             fix = self._fix
-            t_fix = from_ns(fix.stamp_ns) - self.gps_latency
+            t_fix = from_ns(fix.stamp_ns - fix.age_ns)
             (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(t_fix)
             # Learn from a fix flown with this ground's compensation as sent, on one of its path messages (before
             # the first, the start-up lag of the path dominates and will not recur).

@@ -21,7 +21,9 @@ class RCTDAConfig:
         most predict_max (s).
     playout_sigmas, playout_margin (s), playout_max (s): playout delay = estimated down delay + sigmas x its
         jitter + margin, at most playout_max.
-    rate_tau (s): low-pass of the error's rate used to predict; lowpass_tau (s): low-pass of C_N (safety).
+    rate_from_velocity: the rate of the error to predict with comes from the fix's velocity (else from the
+        difference of two fixes' positions, which GPS noise ruins).
+    rate_tau (s): low-pass of that rate, at least rate_share x the horizon; lowpass_tau (s): low-pass of C_N (safety).
     max_output (m), max_rate (m/s): clamps on C_N and its rate. leak: per-update weight leakage (sigma-mod.).
     common_clock: both ends share a clock (the delay estimator then need not estimate offset and drift).
     asym_std (s): prior on half the up/down delay asymmetry (NTP's symmetric-path assumption).
@@ -39,6 +41,8 @@ class RCTDAConfig:
     playout_margin: float = 0.05
     playout_max: float = 10.0
     rate_tau: float = 2.0
+    rate_share: float = 0.3
+    rate_from_velocity: bool = True
     lowpass_tau: float = 0.2
     max_output: float = 1.0
     max_rate: float = 0.5

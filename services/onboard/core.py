@@ -15,8 +15,10 @@ class OnboardCore:
 
     HOLD_S = 0.5
 
-    def __init__(self, controller: OnboardController, gps_every: int = 1):
+    def __init__(self, controller: OnboardController, gps_every: int = 1, sensing=None):
+        """sensing: real sensors and the state estimate (sensors.Sensing); None = the ideal sensors."""
         self.controller = controller
+        self.sensing = sensing
         self.gps_every = gps_every
         self.dt = controller.dt
         self.received = Reference()  # hover at the start point until the first path message arrives
@@ -58,14 +60,20 @@ class OnboardCore:
         ref_stamp = self._ref_stamp
         if self.playout.fill(pose.stamp_ns, f):  # a preview sample is due: fly it at its own time
             ref_stamp = self.playout.current.stamp_ns
+        if self.sensing is not None:
+            s = self.sensing.state(k, pose)  # fly on the estimate
         lat, lon, col, ped = self.controller.command(s, f)
+        if self.sensing is not None:
+            self.sensing.commanded(pose.stamp_ns, lat, lon, f.cn_x, f.cn_y)
         cmd = Cmd(stamp_ns=pose.stamp_ns, seq=self._cmd_seq, lat=lat, lon=lon, col=col, ped=ped)
         self._cmd_seq += 1
         gps = None
         if k % self.gps_every == 0:
-            vx, vy, vz = world_velocity(s)
-            gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vx, vy=vy, vz=vz,
-                      cn_x=f.cn_x, cn_y=f.cn_y, comp=1.0, ref_stamp_ns=ref_stamp,
-                      rx_ref_stamp_ns=self._rx[0], rx_ref_ns=self._rx[1])
+            (x, y, z), (vx, vy, vz), age, (cn_x, cn_y) = (
+                ((pose.x, pose.y, pose.z), world_velocity(s), 0, (f.cn_x, f.cn_y)) if self.sensing is None
+                else self.sensing.fix(pose.stamp_ns))  # the receiver's fix, noisy and late
+            gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz,
+                      cn_x=cn_x, cn_y=cn_y, comp=1.0, ref_stamp_ns=ref_stamp,
+                      rx_ref_stamp_ns=self._rx[0], rx_ref_ns=self._rx[1], age_ns=age)
             self._gps_seq += 1
         return cmd, gps

@@ -1,0 +1,125 @@
+"""Realistic sensors, `[sensors]`: a GPS with noise, latency and dropouts, an IMU with noise on attitude and rates
+(the paper's second item of future work: "GPS signals ... should be stabilized"). All zero by default: the
+paper's ideal sensors, the helicopter flies its true state and the ground gets it.
+
+With any of them on, the onboard flies on its state estimate (estimator.py) and sends the GPS fix, noisy and
+late as the receiver gives it, to the ground; `age_ns` in the fix says how old its position is when sent (the
+latency, plus the time since the last fix through a dropout, when the last one is sent again).
+Seeded: services.seeding.rng(seed, "sensors/gps") and (seed, "sensors/imu"), drawn in a fixed order per tick
+and per fix, so the in-process loop and the mesh draw the same numbers.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+
+from services.plant.model import world_velocity
+from services.seeding import rng
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """gps_std (m, per axis), gps_vel_std (m/s, per axis), gps_latency (s, rounded to control ticks),
+    gps_dropout (% of fixes the receiver misses), att_std (rad, per Euler angle), rate_std (rad/s, per rate).
+    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move."""
+
+    gps_std: float = 0.0
+    gps_vel_std: float = 0.0
+    gps_latency: float = 0.0
+    gps_dropout: float = 0.0
+    att_std: float = 0.0
+    rate_std: float = 0.0
+    pos_walk: float = 0.5
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{f.name} must be a finite number >= 0, got {v!r}")
+        if self.gps_dropout > 100:
+            raise ValueError(f"gps_dropout must be a percentage in 0..100, got {self.gps_dropout!r}")
+        if self.gps_latency > 2.0:
+            raise ValueError(f"gps_latency must be <= 2 s, got {self.gps_latency!r}")
+        if self.pos_walk <= 0:
+            raise ValueError(f"pos_walk must be > 0, got {self.pos_walk!r}")
+
+    @property
+    def ideal(self) -> bool:
+        return all(getattr(self, f.name) == 0 for f in fields(self) if f.name != "pos_walk")
+
+
+class Sensors:
+    """What the onboard measures of the true pose: `imu(pose)` every tick, `gps(k, pose)` every fix."""
+
+    def __init__(self, config: SensorConfig, seed: int, dt: float):
+        self.config = config
+        self.dt = dt
+        self.latency_ticks = int(round(config.gps_latency / dt))
+        self._gps_rng = rng(seed, "sensors/gps")
+        self._imu_rng = rng(seed, "sensors/imu")
+        self._past = deque(maxlen=self.latency_ticks + 1)  # (stamp_ns, position, world velocity) per tick
+        self._last = None  # the last fix the receiver gave: (stamp_ns of its time, position, velocity)
+        self.dropouts = 0
+
+    def imu(self, pose) -> tuple:
+        """Measured (phi, theta, psi, p, q, r)."""
+        c = self.config
+        n = self._imu_rng.standard_normal(6).tolist()
+        a, r = c.att_std, c.rate_std
+        return (pose.phi + a * n[0], pose.theta + a * n[1], pose.psi + a * n[2],
+                pose.p + r * n[3], pose.q + r * n[4], pose.r + r * n[5])
+
+    def record(self, pose) -> None:
+        """Every tick: the truth the receiver will report `latency` later."""
+        s = (pose.x, pose.y, pose.z, pose.u, pose.v, pose.w, pose.phi, pose.theta, pose.psi)
+        self._past.append((pose.stamp_ns, (pose.x, pose.y, pose.z), world_velocity(s)))
+
+    def gps(self) -> tuple[int, tuple, tuple, bool]:
+        """The fix the receiver gives now: (its time ns, position, velocity, fresh). A dropout repeats the
+        last fix (fresh False)."""
+        c = self.config
+        n = self._gps_rng.standard_normal(6).tolist()
+        u = float(self._gps_rng.random())
+        if self._last is not None and u < c.gps_dropout / 100.0:
+            self.dropouts += 1
+            return (*self._last, False)
+        t_ns, p, v = self._past[0]
+        ps, vs = c.gps_std, c.gps_vel_std
+        fix = (t_ns, (p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
+               (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
+        self._last = fix
+        return (*fix, True)
+
+
+class Sensing:
+    """The onboard's sensing with real sensors: measures, estimates (estimator.py) and reports the fix. Built
+    only when some sensor option is non-zero; the ideal sensors need none of this."""
+
+    def __init__(self, config: SensorConfig, seed: int, design, dt: float):
+        from .estimator import StateEstimator
+
+        self.sensors = Sensors(config, seed, dt)
+        self.estimator = StateEstimator(design, dt, config.gps_std, config.gps_vel_std, config.pos_walk,
+                                        self.sensors.latency_ticks)
+        trim = (float(design.trim_controls[0]), float(design.trim_controls[1]))
+        self._cmds = deque([trim] * (design.delay + 1), maxlen=design.delay + 1)  # oldest acts now
+        self._flown = deque(maxlen=self.sensors.latency_ticks + 1)  # (stamp_ns, cn_x, cn_y) per tick
+        self.dt = dt
+
+    def state(self, k: int, pose) -> tuple:
+        """The 12-state to fly on at tick k."""
+        self.sensors.record(pose)
+        return self.estimator.tick(k, self.sensors.imu(pose), self._cmds[0])
+
+    def commanded(self, stamp_ns: int, lat: float, lon: float, cn_x: float, cn_y: float) -> None:
+        self._cmds.append((lat, lon))
+        self._flown.append((stamp_ns, cn_x, cn_y))
+
+    def fix(self, stamp_ns: int):
+        """(position, velocity, age_ns, flown C_N at the fix's time) of the fix to send now."""
+        t_ns, pos, vel, fresh = self.sensors.gps()
+        if fresh:
+            self.estimator.gps(int(round(t_ns * 1e-9 / self.dt)), pos, vel)
+        cn = next(((cx, cy) for ts, cx, cy in self._flown if ts == t_ns), self._flown[-1][1:])
+        return pos, vel, stamp_ns - t_ns, cn
