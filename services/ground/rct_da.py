@@ -57,6 +57,8 @@ class RCTDA:
         self._rate = np.zeros(2)  # low-passed rate of the rebuilt error d (m/s)
         self._d_prev = None
         self._out = np.zeros(2)  # low-passed C_N
+        self._net_out = np.zeros(2)  # the network's output at the last sample
+        self._stepped = None  # its output after this sample's update (saves a forward pass)
         self._sent: list = []  # (t_at, C_N, C_N rate) the ground sent: the record when echo is off
         # The path's own response through the loop (no C_N), run ahead to the play time: the lag of the path the
         # loop will show, known in advance; L[tick] = x_d - y_path at that tick.
@@ -144,11 +146,12 @@ class RCTDA:
             return
         if c.model:
             target = lag_at + d_now + (rate * horizon if c.predict else 0.0)
-            cn, _ = self.net.predict(xd, vd, ad)
-            e_hat = target - cn  # the error the current weights would leave at t_at
+            # The error the current weights would leave at t_at (their output at the last sample: the inputs
+            # move by a tenth of a second of path, and this saves a forward pass).
+            e_hat = target - self._net_out
         else:
             e_hat = e
-        self.net.step(xd, vd, ad, e_hat, np.zeros(2))
+        self._stepped = self.net.step(xd, vd, ad, e_hat, np.zeros(2))[0]  # the output after the update
         if c.leak > 0 and self.net.active:
             self.net._theta.mul_(1.0 - c.leak)
         self.learned += 1
@@ -172,7 +175,9 @@ class RCTDA:
     def output(self, t_at: float, xd, vd, ad, period: float) -> tuple[np.ndarray, np.ndarray]:
         """C_N (m) and its rate (m/s) to fly at t_at: the network's, low-passed over `period` s and clamped."""
         c = self.config
-        cn, _ = self.net.predict(xd, vd, ad)
+        cn = self._stepped if self._stepped is not None else self.net.predict(xd, vd, ad)[0]
+        self._stepped = None
+        self._net_out = cn
         g = 1.0 if c.lowpass_tau == 0 else 1.0 - math.exp(-period / c.lowpass_tau)
         prev = self._out
         self._out = np.clip(prev + g * (cn - prev), -c.max_output, c.max_output)
