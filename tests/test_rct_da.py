@@ -39,8 +39,6 @@ def test_circle_at_1s_each_way(circle_1s):
     assert np.max(np.abs(s["cn_x"])) > 0.05  # the compensation is really flown
 
 
-@pytest.mark.xfail(strict=True, reason="measured 8.3 cm in x against PD/3 = 6.1 cm (y: 3.1 against 4.5): the max is "
-                   "in the first 15 s, the disturbance's ramp-in, before a compensation can make the 6.6 s round trip")
 def test_circle_3s_jitter_loss_cuts_pd_to_a_third_per_axis():
     pd = fly("circle", "pd", LOSSY_3S)[0]["error_cm"]
     da = fly("circle", "rct-da", LOSSY_3S)[0]["error_cm"]
@@ -119,3 +117,33 @@ def test_bad_rct_da_option_names_the_field():
         build({"scenario": "step", "sensors": {"gps_dropout": 120.0}})
     with pytest.raises(OptionError, match="clock_drift_ppm"):
         build({"scenario": "step", "link": {"clock_drift_ppm": 5000.0}})
+
+
+def test_clock_model_round_trips_every_stamp():
+    from services.link.clock_model import ClockModel
+
+    ticks = np.arange(0, 36_000 * 10**9, 20_000_000 * 397, dtype=np.int64)
+    odd = np.arange(0, 36_000 * 10**9, 7_919_000_003, dtype=np.int64)
+    for ppm in (100.0, -100.0, 999.0, -999.0):
+        c = ClockModel(-0.5, ppm)
+        assert all(c.true_ns(c.ground_ns(int(t))) == t for t in ticks)
+        assert all(abs(c.true_ns(c.ground_ns(int(t))) - t) <= 1 for t in odd)
+    c = ClockModel(-0.5, 100.0)
+    assert c.ground_ns(10**12) == 10**12 + 10**8 - 5 * 10**8  # 1000 s: +100 ms drift, -0.5 s offset
+
+
+def test_delay_estimator_splits_an_asymmetric_link_as_ntp_does():
+    """0.5 s up and 1.0 s down: one-way delays are not observable, the filter reports 0.75 s each way and puts
+    the half-difference into the offset, as NTP's symmetric assumption must."""
+    est = fly("circle", "rct-da", {"delay": 1.0, "up": {"delay": 0.5}}, duration=20.0)[0]["delay_estimate"]
+    assert abs(est["up_delay_s"] - 0.75) < 0.01 and abs(est["down_delay_s"] - 0.75) < 0.01
+    assert abs(est["offset_s"] + 0.25) < 0.01
+    common = fly("circle", "rct-da", {"delay": 1.0, "up": {"delay": 0.5}}, duration=20.0,
+                 rct_da={"common_clock": True})[0]["delay_estimate"]
+    assert abs(common["up_delay_s"] - 0.5) < 0.01 and abs(common["down_delay_s"] - 1.0) < 0.01
+
+
+def test_an_outage_of_the_down_link_is_flown_through_on_the_preview():
+    link = {"delay": 1.0, "down": {"outages": [[100.0, 108.0]]}}
+    e = fly("circle", "rct-da", link)[0]["error_cm"]
+    assert e["x"]["max"] <= 2.5 and e["y"]["max"] <= 2.5  # measured 1.40 / 1.16 (rct: 3.2 / 19.3)

@@ -95,8 +95,48 @@ def link(run: Run, out_dir: str) -> str:
     return _save(fig, out_dir, "link.png")
 
 
+def delay_estimate(run: Run, out_dir: str) -> str:
+    """rct-da: the ground's Kalman estimate of the link against the configured values, with 1-sigma bands."""
+    est = run.delay_estimates
+    t = np.array([e["stamp_ns"] for e in est]) * 1e-9
+    col = lambda name: np.array([e[name] for e in est])  # noqa: E731
+    o = run.opts.link
+    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for direction, color in (("up", "C0"), ("down", "C1")):
+        m, s, j = col(f"{direction}_delay_s"), col(f"{direction}_delay_std_s"), col(f"{direction}_jitter_s")
+        axs[0].plot(t, m * 1e3, color=color, lw=1, label=f"{direction} delay estimate")
+        axs[0].fill_between(t, (m - s) * 1e3, (m + s) * 1e3, color=color, alpha=0.2)
+        axs[0].plot(t, j * 1e3, color=color, lw=1, ls=":", label=f"{direction} jitter estimate")
+        axs[0].axhline(getattr(o, direction).delay * 1e3, color=color, ls="--", lw=0.8)
+    axs[0].plot(t, col("playout_s") * 1e3, "k", lw=1, label="playout delay")
+    axs[0].set_ylabel("[ms]")
+    off, off_s = col("offset_s"), col("offset_std_s")
+    axs[1].plot(t, off * 1e3, lw=1, label="clock offset estimate")
+    axs[1].fill_between(t, (off - off_s) * 1e3, (off + off_s) * 1e3, alpha=0.2)
+    axs[1].plot(t, (o.clock_offset + o.clock_drift_ppm * 1e-6 * t) * 1e3, "k--", lw=0.8,
+                label=f"configured {o.clock_offset:g} s, {o.clock_drift_ppm:g} ppm")
+    axs[1].set_ylabel("ground - helicopter [ms]")
+    settled = t >= t[0] + 5.0  # the first seconds' wide priors would flatten the plot
+    if settled.any():
+        lo = min(0.0, *(col(f"{d}_delay_s")[settled].min() for d in ("up", "down")))
+        hi = max(col("playout_s")[settled].max(), *(col(f"{d}_delay_s")[settled].max() for d in ("up", "down")))
+        axs[0].set_ylim(lo * 1e3 - 50, hi * 1e3 * 1.2 + 50)
+        band = max(5 * off_s[settled].max(), 0.005)
+        axs[1].set_ylim((off[settled].min() - band) * 1e3, (off[settled].max() + band) * 1e3)
+    for ax in axs:
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axs[-1].set_xlabel("ground's clock [s]")
+    fig.suptitle(f"Link estimate (Kalman, NTP-style; dashed: configured): {_title(run)}")
+    _layout(fig)
+    return _save(fig, out_dir, "delay_estimate.png")
+
+
 def report_figures(run: Run, out_dir: str, err: dict) -> list[str]:
-    return [position(run, out_dir), error(run, out_dir, err), path(run, out_dir), link(run, out_dir)]
+    out = [position(run, out_dir), error(run, out_dir, err), path(run, out_dir), link(run, out_dir)]
+    if run.delay_estimates:
+        out.append(delay_estimate(run, out_dir))
+    return out
 
 
 def compare_figures(runs: list[Run], labels: list[str], out_dir: str) -> list[str]:

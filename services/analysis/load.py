@@ -39,6 +39,7 @@ class Run:
     xy_d: np.ndarray  # (n, 2) desired position at each stamp, m
     link: dict[str, tuple[Columns, Columns]]  # direction -> (sent side, delivered side)
     link_stats: dict[str, dict]  # direction -> last LinkStats fields
+    delay_estimates: list | None = None  # rct-da: the ground's DelayEstimate messages, as dicts
 
     @property
     def label(self) -> str:
@@ -72,6 +73,7 @@ def load(path: str) -> Run:
         want[key(sent)] = want[key(delivered)] = False
     for d in LINK_KEYS:
         want[key(STATS[d])] = True
+    want[key(graph.DELAY)] = True
     cols = read_columns(path, want)
     pose = cols[key(graph.POSE)]
     if not len(pose):
@@ -91,4 +93,6 @@ def load(path: str) -> Run:
         if len(c):
             st = msgspec.structs.asdict(messages.decode("link_stats", c.data[-1]))
             stats[d] = {k: v for k, v in st.items() if k not in ("stamp_ns", "seq", "direction")}
-    return Run(path, meta, opts, run_id, t, xy, xy_d, link, stats)
+    est = cols.get(key(graph.DELAY))
+    estimates = [msgspec.structs.asdict(messages.decode("delay", b)) for b in est.data] if est and len(est) else None
+    return Run(path, meta, opts, run_id, t, xy, xy_d, link, stats, estimates)

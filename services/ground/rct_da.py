@@ -31,10 +31,14 @@ import numpy as np
 from services.clock import from_ns, to_ns
 from services.messages import DelayEstimate, Gps, Ref
 
+from services.onboard.core import OnboardCore
+from services.onboard.playout import Playout
+
 from .delay_estimator import DelayEstimator
 from .loop_model import LoopModel
 from .rct_da_config import RCTDAConfig
 
+HOLD_S = OnboardCore.HOLD_S  # how the onboard carries a path message without preview
 ESTIMATE_EVERY = 10  # ground samples between two DelayEstimate messages (1 s at 10 Hz)
 
 
@@ -54,6 +58,7 @@ class RCTDA:
         self.dt = dt
         self._t_model = None  # time (s) the loop model's state is at
         self._c_prev = np.zeros(2)  # applied C_N at _t_model
+        self._s_prev = None  # the path sample flown at _t_model (RCTDA._sample)
         self._rate = np.zeros(2)  # low-passed rate of the rebuilt error d (m/s)
         self._d_prev = None
         self._out = np.zeros(2)  # low-passed C_N
@@ -66,6 +71,7 @@ class RCTDA:
         self._path_tick = 0
         self._lag: dict[int, np.ndarray] = {}
         self._t_start = None  # when the onboard began to fly the ground's path messages (s)
+        self._refs: dict[int, tuple] = {}  # stamp -> (at, x, y, vx, vy) of the samples sent
         self.learned = 0
         self.path = None  # set by the ground core: the path known in advance
 
@@ -89,10 +95,10 @@ class RCTDA:
         while self._path_tick <= k:
             tk = self._path_tick * self.dt
             (x, y, _), (vx, vy, _), _ = path.sample(tk)
-            if self._t_start is None or tk < self._t_start:  # the onboard hovers at the origin until then
-                x = y = vx = vy = 0.0
             self._lag[self._path_tick] = np.array([x, y, vx, vy]) - np.concatenate(
                 (self.path_model.position, self.path_model.velocity))
+            if self._t_start is None or tk < self._t_start:  # the onboard hovers at the origin until then
+                x = y = vx = vy = 0.0
             w[:] = x, y, vx, vy
             self.path_model.advance(w)
             self._path_tick += 1
@@ -108,12 +114,6 @@ class RCTDA:
         c = self.config
         e, edot = np.asarray(e, float), np.asarray(edot, float)
         ca = self.applied(fix, t_fix)
-        if c.model:
-            self._advance_model(t_fix, ca)
-            d = e + self.model.position  # what PD alone would have left at t_fix
-            dv = edot + self.model.velocity  # and its rate, from the fix's velocity
-        else:
-            d, dv = e, edot
         lag_at = np.zeros(2)
         if self._t_start is None and fix.ref_stamp_ns >= 0 and fix.rx_ref_ns >= 0:
             # The first fix flown on a path message: from the echoed arrival, restart the path's response there.
@@ -122,18 +122,24 @@ class RCTDA:
             self._path_tick = 0
             self._lag.clear()
         if c.model and c.path_model and self.path is not None:
-            # What is left: the disturbance (slow) and the model's error.
-            lag = self.path_lag(t_fix, self.path)
-            d, dv = d - lag[:2], dv - lag[2:]
+            # The loop model flies what the onboard flew, path and C_N: d = S*(x_flown + C_flown) - y is what is
+            # left, the disturbance (slow) and the model's error.
+            self._advance_model(t_fix, ca, fix)
+            d = self.model.position - (fix.x, fix.y)
+            dv = self.model.velocity - (fix.vx, fix.vy)
             if self._t_start is not None:
-                lag_at = self.path_lag(t_at, self.path)[:2]
+                lag_at = self.path_lag(t_at, self.path)[:2]  # the path's own lag then, known in advance
+        elif c.model:
+            self._advance_model(t_fix, ca)
+            d = e + self.model.position  # what PD alone would have left at t_fix
+            dv = edot + self.model.velocity  # and its rate, from the fix's velocity
+        else:
+            d, dv = e, edot
         horizon = min(t_at - t_fix, c.predict_max)
         # The prediction multiplies the rate by the horizon: filter it over at least horizon x rate_share, so
         # the loop model's error in d (while C_N moves) is not amplified round the loop.
         tau = max(c.rate_tau, c.rate_share * (t_at - t_fix))
-        if fix.ref_stamp_ns < 0:
-            pass  # flown before any path message of ours: the path's start-up lag, not the disturbance
-        elif c.rate_from_velocity:  # the fix's velocity: no difference quotient of noisy positions
+        if c.rate_from_velocity:  # the fix's velocity: no difference quotient of noisy positions
             if self._d_prev is None or t_fix > self._d_prev[0]:
                 h = self.dt * 5 if self._d_prev is None else t_fix - self._d_prev[0]
                 self._rate += (1.0 - math.exp(-h / tau)) * (dv - self._rate)
@@ -156,21 +162,60 @@ class RCTDA:
             self.net._theta.mul_(1.0 - c.leak)
         self.learned += 1
 
-    def _advance_model(self, t_fix: float, ca: np.ndarray) -> None:
-        """Run the loop model from its time to t_fix on the applied C_N, linear between two echoes."""
+    def remember(self, stamp_ns: int, at: float, xd, vd) -> None:
+        """A path sample sent (stamp on the ground's clock, at: its play time or -1, position, velocity)."""
+        self._refs[stamp_ns] = (at, xd[0], xd[1], vd[0], vd[1])
+        if len(self._refs) > 1200:
+            for key in list(self._refs)[:600]:
+                del self._refs[key]
+
+    def _sample(self, fix: Gps):
+        """The path sample the fix echoes as flown: (at, x, y, vx, vy, arrival or None); None = the hover."""
+        if fix.ref_stamp_ns < 0:
+            return None
+        rec = self._refs.get(fix.ref_stamp_ns)
+        if rec is None:
+            return "path"  # not in the record (should not happen): the nominal path
+        rx = from_ns(fix.rx_ref_ns) if fix.rx_ref_stamp_ns == fix.ref_stamp_ns else None
+        return (*rec, rx)
+
+    def _flown_at(self, sample, t: float):
+        """Path position and velocity the onboard flies at t on `sample`, as services/onboard plays it."""
+        if sample is None:
+            return 0.0, 0.0, 0.0, 0.0
+        if sample == "path":
+            (x, y, _), (vx, vy, _), _ = self.path.sample(t)
+            return x, y, vx, vy
+        at, x, y, vx, vy, rx = sample
+        if at >= 0:
+            tau = min(max(t - at, 0.0), Playout.PATH_HOLD_S)
+        else:
+            tau = HOLD_S if rx is None else min(max(t - rx, 0.0), HOLD_S)
+        return x + vx * tau, y + vy * tau, vx, vy
+
+    def _advance_model(self, t_fix: float, ca: np.ndarray, fix: Gps | None = None) -> None:
+        """Run the loop model from its time to t_fix on what was flown: C_N linear between two echoes, and (with
+        `fix`) the path as the onboard played the sample each echo names (the newer from its play time on)."""
+        sample = self._sample(fix) if fix is not None else None
         if self._t_model is None:
-            self._t_model, self._c_prev = t_fix, ca
+            self._t_model, self._c_prev, self._s_prev = t_fix, ca, sample
             return
         n = int(round((t_fix - self._t_model) / self.dt))
         if n <= 0:
             return
         slope = (ca - self._c_prev) / (n * self.dt)
         w = np.empty(4)
-        w[2:] = slope
+        prev = self._s_prev
         for i in range(n):
+            t = self._t_model + i * self.dt
             w[:2] = self._c_prev + slope * (i * self.dt)
+            w[2:] = slope
+            if fix is not None:
+                use = sample if _due(sample, t) else prev
+                x, y, vx, vy = self._flown_at(use, t)
+                w += (x, y, vx, vy)
             self.model.advance(w)
-        self._t_model, self._c_prev = t_fix, ca
+        self._t_model, self._c_prev, self._s_prev = t_fix, ca, sample
 
     def output(self, t_at: float, xd, vd, ad, period: float) -> tuple[np.ndarray, np.ndarray]:
         """C_N (m) and its rate (m/s) to fly at t_at: the network's, low-passed over `period` s and clamped."""
@@ -198,6 +243,16 @@ class RCTDA:
     @property
     def last_message(self) -> str | None:
         return self.net.last_message
+
+
+def _due(sample, t: float) -> bool:
+    """Is `sample` (see RCTDA._sample) what the onboard flies at t? A preview sample only from its play time."""
+    if sample is None or sample == "path":
+        return True
+    at, rx = sample[0], sample[5]
+    if at >= 0:
+        return t >= at - 1e-9
+    return rx is None or t >= rx - 1e-9
 
 
 class GroundCoreDA:
@@ -240,7 +295,11 @@ class GroundCoreDA:
         if not est.ready:
             return 0.0
         mean, _, jitter = est.direction("down")
-        return min(max(mean + c.playout_sigmas * jitter + c.playout_margin, 0.0), c.playout_max)
+        target = min(max(mean + c.playout_sigmas * jitter + c.playout_margin, 0.0), c.playout_max)
+        # Move by at most half a sample period per sample: a jump of D would leave a gap in the samples' times
+        # that the onboard bridges by extrapolation (a step's corner is lost in it), a fall would send them back.
+        step = 0.5 * self.period
+        return min(max(target, self.playout_s - step), self.playout_s + step)
 
     def tick(self, k: int) -> Ref:
         t_g_ns = self.clock.ground_ns(to_ns(k * self.dt))
@@ -255,15 +314,14 @@ class GroundCoreDA:
             fix = self._fix
             t_fix = from_ns(fix.stamp_ns - fix.age_ns)
             (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(t_fix)
-            # Learn from a fix flown with this ground's compensation as sent, on one of its path messages (before
-            # the first, the start-up lag of the path dominates and will not recur).
-            learn = fix.comp >= 1.0 and fix.ref_stamp_ns >= 0
+            learn = fix.comp >= 1.0  # flown with this ground's compensation as sent
             self.rct.observe(fix, t_fix, (fx - fix.x, fy - fix.y), (fvx - fix.vx, fvy - fix.vy), t_fly,
                              (xd, yd), (vxd, vyd), (axd, ayd), learn)
             self.fixes_used += learn
         self._fresh = False
         cn, rate = self.rct.output(t_at, (xd, yd), (vxd, vyd), (axd, ayd), self.period)
         at_ns = to_ns(t_at) if self.rct.config.preview else -1
+        self.rct.remember(t_g_ns, t_at if at_ns >= 0 else -1.0, (xd, yd), (vxd, vyd))
         msg = Ref(stamp_ns=t_g_ns, seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
                   cn_x=float(cn[0]), cn_y=float(cn[1]), cn_dot_x=float(rate[0]), cn_dot_y=float(rate[1]),
                   at_ns=at_ns)

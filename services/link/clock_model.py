@@ -3,7 +3,8 @@
     ground(t) = t (1 + clock_drift_ppm 1e-6) + clock_offset
 
 Each side writes its stamps in its own clock (the helicopter's Gps and the ground's Ref); the link emulator, which
-stands for the physics, turns a sender's stamp back into the true send time. Integer ns both ways, exact round trip.
+stands for the physics, turns a sender's stamp back into the true send time. Integer ns both ways; the round trip
+is exact for stamps on whole microseconds (every control tick) and within 1 ns otherwise.
 """
 from __future__ import annotations
 
@@ -31,4 +32,13 @@ class ClockModel:
         """The true time at which the ground's clock reads `ground_ns` (inverse of ground_ns)."""
         if self.identity:
             return ground_ns
-        return int(round((ground_ns - self.offset_ns) / self.rate))
+        t = int(round((ground_ns - self.offset_ns) / self.rate))
+        # At ns resolution a clock running slow maps two ns onto one, and float rounding can pick the neighbour:
+        # stamps are written on control ticks (whole us), so a pre-image within 2 ns of a whole us is that us.
+        us = round(t, -3)
+        if abs(t - us) <= 2 and self.ground_ns(us) == ground_ns:
+            return us
+        for c in (t, t - 1, t + 1):
+            if self.ground_ns(c) == ground_ns:
+                return c
+        return t

@@ -3,7 +3,8 @@ after Ramjee et al. 1994).
 
 The ground sends each path sample with C_N ahead of time, stamped with the helicopter-clock time `at_ns` it is
 for. The buffer flies, at its own time t, the newest sample with at <= t, advanced along its rates by t - at (so a
-late or lost sample costs no time alignment, only extrapolation), for at most HOLD_S; then it holds.
+late or lost sample costs no time alignment, only extrapolation): the path for at most PATH_HOLD_S (it is smooth
+and known to be), C_N for at most HOLD_S; then each holds.
 """
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import bisect
 
 
 class Playout:
-    HOLD_S = 2.0  # covers the usual loss bursts; beyond, hold the last extrapolated value
+    HOLD_S = 2.0  # C_N: covers the usual loss bursts; beyond, hold the last extrapolated value
+    PATH_HOLD_S = 10.0  # the path: through an outage of the down link
 
     def __init__(self):
         self._at: list[int] = []
@@ -37,8 +39,10 @@ class Playout:
         m = self.current
         if m is None:
             return False
-        tau = min((t_ns - m.at_ns) * 1e-9, self.HOLD_S)
+        age = (t_ns - m.at_ns) * 1e-9
+        tau = min(age, self.PATH_HOLD_S)
         ref.x_d, ref.y_d, ref.z_d = m.x_d + m.vx_d * tau, m.y_d + m.vy_d * tau, m.z_d
+        tau = min(age, self.HOLD_S)
         ref.vx_d, ref.vy_d = m.vx_d, m.vy_d
         ref.cn_x, ref.cn_y = m.cn_x + m.cn_dot_x * tau, m.cn_y + m.cn_dot_y * tau
         ref.cn_dot_x, ref.cn_dot_y = m.cn_dot_x, m.cn_dot_y
