@@ -103,7 +103,7 @@ ABLATION = (("rct (the paper's)", "rct", {}),
             ("  without the loop model (lr 0.05, as rct)", "rct-da", {"model": False, "lr": 0.05}),
             ("  without the preview", "rct-da", {"preview": False}),
             ("  without the prediction", "rct-da", {"predict": False}),
-            ("  without the path's own lag", "rct-da", {"path_model": False}),
+            ("  without the path in the loop model", "rct-da", {"path_model": False}),
             ("  without the echo (the ground's record)", "rct-da", {"echo": False}),
             ("  without the C_N low-pass", "rct-da", {"lowpass_tau": 0.0}))
 ABLATION_CASES = (("step, 1 s", "step", {"delay": 1.0}), ("circle, 1 s", "circle", {"delay": 1.0}),
