@@ -147,3 +147,15 @@ def test_an_outage_of_the_down_link_is_flown_through_on_the_preview():
     link = {"delay": 1.0, "down": {"outages": [[100.0, 108.0]]}}
     e = fly("circle", "rct-da", link)[0]["error_cm"]
     assert e["x"]["max"] <= 2.5 and e["y"]["max"] <= 2.5  # measured 1.40 / 1.16 (rct: 3.2 / 19.3)
+
+
+def test_report_plots_the_delay_estimate(tmp_path):
+    from services.analysis.__main__ import report
+    from services.analysis.synth import record_run
+
+    path = str(tmp_path / "run.mcap")
+    record_run(build({"scenario": "circle", "controller": "rct-da", "duration": 15.0,
+                      "link": {"delay": 0.5, **CLOCKS}}), path)
+    m = report(path, str(tmp_path / "out"))
+    assert any(f.endswith("delay_estimate.png") for f in m["figures"])
+    assert (tmp_path / "out" / "delay_estimate.png").stat().st_size > 10_000
