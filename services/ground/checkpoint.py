@@ -13,6 +13,11 @@ FILE = "ground.ckpt"
 log = logging.getLogger("ground")
 
 
+def supported(ground) -> bool:
+    """The paper's RCT is checkpointed; rct-da (its loop model and buffers) is not yet: a respawned one starts new."""
+    return ground.rct is not None and hasattr(ground.rct, "state_dict")
+
+
 def save(out: str, ground) -> None:
     import torch
 
@@ -28,7 +33,7 @@ def save(out: str, ground) -> None:
 def restore(out: str, ground) -> bool:
     """Load the checkpoint into `ground` if there is a readable one; False otherwise (a new network flies)."""
     path = os.path.join(out, FILE)
-    if ground.rct is None or not os.path.exists(path):
+    if not supported(ground) or not os.path.exists(path):
         return False
     import torch
 

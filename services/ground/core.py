@@ -17,14 +17,46 @@ from services.messages import Fault, Gps, Ref
 from services.rejects import Rejected, check_message
 
 
-class GroundCore:
-    """`link_timeout` (s): an up-link arrival gap this long is a fault (reported in `faults`)."""
+class UpLinkWatch:
+    """The ground's view of the up link: a gap of `link_timeout` s between fresh fixes is a fault, and so is the
+    end of it (Fault messages in `faults`). Shared by every ground core."""
 
-    def __init__(self, path, dt: float, rct=None, link_timeout: float = 0.5):
+    def __init__(self, link_timeout: float):
+        self.link_timeout = link_timeout
+        self.faults: list[Fault] = []
+        self.silent = False
+        self._last_fix_t: float | None = None
+        self._seq = 0
+
+    def step(self, t: float, fresh: bool) -> None:
+        """At the ground's sample t (s): `fresh` = a new fix arrived since the last sample."""
+        if fresh:
+            if self.silent:
+                self._fault(t, f"back after {t - self._last_fix_t:.2f} s: learning again")
+            self._last_fix_t, self.silent = t, False
+        elif self._last_fix_t is not None and not self.silent and t - self._last_fix_t > self.link_timeout + 1e-9:
+            self.silent = True
+            self._fault(t, f"silent for {t - self._last_fix_t:.2f} s: compensation held and fading, not learning")
+
+    def _fault(self, t: float, what: str) -> None:
+        self.faults.append(Fault(stamp_ns=to_ns(t), seq=self._seq, source="up link", what=what))
+        self._seq += 1
+
+    def take(self) -> list[Fault]:
+        out, self.faults = self.faults, []
+        return out
+
+
+class GroundCore:
+    """`link_timeout` (s): an up-link arrival gap this long is a fault (reported in `faults`). `clock`: the
+    ground's clock model (services/link/clock_model.py); the stamps it writes are in it."""
+
+    def __init__(self, path, dt: float, rct=None, link_timeout: float = 0.5, clock=None):
         self.path = path
+        self.clock = clock  # the ground's clock model (services/link/clock_model.py): its stamps are in it
         self.dt = dt
         self.rct = rct
-        self.link_timeout = link_timeout
+        self.watch = UpLinkWatch(link_timeout)
         self._fix: Gps | None = None
         self._fix_stamp = -1
         self._fresh = False
@@ -33,13 +65,9 @@ class GroundCore:
         self.cn = (0.0, 0.0)
         self.cn_dot = (0.0, 0.0)
         self._seq = 0
-        self.faults: list[Fault] = []
-        self._fault_seq = 0
-        self._last_fix_t: float | None = None
-        self._silent = False
         self._t_prev = 0.0
 
-    def on_gps(self, msg: Gps) -> None:
+    def on_gps(self, msg: Gps, t_rx_ns: int | None = None) -> None:
         """Keep the freshest fix by stamp, so arrival order and duplicates do not change the result."""
         try:
             check_message(msg, Gps)
@@ -59,11 +87,11 @@ class GroundCore:
     @property
     def blind(self) -> bool:
         """No feedback on this ground's compensation: the up link is silent, or the onboard is not flying it."""
-        return self._silent or (self._fix is not None and self._fix.comp < 1.0)
+        return self.watch.silent or (self._fix is not None and self._fix.comp < 1.0)
 
     def tick(self, k: int) -> Ref:
         t = k * self.dt
-        self._watch_link(t)
+        self.watch.step(t, self._fresh)
         (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t)
         if self.rct is not None:
             if self._fresh and self._fix.comp >= 1.0:
@@ -75,7 +103,8 @@ class GroundCore:
                 self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
         self._t_prev = t
         self._fresh = False
-        msg = Ref(stamp_ns=to_ns(t), seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
+        stamp = to_ns(t) if self.clock is None else self.clock.ground_ns(to_ns(t))
+        msg = Ref(stamp_ns=stamp, seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
                   cn_x=self.cn[0], cn_y=self.cn[1], cn_dot_x=self.cn_dot[0], cn_dot_y=self.cn_dot[1])
         self._seq += 1
         return msg
@@ -90,19 +119,9 @@ class GroundCore:
         self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
         self.fixes_used += 1
 
-    def _watch_link(self, t: float) -> None:
-        if self._fresh:
-            if self._silent:
-                self._fault(t, f"back after {t - self._last_fix_t:.2f} s: learning again")
-            self._last_fix_t, self._silent = t, False
-        elif self._last_fix_t is not None and not self._silent and t - self._last_fix_t > self.link_timeout + 1e-9:
-            self._silent = True
-            self._fault(t, f"silent for {t - self._last_fix_t:.2f} s: compensation held and fading, not learning")
-
-    def _fault(self, t: float, what: str) -> None:
-        self.faults.append(Fault(stamp_ns=to_ns(t), seq=self._fault_seq, source="up link", what=what))
-        self._fault_seq += 1
+    @property
+    def faults(self) -> list[Fault]:
+        return self.watch.faults
 
     def take_faults(self) -> list[Fault]:
-        out, self.faults = self.faults, []
-        return out
+        return self.watch.take()

@@ -11,7 +11,7 @@ import math
 from services import graph
 from services.clock import to_ns
 from services.compose import make_ground
-from services.ground.checkpoint import CHECKPOINT_S, restore, save
+from services.ground.checkpoint import CHECKPOINT_S, restore, save, supported
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv
 
@@ -23,6 +23,7 @@ async def body(shell):
     ref_pub = shell.publisher(graph.REF_SENT)
     fault_pub = shell.publisher(graph.FAULTS_GROUND, required=False)
     up = LinkEnd(shell, "up")
+    est_pub = shell.publisher(graph.DELAY, required=False) if hasattr(ground, "estimator") else None
     await shell.start()
     every, dt = opts.gps_every, opts.dt
     k0 = 0
@@ -41,16 +42,21 @@ async def body(shell):
             if shell.clock.now() > t + every * dt:
                 shell.deadline_misses += 1
         up.drain()
-        for msg in up.due(k):
-            ground.on_gps(msg)
-        ref_pub.put(ground.tick(k), to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
+        for msg, t_d_ns in up.due_timed(k):
+            ground.on_gps(msg, t_d_ns)
+        t_ns = to_ns(t) if shell.lockstep else to_ns(shell.clock.now())
+        ref_pub.put(ground.tick(k), t_ns)
+        if est_pub is not None and ground.estimate is not None:  # rct-da: the link estimate, once a second
+            est_pub.put(ground.estimate, t_ns)
         if ground.faults:
             shell.put_faults(fault_pub, ground.take_faults())
-        if not shell.lockstep and ground.rct is not None and t >= next_checkpoint:
+        if not shell.lockstep and supported(ground) and t >= next_checkpoint:
             save(shell.args.out, ground)
             next_checkpoint = t + CHECKPOINT_S
     await up.finish(opts.n_samples, recv)
     extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
+    if hasattr(ground, "estimator"):
+        extra["delay_estimate"] = ground.estimator.summary()
     if ground.rct is not None:
         extra["rct"] = {"diverged": bool(ground.rct.diverged), "message": ground.rct.last_message}
     shell.done(extra)

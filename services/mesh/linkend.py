@@ -12,8 +12,8 @@ import logging
 
 from services import graph
 from services.clock import to_ns
-from services.compose import make_link
-from services.link.delivery import LinkReceiver, lookahead_ticks
+from services.compose import make_receiver
+from services.link.delivery import lookahead_ticks
 from services.rejects import Rejected
 
 LEAD_SLACK_S = 1.0  # beyond the lockstep's bound on how far the sender may run ahead of this end
@@ -34,8 +34,7 @@ class LinkEnd:
         opts = shell.opts
         self.shell = shell
         self.direction = direction
-        self.receiver = LinkReceiver(make_link(opts, direction), opts.dt, direction, strict_seq=shell.lockstep,
-                                     max_lead_ns=max_lead_ns(opts))
+        self.receiver = make_receiver(opts, direction, strict_seq=shell.lockstep, max_lead_ns=max_lead_ns(opts))
         self.lookahead = lookahead_ticks(getattr(opts.link, direction), opts.dt)
         self._tick = 0  # lockstep: the tick this end is at (its clock for the future-stamp check)
         src, dst = graph.LINKS[direction]
@@ -106,6 +105,10 @@ class LinkEnd:
     def due(self, k: int) -> list:
         self._tick = max(self._tick, k)
         return self.receiver.due(k)
+
+    def due_timed(self, k: int) -> list:
+        """(message, delivery time ns) visible at tick k."""
+        return self.receiver.due_timed(k)
 
     def publish_stats(self) -> None:
         t_ns = self.receiver.last_stamp_ns

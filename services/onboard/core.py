@@ -8,12 +8,14 @@ from services.rejects import Rejected, check_message
 
 from .controller import OnboardController, Reference
 from .failsafe import Failsafe
+from .playout import Playout
 
 
 class OnboardCore:
     """Between path messages (the ground samples every gps_every ticks) the onboard advances the last one along
     its own rates, x_d + v_d tau and C_N + C_N_dot tau, tau = time since it arrived, for at most HOLD_S; it does
-    not try to undo the link's delay (that is the paper's experiment).
+    not try to undo the link's delay (that is the paper's experiment). rct-da's path messages carry the time they
+    are for (`at_ns`): those are played out at their own time from a buffer (services/onboard/playout.py).
 
     The mission (`path`) is on board from take-off. When the down link goes silent the failsafe
     (services/onboard/failsafe.py) blends from the ground's messages to the mission on PD alone, and back when they
@@ -22,8 +24,10 @@ class OnboardCore:
     HOLD_S = 0.5
 
     def __init__(self, controller: OnboardController, gps_every: int = 1, path=None,
-                 link_timeout: float = 0.5, fallback_tau: float = 2.0):
+                 link_timeout: float = 0.5, fallback_tau: float = 2.0, sensing=None):
+        """sensing: real sensors and the state estimate (sensors.Sensing); None = the ideal sensors."""
         self.controller = controller
+        self.sensing = sensing
         self.gps_every = gps_every
         self.dt = controller.dt
         self.path = path
@@ -41,15 +45,22 @@ class OnboardCore:
         self.rejected: dict[str, int] = {}  # reason -> path messages refused (rejects.check_message)
         self._cmd_seq = 0
         self._gps_seq = 0
+        self.playout = Playout()  # rct-da's preview (path messages with at_ns >= 0)
+        self._rx = (-1, -1)  # the last path message to arrive: its stamp and arrival time (ns), echoed in fixes
 
-    def on_ref(self, msg: Ref, k: int) -> None:
-        """A path message visible at tick k. The freshest by sender stamp wins: order of arrival, duplicates and
-        stale copies don't matter."""
+    def on_ref(self, msg: Ref, k: int, t_rx_ns: int | None = None) -> None:
+        """A path message visible at tick k, arrived at t_rx_ns (this clock; default the tick). The freshest by
+        sender stamp wins: order of arrival, duplicates and stale copies don't matter."""
         try:
             check_message(msg, Ref)
         except Rejected as exc:  # hostile or broken: counted, never flown
             self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             return
+        t_rx_ns = round(k * self.dt * 1e9) if t_rx_ns is None else t_rx_ns
+        if t_rx_ns > self._rx[1]:
+            self._rx = (msg.stamp_ns, t_rx_ns)
+        if msg.at_ns >= 0:
+            self.playout.add(msg, t_rx_ns)
         if msg.stamp_ns <= self._ref_stamp:
             return
         self._ref_stamp = msg.stamp_ns
@@ -69,20 +80,30 @@ class OnboardCore:
         f.vx_d, f.vy_d = r.vx_d, r.vy_d
         f.cn_x, f.cn_y = r.cn_x + r.cn_dot_x * tau, r.cn_y + r.cn_dot_y * tau
         f.cn_dot_x, f.cn_dot_y = r.cn_dot_x, r.cn_dot_y
+        ref_stamp = self._ref_stamp
+        if self.playout.fill(pose.stamp_ns, f):  # a preview sample is due: fly it at its own time
+            ref_stamp = self.playout.current.stamp_ns
         w = self.comp = self.failsafe.update(k)
         if w < 1.0:
             self._blend_mission(k * self.dt, w)
         for ev in self.failsafe.take_events():
             self.faults.append(Fault(stamp_ns=to_ns(ev.t), seq=self._fault_seq, source=ev.source, what=ev.what))
             self._fault_seq += 1
+        if self.sensing is not None:
+            s = self.sensing.state(k, pose)  # fly on the estimate
         lat, lon, col, ped = self.controller.command(s, f)
+        if self.sensing is not None:
+            self.sensing.commanded(pose.stamp_ns, lat, lon, f.cn_x, f.cn_y)
         cmd = Cmd(stamp_ns=pose.stamp_ns, seq=self._cmd_seq, lat=lat, lon=lon, col=col, ped=ped)
         self._cmd_seq += 1
         gps = None
         if k % self.gps_every == 0:
-            vx, vy, vz = world_velocity(s)
-            gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vx, vy=vy, vz=vz,
-                      cn_x=f.cn_x, cn_y=f.cn_y, comp=w, ref_stamp_ns=self._ref_stamp)
+            (x, y, z), (vx, vy, vz), age, (cn_x, cn_y) = (
+                ((pose.x, pose.y, pose.z), world_velocity(s), 0, (f.cn_x, f.cn_y)) if self.sensing is None
+                else self.sensing.fix(pose.stamp_ns))  # the receiver's fix, noisy and late
+            gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz,
+                      cn_x=cn_x, cn_y=cn_y, comp=w, ref_stamp_ns=ref_stamp,
+                      rx_ref_stamp_ns=self._rx[0], rx_ref_ns=self._rx[1], age_ns=age)
             self._gps_seq += 1
         return cmd, gps
 
