@@ -144,9 +144,20 @@ def test_delay_estimator_splits_an_asymmetric_link_as_ntp_does():
 
 
 def test_an_outage_of_the_down_link_is_flown_through_on_the_preview():
+    """The preview carries the flight through a gap for as long as the onboard trusts it: with the link timeout
+    raised past the outage, an 8 s outage costs almost nothing. By default the failsafe takes over 0.5 s after
+    the preview runs out (PD on the mission, C_N faded), which keeps the flight in the PD band."""
     link = {"delay": 1.0, "down": {"outages": [[100.0, 108.0]]}}
-    e = fly("circle", "rct-da", link)[0]["error_cm"]
+    summary = fly("circle", "rct-da", link, onboard={"link_timeout": 10.0})[0]
+    e = summary["error_cm"]
     assert e["x"]["max"] <= 2.5 and e["y"]["max"] <= 2.5  # measured 1.40 / 1.16 (rct: 3.2 / 19.3)
+    assert summary["faults"] == []
+    summary, series = fly("circle", "rct-da", link)
+    assert [f["what"].split(" ")[0] for f in summary["faults"]] == ["silent", "back", "compensation"]
+    assert 100.4 <= summary["faults"][0]["t"] <= 101.0  # the preview runs out with the outage, then the timeout
+    e = summary["error_cm"]
+    assert e["x"]["max"] <= 20.0 and e["y"]["max"] <= 15.0  # the PD band
+    assert max(per_axis_max_cm(series, 140.0).values()) <= 2.5  # back on the compensated flight
 
 
 def test_report_plots_the_delay_estimate(tmp_path):

@@ -65,7 +65,8 @@ class OnboardCore:
             return
         self._ref_stamp = msg.stamp_ns
         self._ref_tick = k
-        self.failsafe.arrived(k)
+        # A previewed sample is data for its own time: the link is judged silent only once the preview runs out.
+        self.failsafe.arrived(k if msg.at_ns < 0 else max(k, msg.at_ns // to_ns(self.dt)))
         r = self.received
         r.x_d, r.y_d, r.z_d, r.vx_d, r.vy_d = msg.x_d, msg.y_d, msg.z_d, msg.vx_d, msg.vy_d
         r.cn_x, r.cn_y, r.cn_dot_x, r.cn_dot_y = msg.cn_x, msg.cn_y, msg.cn_dot_x, msg.cn_dot_y
