@@ -4,35 +4,50 @@ The in-process loop and every mesh service call these factories, so both fly the
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
+from services import parts
 from services.ground.core import GroundCore
 from services.link.netem import Link
 from services.onboard.controller import OnboardController
 from services.onboard.core import OnboardCore
 from services.options import RunOptions
 from services.plant.core import PlantCore
+from services.plant.disturbance import Disturbance
 from services.plant.model import Helicopter
 from services.seeding import rng
 
 
+def make_part(opts: RunOptions, kind: str):
+    """The part of `kind` the options name, built from its option table."""
+    part = parts.resolve(kind, getattr(opts, parts.KINDS[kind]))
+    return part.make(opts.config_of(part), parts.context_of(opts))
+
+
+def make_path(opts: RunOptions):
+    return make_part(opts, "path")
+
+
 def make_plant(opts: RunOptions) -> PlantCore:
-    return PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
+    plant = PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
+    plant.disturbance = make_part(opts, "disturbance")
+    return plant
 
 
 def make_onboard(opts: RunOptions) -> OnboardCore:
-    heli = Helicopter(opts.plant, opts.plant_dt)
-    return OnboardCore(OnboardController(heli, opts.dt, opts.onboard, delay=opts.actuation_delay), opts.gps_every)
+    return OnboardCore(make_part(opts, "onboard"), opts.gps_every)
 
 
 def make_ground(opts: RunOptions) -> GroundCore:
-    rct = None
-    if opts.controller == "rct":
-        from services.ground.rct import RCT, configure_torch
+    return GroundCore(opts.path, opts.dt, make_part(opts, "compensator"))
 
-        configure_torch()
-        rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)  # v = kp e + kd e_dot uses the onboard's kp
-    return GroundCore(opts.path, opts.dt, rct)
+
+def lqr_pd(config, ctx: parts.Context) -> OnboardController:
+    """The built-in onboard controller: LQR velocity loop + position P (services/onboard/controller.py)."""
+    return OnboardController(Helicopter(ctx.plant, ctx.plant_dt), ctx.dt, config, delay=ctx.actuation_delay)
+
+
+def vibration(config, ctx: parts.Context) -> Disturbance:
+    """The built-in engine-vibration disturbance (services/plant/disturbance.py)."""
+    return Disturbance(config, ctx.seed, ctx.plant_dt)
 
 
 def make_cores(opts: RunOptions):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import compose, graph, messages
+from services import compose, graph, messages, parts
 from services.clock import wall_seconds
 from services.link.delivery import LinkReceiver
 from services.metrics import tracking_error
@@ -107,7 +107,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}
     if ground.rct is not None:
-        summary["rct"] = {"fixes_used": ground.fixes_used, "diverged": bool(ground.rct.diverged)}
+        summary["rct"] = {"fixes_used": ground.fixes_used, **parts.report(ground.rct)}  # the compensator's
     return summary, series
 
 

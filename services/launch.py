@@ -25,8 +25,9 @@ LINK_FLAGS = {  # flag -> link parameter applied to both directions
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m services.launch", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", help="step or circle")
-    p.add_argument("--controller", help="pd (LQR + position P) or rct (pd + ground neural compensation)")
+    p.add_argument("scenario", help="step, circle, figure8, waypoints or module:Class (services/parts.py)")
+    p.add_argument("--controller", help="pd (LQR + position P), rct (pd + ground neural compensation) or "
+                   "module:Class, a compensator of your own flown with pd (services/parts.py)")
     p.add_argument("--seed", type=int, help="seed of every random source (default 0)")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's length)")
     p.add_argument("--out", help="run directory (default runs/<scenario>-<controller>-<time>/)")

@@ -2,24 +2,26 @@
 
 Top-level keys are the run's own (scenario, controller, seed, ...); tables configure the cores:
 [plant] (XCellParams), [disturbance], [onboard] (ControllerConfig), [rct], [link] with optional [link.up] and
-[link.down]. Any leaf can be set on the command line with `--set table.key=value` (value in TOML syntax).
-Every error names the offending key.
+[link.down], and the parts' own tables (services/parts.py: [circle], [step], [figure8], [waypoints],
+[plugin.<kind>]). Any leaf can be set on the command line with `--set table.key=value` (value in TOML syntax).
+Every error names the offending key; options that the run would not use (those of a part it does not fly, or
+rct.kp other than onboard.kp) are errors too.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
 
+from services import parts
 from services.ground.rct_config import RCTConfig
-from services.ground.trajectory import SCENARIOS
 from services.link.config import LinkPair
 from services.onboard.controller import ControllerConfig
 from services.plant.disturbance import DisturbanceConfig
 from services.plant.params import XCellParams
 
-CONTROLLERS = ("pd", "rct")
 MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
 TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig}
@@ -31,8 +33,10 @@ class OptionError(ValueError):
 
 @dataclass(frozen=True)
 class RunOptions:
-    scenario: str
-    controller: str = "pd"
+    scenario: str  # the path: a built-in (services.parts) or module:Class
+    controller: str = "pd"  # the ground's compensator: pd (none), rct, or module:Class (flown with PD)
+    onboard_controller: str = "lqr-pd"
+    disturbance_model: str = "vibration"
     seed: int = 0
     duration: float | None = None  # s; None = the scenario's own length
     out: str | None = None
@@ -48,12 +52,19 @@ class RunOptions:
     onboard: ControllerConfig = field(default_factory=ControllerConfig)
     rct: RCTConfig = field(default_factory=RCTConfig)
     link: LinkPair = field(default_factory=LinkPair)
+    tables: dict = field(default_factory=dict)  # the parts' own option tables: dotted name -> config (build)
 
     def __post_init__(self):
-        if self.scenario not in SCENARIOS:
-            raise OptionError(f"scenario: unknown {self.scenario!r}; choose one of {', '.join(SCENARIOS)}")
-        if self.controller not in CONTROLLERS:
-            raise OptionError(f"controller: unknown {self.controller!r}; choose one of {', '.join(CONTROLLERS)}")
+        for kind, option in parts.KINDS.items():
+            try:
+                part = parts.resolve(kind, getattr(self, option))
+            except parts.PartError as exc:
+                raise OptionError(str(exc)) from None
+            if part.table and part.table not in TABLES and part.table not in self.tables:
+                try:  # a part's defaults when its table was not given
+                    self.tables[part.table] = parts.make_config(part, {})
+                except parts.PartError as exc:
+                    raise OptionError(str(exc)) from None
         if self.clock not in CLOCKS:
             raise OptionError(f"clock: unknown {self.clock!r}; choose one of {', '.join(CLOCKS)}")
         if self.mode not in ("in-process", "mesh"):
@@ -85,9 +96,17 @@ class RunOptions:
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:
             raise OptionError(f"gps_every: must be an integer >= 1, got {self.gps_every!r}")
 
-    @property
+    @functools.cached_property
     def path(self):
-        return SCENARIOS[self.scenario]()
+        """The flown path (services.parts.Path), built once."""
+        part = parts.resolve("path", self.scenario)
+        return part.make(self.config_of(part), parts.context_of(self))
+
+    def config_of(self, part: "parts.Part"):
+        """The config a part is built with: its option table's value (None when it takes no options)."""
+        if part.table is None:
+            return None
+        return getattr(self, part.table) if part.table in TABLES else self.tables[part.table]
 
     @property
     def run_seconds(self) -> float:
@@ -107,7 +126,10 @@ class RunOptions:
         tree = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, LinkPair):
+            if f.name == "tables":
+                for name, config in value.items():
+                    set_path(tree, name, parts.config_dict(config))
+            elif isinstance(value, LinkPair):
                 tree[f.name] = {"up": value.up.to_dict(), "down": value.down.to_dict()}
             elif dataclasses.is_dataclass(value):
                 tree[f.name] = dataclasses.asdict(value)
@@ -157,12 +179,15 @@ def parse_value(text: str):
 
 def build(tree: dict) -> RunOptions:
     """RunOptions from a nested dict; unknown keys and bad values raise OptionError naming them."""
-    top = {f.name for f in dataclasses.fields(RunOptions)}
-    unknown = sorted(set(tree) - top)
+    top = {f.name for f in dataclasses.fields(RunOptions)} - {"tables"}
+    own = {name.split(".")[0] for kind in parts.KINDS for name in parts.tables(kind)} | {"plugin"}
+    unknown = sorted(set(tree) - top - own)
     if unknown:
         raise OptionError(f"unknown option(s): {', '.join(unknown)}")
-    kwargs = {}
+    kwargs = {"tables": _part_tables(tree)}
     for name, value in tree.items():
+        if name in own and name not in top:
+            continue
         if name in TABLES:
             kwargs[name] = _table(name, TABLES[name], value)
         elif name == "link":
@@ -175,7 +200,8 @@ def build(tree: dict) -> RunOptions:
         else:
             kwargs[name] = value
     if "scenario" not in kwargs:
-        raise OptionError("scenario: missing (step or circle)")
+        raise OptionError(f"scenario: missing ({', '.join(parts.builtins('path'))} or module:Class)")
+    _check_kp(tree, kwargs)
     try:
         return RunOptions(**kwargs)
     except OptionError:
@@ -195,3 +221,59 @@ def _table(name: str, cls, value) -> object:
         return cls(**value)
     except (ValueError, TypeError) as exc:
         raise OptionError(f"{name}: {exc}") from None
+
+
+def _get(tree: dict, dotted: str):
+    node = tree
+    for p in dotted.split("."):
+        if not isinstance(node, dict) or p not in node:
+            return None
+        node = node[p]
+    return node
+
+
+def _part_tables(tree: dict) -> dict:
+    """Configs of the flown parts' own tables; options of a part that is not flown are an error (ignored)."""
+    out = {}
+    for kind, option in parts.KINDS.items():
+        try:
+            chosen = parts.resolve(kind, tree.get(option, _default(option)))
+        except parts.PartError as exc:
+            raise OptionError(str(exc)) from None
+        candidates = dict(parts.tables(kind))
+        candidates[f"plugin.{kind}"] = chosen if chosen.plugin else None
+        for table, part in candidates.items():
+            values = _get(tree, table)
+            if table == chosen.table:
+                if table not in TABLES:
+                    try:
+                        out[table] = parts.make_config(chosen, values)
+                    except parts.PartError as exc:
+                        raise OptionError(str(exc)) from None
+                continue
+            if values is None:
+                continue
+            if not isinstance(values, dict):
+                raise OptionError(f"{table}: must be a table")
+            ignore = ("kp",) if table in ("rct", "onboard") else ()  # rct.kp follows onboard.kp (_check_kp)
+            unused = [k for k in (parts.differs_from_default(part, values) if part else sorted(values))
+                      if k not in ignore]
+            if unused:
+                raise OptionError(f"{table}.{unused[0]}: set, but {option} = {chosen.name!r} does not use "
+                                  f"[{table}] (an option that would be ignored)")
+    return out
+
+
+def _default(option: str):
+    return next(f.default for f in dataclasses.fields(RunOptions) if f.name == option)
+
+
+def _check_kp(tree: dict, kwargs: dict) -> None:
+    """The RCT's training signal v = kp e + kd ė uses the onboard's position gain: rct.kp follows onboard.kp, and a
+    different rct.kp is an error (it used to be replaced silently)."""
+    kp = kwargs.get("onboard", ControllerConfig()).kp
+    given = _get(tree, "rct.kp")
+    if given is not None and given != kp:
+        raise OptionError(f"rct.kp: {given!r} differs from onboard.kp = {kp!r}; the RCT's training signal uses the "
+                          "onboard's position gain, so set onboard.kp instead")
+    kwargs["rct"] = dataclasses.replace(kwargs.get("rct", RCTConfig()), kp=kp)

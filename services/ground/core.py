@@ -1,4 +1,4 @@
-"""The ground station's core: the path, the freshest GPS fix received, and (for `rct`) the compensator.
+"""The ground station's core: the path, the freshest GPS fix received, and the compensator (services.parts).
 
 The error fed to the network is measured at the fix's own stamp (path at t_fix minus the fix): over a delayed
 link the fix is old, and comparing it with the path *now* would add a spurious lag of delay x speed.
@@ -7,10 +7,19 @@ from __future__ import annotations
 
 from services.clock import from_ns, to_ns
 from services.messages import Gps, Ref
+from services.parts import Fix, PathPoint
+
+
+def parts_fix(fix: Gps, path) -> Fix:
+    """A fix as services.parts.Compensator sees it, with the path at the fix's own stamp."""
+    t_fix = from_ns(fix.stamp_ns)
+    (fx, fy, _), (fvx, fvy, _), (fax, fay, _) = path.sample(t_fix)
+    return Fix(t_fix, (fix.x, fix.y), (fix.vx, fix.vy), PathPoint(t_fix, (fx, fy), (fvx, fvy), (fax, fay)),
+               (fix.cn_x, fix.cn_y), fix.comp, from_ns(fix.ref_stamp_ns) if fix.ref_stamp_ns >= 0 else None)
 
 
 class GroundCore:
-    def __init__(self, path, dt: float, rct=None):
+    def __init__(self, path, dt: float, rct=None):  # rct: any services.parts.Compensator (None = PD)
         self.path = path
         self.dt = dt
         self.rct = rct
@@ -34,10 +43,7 @@ class GroundCore:
             # Learn only from a fix flown with this ground's compensation as sent: one flown in the onboard's
             # failsafe (comp < 1) says nothing about it, and learning from it would wind the network up.
             fix = self._fix
-            (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(from_ns(fix.stamp_ns))
-            e = (fx - fix.x, fy - fix.y)
-            edot = (fvx - fix.vx, fvy - fix.vy)
-            cn, cn_dot = self.rct.step((xd, yd), (vxd, vyd), (axd, ayd), e, edot)
+            cn, cn_dot = self.rct.step(PathPoint(t, (xd, yd), (vxd, vyd), (axd, ayd)), parts_fix(fix, self.path))
             self.cn = (float(cn[0]), float(cn[1]))
             self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
             self.fixes_used += 1

@@ -4,7 +4,7 @@ arrive up the link (emulated here, at its receiving end). With `--controller pd`
 Lockstep: before tick k it waits for every GPS fix that could be visible at tick k. With a link delay of L ticks
 it may run up to L ticks ahead of the helicopter (conservative lookahead).
 """
-from services import graph
+from services import graph, parts
 from services.clock import to_ns
 from services.compose import make_ground
 from services.mesh.linkend import LinkEnd
@@ -30,7 +30,7 @@ async def body(shell):
     await up.finish(opts.n_samples, recv)
     extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
     if ground.rct is not None:
-        extra["rct"] = {"diverged": bool(ground.rct.diverged), "message": ground.rct.last_message}
+        extra["rct"] = parts.report(ground.rct)  # the compensator's own report (services.parts)
     shell.done(extra)
 
 

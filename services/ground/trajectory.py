@@ -1,9 +1,24 @@
-"""Desired paths. A path is anything with `name`, `duration` (default run length, s) and `sample(t)` returning
-position (x, y, z) and velocity and acceleration (N, E, D; m, m/s, m/s^2). A new path is a few lines."""
+"""Desired paths. A path is anything with `duration` (default run length, s) and `sample(t)` returning
+position (x, y, z) and velocity and acceleration (N, E, D; m, m/s, m/s^2): services.parts.Path. Each built-in is
+a frozen dataclass whose fields are its options (`[circle] diameter = 3.0`, `--set step.speed=0.2`)."""
 from __future__ import annotations
 
+import bisect
+import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+
+
+def _check(obj, non_negative=()) -> None:
+    """Every float field finite and > 0 (>= 0 for `non_negative`); the error names the field."""
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if f.type != "float":
+            continue
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        if not ok or v < 0 or (v == 0 and f.name not in non_negative):
+            raise ValueError(f"{f.name} must be a {'non-negative' if f.name in non_negative else 'positive'} "
+                             f"number, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -15,6 +30,9 @@ class Step:
     speed: float = 0.1
     start: float = 5.0
     duration: float = 150.0
+
+    def __post_init__(self):
+        _check(self, non_negative=("start",))
 
     @property
     def ramp_end(self) -> float:
@@ -37,6 +55,9 @@ class Circle:
     period: float = 400.0
     duration: float = 400.0
 
+    def __post_init__(self):
+        _check(self)
+
     def sample(self, t: float):
         r = 0.5 * self.diameter
         w = 2.0 * math.pi / self.period
@@ -44,7 +65,89 @@ class Circle:
         return (r * s, r * (1.0 - c), 0.0), (r * w * c, r * w * s, 0.0), (-r * w * w * s, r * w * w * c, 0.0)
 
 
-SCENARIOS = {"step": Step, "circle": Circle}
+@dataclass(frozen=True)
+class FigureEight:
+    """Figure-eight (lemniscate of Gerono on its side): x = a sin(w t), y = (a/2) sin(2 w t), a = length/2.
+    Starts at the origin (its crossing point); one figure in `period` s; `length` (m) is its north extent and its
+    east extent is half of it."""
+
+    name = "figure8"
+    length: float = 1.5
+    period: float = 400.0
+    duration: float = 400.0
+
+    def __post_init__(self):
+        _check(self)
+
+    def sample(self, t: float):
+        a = 0.5 * self.length
+        w = 2.0 * math.pi / self.period
+        s1, c1 = math.sin(w * t), math.cos(w * t)
+        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        return ((a * s1, 0.5 * a * s2, 0.0), (a * w * c1, a * w * c2, 0.0),
+                (-a * w * w * s1, -2.0 * a * w * w * s2, 0.0))
+
+
+@dataclass(frozen=True)
+class Waypoints:
+    """Timed waypoints from a CSV file with a header `t,x,y` (and optionally `z`): s, m north, m east, m down.
+    Straight legs at constant velocity between them (acceleration 0), held at the first before its time and at
+    the last after it. `file` is read when the options are (relative to the working directory); `duration`
+    defaults to the last waypoint's time."""
+
+    name = "waypoints"
+    file: str = ""
+    duration: float | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.file, str) or not self.file:
+            raise ValueError("file: a CSV file of waypoints (header t,x,y[,z]) is required")
+        t, p = _read_waypoints(self.file)  # kept outside the fields: the options are the file name
+        object.__setattr__(self, "_t", t)
+        object.__setattr__(self, "_p", p)
+        if self.duration is None:
+            object.__setattr__(self, "duration", t[-1] if t[-1] > 0 else 1.0)
+        elif isinstance(self.duration, bool) or not isinstance(self.duration, (int, float)) \
+                or not math.isfinite(self.duration) or self.duration <= 0:
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration!r}")
+
+    def sample(self, t: float):
+        ts, ps = self._t, self._p
+        if t <= ts[0]:
+            return ps[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        if t >= ts[-1]:
+            return ps[-1], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        i = bisect.bisect_right(ts, t) - 1
+        h = ts[i + 1] - ts[i]
+        v = tuple((b - a) / h for a, b in zip(ps[i], ps[i + 1]))
+        tau = t - ts[i]
+        return tuple(a + vi * tau for a, vi in zip(ps[i], v)), v, (0.0, 0.0, 0.0)
+
+
+def _read_waypoints(path: str):
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        raise ValueError(f"file: cannot read {path!r}: {exc.strerror or exc}") from None
+    if not rows or not {"t", "x", "y"} <= set(rows[0]):
+        raise ValueError(f"file: {path!r} needs a header t,x,y[,z] and at least one row")
+    t, p = [], []
+    for n, row in enumerate(rows, start=2):
+        try:
+            vals = [float(row[k]) for k in ("t", "x", "y")] + [float(row.get("z") or 0.0)]
+        except (TypeError, ValueError):
+            raise ValueError(f"file: {path!r} line {n}: not a number in {row}") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"file: {path!r} line {n}: non-finite value")
+        if t and vals[0] <= t[-1]:
+            raise ValueError(f"file: {path!r} line {n}: times must increase (t = {vals[0]:g} after {t[-1]:g})")
+        t.append(vals[0])
+        p.append(tuple(vals[1:]))
+    return tuple(t), tuple(p)
+
+
+SCENARIOS = {"step": Step, "circle": Circle, "figure8": FigureEight, "waypoints": Waypoints}
 
 
 def make(name: str):

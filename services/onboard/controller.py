@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from services.plant.model import Helicopter, world_velocity
 
-from .linear import Design, design
+from .linear import Q_DEFAULT, R_DEFAULT, Design, design
 
 
 @dataclass(frozen=True)
@@ -25,12 +25,20 @@ class ControllerConfig:
     v_max: float = 1.0  # m/s, bound on the velocity reference (protects against large errors)
     alt_wn: float = 2.0  # rad/s, altitude hold natural frequency (damping 1)
     yaw_wn: float = 4.0  # rad/s, heading hold natural frequency (damping 1)
+    # LQR weights (services/onboard/linear.py): Q on [theta phi q p u v] (rad, rad/s, m/s), R on [lat lon] (rad).
+    q: tuple = Q_DEFAULT
+    r: float = R_DEFAULT
 
     def __post_init__(self):
-        for name in ("kp", "v_max", "alt_wn", "yaw_wn"):
+        for name in ("kp", "v_max", "alt_wn", "yaw_wn", "r"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"controller option {name} must be a positive number, got {value!r}")
+        q = self.q
+        if not isinstance(q, (list, tuple)) or len(q) != 6 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in q):
+            raise ValueError(f"controller option q must be 6 non-negative weights (theta phi q p u v), got {q!r}")
+        object.__setattr__(self, "q", tuple(float(v) for v in q))
 
 
 class Reference:
@@ -49,7 +57,7 @@ class OnboardController:
                  config: ControllerConfig | None = None, lin: Design | None = None, delay: int = 0):
         self.heli = heli or Helicopter()
         self.config = config or ControllerConfig()
-        self.design = lin or design(self.heli, dt, delay=delay)
+        self.design = lin or design(self.heli, dt, q=self.config.q, r=self.config.r, delay=delay)
         d = self.design
         self.dt = dt
         self._K = [[float(v) for v in row[:6]] for row in d.K]

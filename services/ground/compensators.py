@@ -1,0 +1,51 @@
+"""Built-in compensators behind the services.parts.Compensator Protocol.
+
+`error_driven(cls)` adapts a compensator written in RCT's own form, `Class(config, seed)` with
+`step(xd, vd, ad, e, edot)`, where e and ė are measured against the path at the fix's time; RCT is registered that
+way, and so can any other of that form (`register("compensator", NAME, error_driven("module:Class"), ...)`).
+"""
+from __future__ import annotations
+
+import importlib
+
+from services.parts import Context, Fix, PathPoint
+
+
+class ErrorDriven:
+    """(C_N, Ċ_N) from the path now and the error of the latest fix: e = path(t_fix) - fix, ė likewise (m, m/s)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def step(self, now: PathPoint, fix: Fix):
+        e = (fix.path.pos[0] - fix.pos[0], fix.path.pos[1] - fix.pos[1])
+        edot = (fix.path.vel[0] - fix.vel[0], fix.path.vel[1] - fix.vel[1])
+        return self.inner.step(now.pos, now.vel, now.acc, e, edot)
+
+    def report(self) -> dict:
+        inner = self.inner
+        return {"diverged": bool(getattr(inner, "diverged", False)), "message": getattr(inner, "last_message", None)}
+
+    @property
+    def diverged(self) -> bool:
+        return bool(getattr(self.inner, "diverged", False))
+
+    @property
+    def last_message(self):
+        return getattr(self.inner, "last_message", None)
+
+
+def error_driven(dotted: str):
+    """A factory (config, ctx) -> ErrorDriven(Class(config, ctx.seed)) for `module:Class` (imported when built)."""
+    def factory(config, ctx: Context):
+        module, _, name = dotted.partition(":")
+        mod = importlib.import_module(module)
+        if hasattr(mod, "configure_torch"):  # torch modules: one thread, reproducible (services/ground/rct.py)
+            mod.configure_torch()
+        return ErrorDriven(getattr(mod, name)(config, ctx.seed))
+    return factory
+
+
+def RCTCompensator(config, ctx: Context) -> ErrorDriven:
+    """The paper's RCT (services/ground/rct.py); config.kp equals the onboard's kp (services.options checks)."""
+    return error_driven("services.ground.rct:RCT")(config, ctx)

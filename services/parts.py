@@ -1,0 +1,295 @@
+"""The plug-in seam: the parts a user may replace, their Protocols, and the registry that names them.
+
+Four kinds of part, each chosen by one top-level option:
+
+| kind          | option               | built-ins                                   | option table of a built-in  |
+|---------------|----------------------|---------------------------------------------|-----------------------------|
+| `compensator` | `controller`         | `pd` (none), `rct`                          | `[rct]`                     |
+| `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
+| `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
+| `disturbance` | `disturbance_model`  | `vibration`                                 | `[disturbance]`             |
+
+A part is named by a built-in name or by a dotted path `module:Class` importable on the Python path (on every dask
+worker too). A plug-in's options come from `[plugin.<kind>]` (e.g. `[plugin.compensator]`, or
+`--set plugin.compensator.gain=2`); they fill the class's `Config` dataclass if it has one (unknown keys and its
+own `__post_init__` errors fail at start, naming the key), and a class without `Config` takes no options. Every
+part is constructed as `Class(config, ctx)`: `config` is that Config instance (None without one), `ctx` the
+run's `Context`. Options of a part that is not flown are an error (they would be ignored).
+
+Registering a built-in is one line (strings are imported only when the part is flown, so torch stays unloaded
+while options are read):
+
+    register("compensator", "rct-da", "services.ground.rct_da:RCTDA", config="services.ground.rct_config:RCTConfig",
+             table="rct-da")
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple, Optional, Protocol, runtime_checkable
+
+import numpy as np
+
+from services.seeding import rng
+
+XY = tuple[float, float]  # (north, east)
+NED = tuple[float, float, float]
+
+
+class PartError(ValueError):
+    """A part that cannot be named, imported or configured; the message names the option."""
+
+
+# ----------------------------------------------------------------------------------------------- the Protocols
+
+@dataclass(frozen=True)
+class Context:
+    """What every part is built with, from the run's options."""
+
+    seed: int  # the run's seed; draw randomness only from ctx.rng(name)
+    dt: float  # s, control period (onboard tick)
+    plant_dt: float  # s, plant integration step (the disturbance is sampled once per step)
+    sample_dt: float  # s, the ground's sampling period (= dt * gps_every): how often a compensator is offered a fix
+    kp: float  # 1/s, the onboard's position-loop gain (onboard.kp): u = kp (e + C_N) + kd (ė + Ċ_N), kd = 1
+    actuation_delay: int  # control ticks from the onboard's sample to its command taking effect
+    plant: Any  # services.plant.params.XCellParams of the flown helicopter
+
+    def rng(self, name: str) -> np.random.Generator:
+        """A numpy Generator of its own for the stream `name`, from the run's seed (services/seeding.py)."""
+        return rng(self.seed, name)
+
+
+def context_of(opts) -> Context:
+    """The Context of a run (services.options.RunOptions)."""
+    return Context(seed=opts.seed, dt=opts.dt, plant_dt=opts.plant_dt, sample_dt=opts.dt * opts.gps_every,
+                   kp=opts.onboard.kp, actuation_delay=opts.actuation_delay, plant=opts.plant)
+
+
+class PathPoint(NamedTuple):
+    """The desired path at time t, horizontal axes only (north x, east y)."""
+
+    t: float  # s, run time
+    pos: XY  # m
+    vel: XY  # m/s
+    acc: XY  # m/s²
+
+
+class Fix(NamedTuple):
+    """A GPS fix as the ground sees it, with what the onboard was flying when it was taken."""
+
+    t: float  # s, run time at which the fix was measured (it is older than `now` by the up-link delay and more)
+    pos: XY  # m, measured position
+    vel: XY  # m/s, measured velocity
+    path: PathPoint  # the desired path at the fix's time t (the error is path.pos - pos, path.vel - vel)
+    cn: XY  # m, compensation C_N the onboard applied at t (advanced along Ċ_N since its path message arrived)
+    comp: float  # weight the onboard gave the ground's compensation: 1 = as sent (always 1 when the call is made)
+    ref_t: Optional[float]  # s, stamp of the path message the onboard was flying at t (None before the first)
+
+
+@runtime_checkable
+class Compensator(Protocol):
+    """The ground's compensator (RCT's slot): what is added to the reference the onboard flies (eq. 16).
+
+    `step` is called at a ground sample (every ctx.sample_dt s, the GPS rate) when a fresh fix has arrived that
+    the onboard flew with this ground's compensation (comp = 1); otherwise the ground holds the last output.
+    It returns (C_N, Ċ_N): the position offset in m and its rate in m/s, each an (x, y) pair, for the path sample
+    at `now`; the onboard flies x_d + C_N at velocity v_d + Ċ_N and advances C_N along Ċ_N between messages.
+    Returning zeros flies plain PD, exactly. Optional: `report() -> dict` (JSON-able), stored in the summary.
+    """
+
+    def step(self, now: PathPoint, fix: Fix) -> tuple[XY, XY]: ...
+
+
+@runtime_checkable
+class Path(Protocol):
+    """The desired path (the scenario). `duration` (s) is the default run length."""
+
+    duration: float
+
+    def sample(self, t: float) -> tuple[NED, NED, NED]:
+        """Desired position (m), velocity (m/s), acceleration (m/s²), world frame north-east-down, at t (s)."""
+        ...
+
+
+@runtime_checkable
+class OnboardController(Protocol):
+    """The onboard's control law. `dt` is its period (s, = ctx.dt). Commands computed at tick k take effect at
+    tick k + ctx.actuation_delay."""
+
+    dt: float
+
+    def command(self, s: tuple, ref) -> tuple[float, float, float, float]:
+        """Controls (lat, lon, col, ped) in rad for the plant state s = (x, y, z [m, NED], u, v, w [m/s, body],
+        phi, theta, psi [rad], p, q, r [rad/s]) and `ref`, a services.onboard.controller.Reference: x_d, y_d, z_d
+        (m), vx_d, vy_d (m/s), cn_x, cn_y (m), cn_dot_x, cn_dot_y (m/s). Saturate to the actuator limits."""
+        ...
+
+
+@runtime_checkable
+class Disturbance(Protocol):
+    """A force on the helicopter, as a world-frame acceleration."""
+
+    def sample(self, t: float) -> NED:
+        """Acceleration (north, east, down) in m/s² at t (s); called once per plant step, in time order."""
+        ...
+
+
+# ----------------------------------------------------------------------------------------------- the registry
+
+KINDS = {"compensator": "controller", "path": "scenario", "onboard": "onboard_controller",
+         "disturbance": "disturbance_model"}  # kind -> the option that names it
+PROTOCOLS = {"compensator": Compensator, "path": Path, "onboard": OnboardController, "disturbance": Disturbance}
+
+
+@dataclass(frozen=True)
+class Part:
+    kind: str
+    name: str
+    factory: Any  # "module:attr", a callable (config, ctx) -> part, or None (no part: `pd`)
+    config: Any = None  # "module:attr" or a dataclass type, or None (takes no options)
+    table: Optional[str] = None  # dotted name of its option table
+
+    @property
+    def config_class(self):
+        return _load(self.config) if isinstance(self.config, str) else self.config
+
+    @property
+    def plugin(self) -> bool:
+        return ":" in self.name
+
+    def make(self, config, ctx: Context):
+        if self.factory is None:
+            return None
+        f = _load(self.factory) if isinstance(self.factory, str) else self.factory
+        return f(config, ctx)
+
+
+REGISTRY: dict[str, dict[str, Part]] = {kind: {} for kind in KINDS}
+
+
+def register(kind: str, name: str, factory, config=None, table: str | None = None) -> None:
+    """Name a built-in part. `factory(config, ctx)` builds it (a class is a factory); `table` defaults to `name`
+    when the part has a config."""
+    if kind not in REGISTRY:
+        raise ValueError(f"unknown part kind {kind!r}; one of {', '.join(KINDS)}")
+    if ":" in name or "." in name:
+        raise ValueError(f"built-in part name {name!r} must not contain ':' or '.'")
+    REGISTRY[kind][name] = Part(kind, name, factory, config, table or (name if config is not None else None))
+
+
+def builtins(kind: str) -> list[str]:
+    return list(REGISTRY[kind])
+
+
+def resolve(kind: str, name) -> Part:
+    """The part `name` of `kind`: a built-in, or `module:Class` imported now. PartError names the option."""
+    option = KINDS[kind]
+    if not isinstance(name, str):
+        raise PartError(f"{option}: must be a name, got {name!r}")
+    if name in REGISTRY[kind]:
+        return REGISTRY[kind][name]
+    if ":" not in name:
+        raise PartError(f"{option}: unknown {name!r}; choose one of {', '.join(REGISTRY[kind])} "
+                        "or a plug-in module:Class")
+    try:
+        cls = _load(name)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise PartError(f"{option}: cannot load plug-in {name!r}: {exc}") from None
+    if not callable(cls):
+        raise PartError(f"{option}: plug-in {name!r} is not a class")
+    needed = [m for m in _methods(kind) if not callable(getattr(cls, m, None))]
+    if needed:
+        raise PartError(f"{option}: plug-in {name!r} has no {', '.join(needed)} method "
+                        f"(see services.parts.{PROTOCOLS[kind].__name__})")
+    config = getattr(cls, "Config", None)
+    if config is not None and not dataclasses.is_dataclass(config):
+        raise PartError(f"{option}: plug-in {name!r}: its Config must be a dataclass")
+    return Part(kind, name, cls, config, f"plugin.{kind}")
+
+
+def make_config(part: Part, values: dict | None):
+    """The part's config from its option table (None when it takes none). PartError names the key."""
+    values = {} if values is None else values
+    table = part.table or f"plugin.{part.kind}"
+    if not isinstance(values, dict):
+        raise PartError(f"{table}: must be a table")
+    cls = part.config_class
+    if cls is None:
+        if values:
+            raise PartError(f"{table}: {part.name} takes no options, got {', '.join(sorted(values))}")
+        return None
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise PartError(f"{table}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    try:
+        return cls(**values)
+    except (ValueError, TypeError) as exc:
+        raise PartError(f"{table}: {exc}") from None
+
+
+def config_dict(config) -> dict:
+    return {} if config is None else dataclasses.asdict(config)
+
+
+def differs_from_default(part: Part, values: dict) -> list[str]:
+    """The keys of `values` that differ from the part's defaults (what would be ignored if it is not flown)."""
+    cls = part.config_class
+    if cls is None:
+        return sorted(values)
+    defaults = {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+    for f in dataclasses.fields(cls):
+        if f.default_factory is not dataclasses.MISSING:
+            defaults[f.name] = f.default_factory()
+    return sorted(k for k, v in values.items() if k not in defaults or _norm(v) != _norm(defaults[k]))
+
+
+def tables(kind: str) -> dict[str, Part]:
+    """Option table -> built-in part, for one kind."""
+    return {p.table: p for p in REGISTRY[kind].values() if p.table}
+
+
+def report(part) -> dict:
+    """A compensator's own report for the summary (its `report()`, else nothing)."""
+    f = getattr(part, "report", None)
+    return dict(f()) if callable(f) else {}
+
+
+def _norm(v):
+    return [_norm(x) for x in v] if isinstance(v, (list, tuple)) else v
+
+
+def _methods(kind: str) -> list[str]:
+    return {"compensator": ["step"], "path": ["sample"], "onboard": ["command"], "disturbance": ["sample"]}[kind]
+
+
+def _load(dotted: str):
+    module, _, attr = dotted.partition(":")
+    if not module or not attr:
+        raise ValueError(f"{dotted!r} is not module:Class")
+    obj = importlib.import_module(module)
+    for a in attr.split("."):
+        obj = getattr(obj, a)
+    return obj
+
+
+def _path(config, ctx):
+    return config  # the built-in paths are their own (frozen dataclass) configs
+
+
+# ----------------------------------------------------------------------------------------------- built-ins
+
+register("compensator", "pd", None)
+register("compensator", "rct", "services.ground.compensators:RCTCompensator",
+         config="services.ground.rct_config:RCTConfig", table="rct")
+register("path", "step", _path, config="services.ground.trajectory:Step")
+register("path", "circle", _path, config="services.ground.trajectory:Circle")
+register("path", "figure8", _path, config="services.ground.trajectory:FigureEight")
+register("path", "waypoints", _path, config="services.ground.trajectory:Waypoints")
+register("onboard", "lqr-pd", "services.compose:lqr_pd", config="services.onboard.controller:ControllerConfig",
+         table="onboard")
+register("disturbance", "vibration", "services.compose:vibration",
+         config="services.plant.disturbance:DisturbanceConfig", table="disturbance")
+
+Factory = Callable[[Any, Context], Any]
