@@ -1,4 +1,5 @@
-"""`python -m services.analysis report FILE -o DIR` and `compare A B ... -o DIR` (files or run directories)."""
+"""`python -m services.analysis report FILE -o DIR`, `compare A B ... -o DIR` (files or run directories) and
+`sweep DIR` (the figures of a sweep, services/analysis/sweep.py)."""
 from __future__ import annotations
 
 import argparse
@@ -70,7 +71,18 @@ def main(argv=None) -> int:
     pp.add_argument("-o", "--out", required=True, help="output directory (runs go to OUT/runs/)")
     pp.add_argument("--readme", help="also replace the results block of this README")
     pp.add_argument("--reuse", action="store_true", help="analyse the runs already in OUT/runs/")
+    sw = sub.add_parser("sweep", help="figures of a sweep directory (python -m services.sweep): PNGs in DIR")
+    sw.add_argument("dir", help="the sweep's output directory (results.jsonl or results.csv)")
     args = p.parse_args(argv)
+    if args.command == "sweep":
+        from services.analysis.sweep import analyse
+
+        if not os.path.isdir(args.dir):
+            print(f"error: {args.dir!r} is not a directory", file=sys.stderr)
+            return 2
+        for line in analyse(args.dir):
+            print(line)
+        return 0
     try:
         if args.command == "report":
             m = report(args.file, args.out, not args.no_figures)
