@@ -114,6 +114,7 @@ def analyse(out: str) -> list[str]:
                 line, = ax.plot(xv, med, "o-", ms=3, label=label)
                 ax.fill_between(xv, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
         for ax, (m, title) in zip(axes.flat, METRICS):
+            _maybe_log(ax, [r[m] for r in rows])
             ax.set_title(f"tracking error, {title}")
             ax.set_ylabel("cm")
             ax.grid(alpha=0.3)
@@ -207,6 +208,7 @@ def _stability(plt, rows, grid, out) -> list[str]:
             ax.axvline(b["boundary_s"], color=line.get_color(), ls=":", lw=1)
         md.append(f"| {b['controller']} | {other} | {verdict} |")
         lines.append(f"stability boundary of {b['controller']} ({other}): {verdict}")
+    _maybe_log(ax, [v for b in found for v in b["median_max_cm"] + b["pd_median_max_cm"]])
     ax.set_xlabel(f"{found[0]['delay_option']} [s]")
     ax.set_ylabel("max tracking error (larger of x, y), median over seeds [cm]")
     ax.set_title("stability boundary: where a compensator no longer beats PD")
@@ -219,6 +221,13 @@ def _stability(plt, rows, grid, out) -> list[str]:
         json.dump(found, f, indent=1)
     lines.append(f"wrote {os.path.join(out, 'stability.md')}")
     return lines
+
+
+def _maybe_log(ax, values) -> None:
+    """A log scale when the errors span more than a factor of 20 (a diverged compensator beside a working one)."""
+    v = [x for x in values if isinstance(x, (int, float)) and math.isfinite(x) and x > 0]
+    if v and max(v) > 20 * min(v):
+        ax.set_yscale("log")
 
 
 def _safe(key: str) -> str:

@@ -61,7 +61,7 @@ def execute(todo: list[Point], out: str, scheduler: str | None, workers: int | N
         client = Client(scheduler, timeout="20s")
     else:
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")  # any free port: others may run clusters here
         client = Client(cluster)
     try:
         by_key = {}
