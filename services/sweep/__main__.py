@@ -52,9 +52,15 @@ def done_points(out: str) -> dict[str, dict]:
     return rows
 
 
-def execute(todo: list[Point], out: str, scheduler: str | None, workers: int | None, on_row, quiet: bool) -> None:
-    """Run the points on dask; `on_row(point, result)` as each completes (in completion order)."""
+def execute(todo: list[Point], out: str, scheduler: str | None, workers: int | None, on_row, quiet: bool,
+            stamps: dict | None = None) -> None:
+    """Run the points on dask; `on_row(point, result)` as each completes (in completion order). `stamps` gets the
+    wall times (s) at which the cluster was ready, the last row came and the cluster was closed (benchmark)."""
     from distributed import Client, LocalCluster, as_completed
+
+    from services.clock import wall_seconds
+
+    stamps = {} if stamps is None else stamps
 
     cluster = None
     if scheduler:
@@ -63,6 +69,7 @@ def execute(todo: list[Point], out: str, scheduler: str | None, workers: int | N
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                dashboard_address=":0")  # any free port: others may run clusters here
         client = Client(cluster)
+    stamps["ready"] = wall_seconds()
     try:
         by_key = {}
         futures = []
@@ -80,10 +87,12 @@ def execute(todo: list[Point], out: str, scheduler: str | None, workers: int | N
                     result = {"status": "error", "error": f"{type(exc).__name__}: {exc}", "summary": ""}
                 on_row(p, result)
                 advance(result.get("status") == "ok")
+        stamps["last_row"] = wall_seconds()
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+        stamps["closed"] = wall_seconds()
 
 
 class _progress:
