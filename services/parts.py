@@ -27,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple, Optional, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -291,5 +291,3 @@ register("onboard", "lqr-pd", "services.compose:lqr_pd", config="services.onboar
          table="onboard")
 register("disturbance", "vibration", "services.compose:vibration",
          config="services.plant.disturbance:DisturbanceConfig", table="disturbance")
-
-Factory = Callable[[Any, Context], Any]

@@ -280,3 +280,25 @@ def test_stability_boundary_is_the_smallest_delay_where_the_compensator_stops_be
     assert "stability boundary of rct (all): 2 s" in lines
     (b,) = json.loads((tmp_path / "stability.json").read_text())
     assert b["boundary_s"] == 2.0 and b["median_max_cm"] == [5.0, 7.0, 12.0, 10.0]
+
+
+def test_options_of_a_part_not_flown_are_left_out_and_the_same_runs_flown_once():
+    spec = parse_spec({"scenario": "circle", "seeds": [0], "grid": {"controller": ["pd", "rct"],
+                                                                   "rct.lr": [0.02, 0.05]}})
+    pts = points(spec)
+    assert len(pts) == 3  # pd once, rct twice
+    (pd,) = [p for p in pts if p.varied["controller"] == "pd"]
+    assert pd.dropped == ("rct.lr",) and "rct" not in pd.tree
+    assert sorted(p.tree["rct"]["lr"] for p in pts if p.varied["controller"] == "rct") == [0.02, 0.05]
+
+
+def test_stability_boundary_per_option_with_pd_flown_once(tmp_path):
+    from services.analysis.sweep import boundaries
+
+    rows_ = [{"controller": "pd", "link.delay": d, "rct.lr": None, "error_x_max": 10.0, "error_y_max": 1.0}
+             for d in (0.0, 1.0, 2.0)]
+    for lr, errs in ((0.02, (3.0, 4.0, 5.0)), (0.05, (2.0, 20.0, 30.0))):
+        rows_ += [{"controller": "rct", "link.delay": d, "rct.lr": lr, "error_x_max": e, "error_y_max": 1.0}
+                  for d, e in zip((0.0, 1.0, 2.0), errs)]
+    found = {b["others"]["rct.lr"]: b["boundary_s"] for b in boundaries(rows_, ["controller", "link.delay", "rct.lr"])}
+    assert found == {0.02: None, 0.05: 1.0}

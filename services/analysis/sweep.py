@@ -105,6 +105,8 @@ def analyse(out: str) -> list[str]:
                     continue
                 xv, med, lo, hi = [], [], [], []
                 for x in xs:
+                    if x is None:  # the option was left out of these runs (a part they do not fly)
+                        continue
                     vals = [r[m] for r in rs if r.get(key) == x]
                     if vals:
                         xv.append(x if numeric else xs.index(x))
@@ -173,11 +175,15 @@ def boundaries(rows, grid) -> list[dict]:
     delays, _ = _values(rows, delay)
     rest = [k for k in grid if k not in (delay, "controller")]
     out = []
-    for combo, rs in _groups(rows, rest).items():
+    pd_rows = [r for r in rows if r.get("controller") == "pd"]
+    for combo, rs in _groups([r for r in rows if r.get("controller") != "pd"], rest).items():
+        # PD's runs at the same other options; an option left out of PD's runs (rct.lr, say) matches any value
+        ref = [r for r in pd_rows if all(r.get(k) in (v, None) for k, v in zip(rest, combo))]
         med = {(c, d): float(np.median(v)) for c in controllers for d in delays
-               if (v := [_score(r) for r in rs if r.get("controller") == c and r.get(delay) == d])}
+               if (v := [_score(r) for r in (ref if c == "pd" else rs)
+                         if r.get("controller") == c and r.get(delay) == d])}
         for c in controllers:
-            if c == "pd":
+            if c == "pd" or not any(r.get("controller") == c for r in rs):
                 continue
             common = [d for d in delays if (c, d) in med and ("pd", d) in med]
             worse = [d for d in common if med[(c, d)] >= med[("pd", d)]]

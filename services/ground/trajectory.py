@@ -145,13 +145,3 @@ def _read_waypoints(path: str):
         t.append(vals[0])
         p.append(tuple(vals[1:]))
     return tuple(t), tuple(p)
-
-
-SCENARIOS = {"step": Step, "circle": Circle, "figure8": FigureEight, "waypoints": Waypoints}
-
-
-def make(name: str):
-    try:
-        return SCENARIOS[name]()
-    except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIOS)}") from None

@@ -16,8 +16,8 @@ SPEC.toml:
                                                    # randint = [a, b] (both included), choice = [v, ...]
 
 Points are grid combination x random draw x seed. A point's options that belong to a part it does not fly (say
-`rct.lr` at a `pd` point) are left out of that point, and its row shows them empty; everything else that is bad
-fails before the first run, naming the point and the option.
+`rct.lr` at a `pd` point) are left out of that point, and its row shows them empty (points that become the same
+run are flown once); everything else that is bad fails before the first run, naming the point and the option.
 """
 from __future__ import annotations
 
@@ -55,7 +55,10 @@ class Point:
 
     @property
     def id(self) -> str:
-        text = json.dumps({"varied": self.varied, "seed": self.seed}, sort_keys=True, default=str)
+        """Names the run by its options (the mode aside: in process and mesh are bit-identical), so --resume
+        flies again what a changed spec changed."""
+        tree = {k: v for k, v in self.tree.items() if k != "mode"}
+        text = json.dumps(tree, sort_keys=True, default=str)
         return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
@@ -190,10 +193,10 @@ def points(spec: Spec, mesh: bool = False) -> list[Point]:
                     where = ", ".join(f"{k} = {v!r}" for k, v in varied.items()) or "base"
                     raise SpecError(f"point ({where}, seed {seed}): {exc}") from None
                 out.append(p)
-    ids = [p.id for p in out]
-    if len(set(ids)) != len(ids):
-        raise SpecError("two points have the same options (a value repeated in [grid]?)")
-    return out
+    unique = {}
+    for p in out:  # e.g. the pd points of a grid over rct.lr: the same run, flown once
+        unique.setdefault(p.id, p)
+    return list(unique.values())
 
 
 def prune(tree: dict, varied: dict) -> tuple[dict, tuple]:

@@ -10,6 +10,7 @@ ok). At the end the figures of `python -m services.analysis sweep DIR` are drawn
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -52,47 +53,40 @@ def done_points(out: str) -> dict[str, dict]:
     return rows
 
 
-def execute(todo: list[Point], out: str, scheduler: str | None, workers: int | None, on_row, quiet: bool,
-            stamps: dict | None = None) -> None:
-    """Run the points on dask; `on_row(point, result)` as each completes (in completion order). `stamps` gets the
-    wall times (s) at which the cluster was ready, the last row came and the cluster was closed (benchmark)."""
-    from distributed import Client, LocalCluster, as_completed
+@contextlib.contextmanager
+def connect(scheduler: str | None, workers: int | None):
+    """A dask Client: of the scheduler at `scheduler`, else of a LocalCluster of `workers` processes (closed after)."""
+    from distributed import Client, LocalCluster
 
-    from services.clock import wall_seconds
-
-    stamps = {} if stamps is None else stamps
-
-    cluster = None
     if scheduler:
-        client = Client(scheduler, timeout="20s")
-    else:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=":0")  # any free port: others may run clusters here
-        client = Client(cluster)
-    stamps["ready"] = wall_seconds()
-    try:
-        by_key = {}
-        futures = []
-        for p in todo:
-            run_dir = os.path.join(out, "runs", p.id)
-            fut = client.submit(run_point, p.tree, run_dir, key=f"rotorlink-point-{p.id}", pure=False)
-            by_key[fut.key] = p
-            futures.append(fut)
-        with _progress(len(todo), quiet) as advance:
-            for fut in as_completed(futures):
-                p = by_key[fut.key]
-                try:
-                    result = fut.result()
-                except Exception as exc:  # the worker died or could not unpickle: still a row
-                    result = {"status": "error", "error": f"{type(exc).__name__}: {exc}", "summary": ""}
-                on_row(p, result)
-                advance(result.get("status") == "ok")
-        stamps["last_row"] = wall_seconds()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-        stamps["closed"] = wall_seconds()
+        with Client(scheduler, timeout="20s") as client:
+            yield client
+        return
+    with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster, Client(cluster) as client:  # any free port
+        yield client
+
+
+def execute(client, todo: list[Point], out: str, on_row, quiet: bool) -> None:
+    """Run the points on dask; `on_row(point, result)` as each completes (in completion order)."""
+    from distributed import as_completed
+
+    by_key = {}
+    futures = []
+    for p in todo:
+        run_dir = os.path.join(out, "runs", p.id)
+        fut = client.submit(run_point, p.tree, run_dir, key=f"rotorlink-point-{p.id}", pure=False)
+        by_key[fut.key] = p
+        futures.append(fut)
+    with _progress(len(todo), quiet) as advance:
+        for fut in as_completed(futures):
+            p = by_key[fut.key]
+            try:
+                result = fut.result()
+            except Exception as exc:  # the worker died or could not unpickle: still a row
+                result = {"status": "error", "error": f"{type(exc).__name__}: {exc}", "summary": ""}
+            on_row(p, result)
+            advance(result.get("status") == "ok")
 
 
 class _progress:
@@ -103,10 +97,11 @@ class _progress:
     def __enter__(self):
         if self.quiet:
             return lambda ok: None
+        from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         self.bar = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[f]}"),
-                            TimeRemainingColumn(), transient=False)
+                            TimeRemainingColumn(), console=Console(stderr=True))
         self.bar.__enter__()
         self.task = self.bar.add_task("sweep", total=self.total, f="")
 
@@ -172,7 +167,8 @@ def main(argv=None) -> int:
             f.flush()
         if todo:
             try:
-                execute(todo, os.path.abspath(args.out), args.scheduler, args.workers, on_row, args.quiet)
+                with connect(args.scheduler, args.workers) as client:
+                    execute(client, todo, os.path.abspath(args.out), on_row, args.quiet)
             except KeyboardInterrupt:
                 print("interrupted: the rows so far are in results.jsonl (--resume continues)", file=sys.stderr)
                 return 130
