@@ -26,13 +26,10 @@ class ErrorDriven:
         inner = self.inner
         return {"diverged": bool(getattr(inner, "diverged", False)), "message": getattr(inner, "last_message", None)}
 
-    @property
-    def diverged(self) -> bool:
-        return bool(getattr(self.inner, "diverged", False))
-
-    @property
-    def last_message(self):
-        return getattr(self.inner, "last_message", None)
+    def __getattr__(self, name):  # the wrapped compensator's own API (weights(), diverged, ...) stays reachable
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
 
 
 def error_driven(dotted: str):
