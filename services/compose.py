@@ -22,10 +22,6 @@ def make_part(opts: RunOptions, kind: str):
     return part.make(opts.config_of(part), parts.context_of(opts))
 
 
-def make_path(opts: RunOptions):
-    return make_part(opts, "path")
-
-
 def make_plant(opts: RunOptions) -> PlantCore:
     plant = PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
     plant.disturbance = make_part(opts, "disturbance")

@@ -184,6 +184,8 @@ def build(tree: dict) -> RunOptions:
     unknown = sorted(set(tree) - top - own)
     if unknown:
         raise OptionError(f"unknown option(s): {', '.join(unknown)}")
+    if "scenario" not in tree:
+        raise OptionError(f"scenario: missing ({', '.join(parts.builtins('path'))} or module:Class)")
     kwargs = {"tables": _part_tables(tree)}
     for name, value in tree.items():
         if name in own and name not in top:
@@ -199,8 +201,6 @@ def build(tree: dict) -> RunOptions:
                 raise OptionError(f"link: {exc}") from None
         else:
             kwargs[name] = value
-    if "scenario" not in kwargs:
-        raise OptionError(f"scenario: missing ({', '.join(parts.builtins('path'))} or module:Class)")
     _check_kp(tree, kwargs)
     try:
         return RunOptions(**kwargs)
