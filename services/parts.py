@@ -16,11 +16,13 @@ own `__post_init__` errors fail at start, naming the key), and a class without `
 part is constructed as `Class(config, ctx)`: `config` is that Config instance (None without one), `ctx` the
 run's `Context`. Options of a part that is not flown are an error (they would be ignored).
 
-Registering a built-in is one line (strings are imported only when the part is flown, so torch stays unloaded
-while options are read):
+Registering a built-in is one line at the end of this file (strings are imported only when the part is flown, so
+torch stays unloaded while options are read); its options are then the table named after it, `[rct-da]` here:
 
-    register("compensator", "rct-da", "services.ground.rct_da:RCTDA", config="services.ground.rct_config:RCTConfig",
-             table="rct-da")
+    register("compensator", "rct-da", "services.ground.rct_da:RCTDA", config="services.ground.rct_da:RCTDAConfig")
+
+A compensator written in RCT's own form, `Class(config, seed)` with `step(xd, vd, ad, e, edot)`, adds
+`rct_form=True` (services/ground/compensators.py adapts it).
 """
 from __future__ import annotations
 
@@ -149,6 +151,7 @@ class Part:
     factory: Any  # "module:attr", a callable (config, ctx) -> part, or None (no part: `pd`)
     config: Any = None  # "module:attr" or a dataclass type, or None (takes no options)
     table: Optional[str] = None  # dotted name of its option table
+    rct_form: bool = False  # a compensator in RCT's own form (services/ground/compensators.py)
 
     @property
     def config_class(self):
@@ -161,6 +164,10 @@ class Part:
     def make(self, config, ctx: Context):
         if self.factory is None:
             return None
+        if self.rct_form:
+            from services.ground.compensators import error_driven
+
+            return error_driven(self.factory)(config, ctx)
         f = _load(self.factory) if isinstance(self.factory, str) else self.factory
         return f(config, ctx)
 
@@ -168,14 +175,18 @@ class Part:
 REGISTRY: dict[str, dict[str, Part]] = {kind: {} for kind in KINDS}
 
 
-def register(kind: str, name: str, factory, config=None, table: str | None = None) -> None:
+def register(kind: str, name: str, factory, config=None, table: str | None = None, rct_form: bool = False) -> None:
     """Name a built-in part. `factory(config, ctx)` builds it (a class is a factory); `table` defaults to `name`
-    when the part has a config."""
+    when the part has a config. `rct_form`: a compensator written like RCT, `Class(config, seed)` with
+    `step(xd, vd, ad, e, edot)` (factory is then "module:Class"), adapted to the Compensator Protocol."""
     if kind not in REGISTRY:
         raise ValueError(f"unknown part kind {kind!r}; one of {', '.join(KINDS)}")
     if ":" in name or "." in name:
         raise ValueError(f"built-in part name {name!r} must not contain ':' or '.'")
-    REGISTRY[kind][name] = Part(kind, name, factory, config, table or (name if config is not None else None))
+    if rct_form and (kind != "compensator" or not isinstance(factory, str)):
+        raise ValueError("rct_form is for a compensator named as \"module:Class\"")
+    REGISTRY[kind][name] = Part(kind, name, factory, config, table or (name if config is not None else None),
+                                rct_form)
 
 
 def builtins(kind: str) -> list[str]:
@@ -281,8 +292,7 @@ def _path(config, ctx):
 # ----------------------------------------------------------------------------------------------- built-ins
 
 register("compensator", "pd", None)
-register("compensator", "rct", "services.ground.compensators:RCTCompensator",
-         config="services.ground.rct_config:RCTConfig", table="rct")
+register("compensator", "rct", "services.ground.rct:RCT", config="services.ground.rct_config:RCTConfig", rct_form=True)
 register("path", "step", _path, config="services.ground.trajectory:Step")
 register("path", "circle", _path, config="services.ground.trajectory:Circle")
 register("path", "figure8", _path, config="services.ground.trajectory:FigureEight")

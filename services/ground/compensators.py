@@ -1,8 +1,8 @@
 """Built-in compensators behind the services.parts.Compensator Protocol.
 
-`error_driven(cls)` adapts a compensator written in RCT's own form, `Class(config, seed)` with
-`step(xd, vd, ad, e, edot)`, where e and ė are measured against the path at the fix's time; RCT is registered that
-way, and so can any other of that form (`register("compensator", NAME, error_driven("module:Class"), ...)`).
+`error_driven("module:Class")` adapts a compensator written in RCT's own form, `Class(config, seed)` with
+`step(xd, vd, ad, e, edot)`, where e and ė are measured against the path at the fix's time. RCT is registered that
+way (`register(..., rct_form=True)` in services/parts.py), and so can any other of that form.
 """
 from __future__ import annotations
 
@@ -41,8 +41,3 @@ def error_driven(dotted: str):
             mod.configure_torch()
         return ErrorDriven(getattr(mod, name)(config, ctx.seed))
     return factory
-
-
-def RCTCompensator(config, ctx: Context) -> ErrorDriven:
-    """The paper's RCT (services/ground/rct.py); config.kp equals the onboard's kp (services.options checks)."""
-    return error_driven("services.ground.rct:RCT")(config, ctx)
