@@ -1,10 +1,10 @@
 """Sweep engine: 12 runs of the 400 s circle (6 PD, 6 RCT), serial in this process against dask on 1 and 2 workers.
 
-Prints the parallel speed-up (serial / 2 workers; target >= 1.5x) and the engine's per-run overhead (1 worker
-against serial, as a share of the mean run; target <= 3 %). Both are given on warm workers (each has flown one
-short run, so torch and python-control are imported, as the serial process has) and end to end (cluster start-up,
-worker imports and close included). The overhead is given in wall time and in CPU time (this process, which holds
-the LocalCluster's scheduler, plus the workers); CPU time is the steadier figure on a machine shared with others.
+Prints the parallel speed-up (serial / 2 warm workers, best of 3 interleaved repeats, beside a bare process pool
+of 2; target >= 1.5x), the once-per-sweep costs (cluster start-up, worker imports, close), and the engine's
+per-run overhead (each run flown here and then on one warm worker, back to back; target <= 3 %), in wall and in CPU
+time (the worker's). Warm: each worker has flown one short run, so torch and python-control are imported, as this
+process has.
 Run: /work/main/.venv/bin/python bench/bench_sweep.py
 """
 from __future__ import annotations
@@ -22,22 +22,6 @@ from services.sweep.__main__ import connect, execute  # noqa: E402
 
 SPEC = {"scenario": "circle", "seeds": [0, 1, 2, 3, 4, 5], "base": {"duration": 400.0},
         "grid": {"controller": ["pd", "rct"]}}
-
-
-def engine(pts, workers: int, out: str, warm_tree: dict) -> dict:
-    t = {"start": wall_seconds()}
-    rows = []
-    with connect(None, workers) as client:
-        t["up"] = wall_seconds()
-        client.run(run_point, warm_tree)  # every worker imports what a run needs
-        t["warm"] = wall_seconds()
-        cpu0 = sum(client.run(time.process_time).values()) + time.process_time()
-        execute(client, pts, out, lambda p, r: rows.append(r), quiet=True)
-        t["done"] = wall_seconds()
-        t["cpu"] = sum(client.run(time.process_time).values()) + time.process_time() - cpu0
-    t["closed"] = wall_seconds()
-    assert len(rows) == len(pts) and all(r["status"] == "ok" for r in rows), rows
-    return t
 
 
 def paired(pts, warm_tree: dict) -> list[tuple[float, float, float, float]]:
@@ -60,36 +44,68 @@ def paired(pts, warm_tree: dict) -> list[tuple[float, float, float, float]]:
     return out
 
 
-def main() -> None:
+def _nothing():
+    return None
+
+
+def main(repeats: int = 3) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+
     pts = points(parse_spec(SPEC))
-    assert len(pts) == 12
-    warm = {**pts[-1].tree, "duration": 1.0}  # an RCT run: torch too
-    run_point(warm)  # imports (torch, control) before the serial clock starts
     n = len(pts)
+    assert n == 12
+    trees = [p.tree for p in pts]
+    warm = {**trees[-1], "duration": 1.0}  # an RCT run: torch too
+    run_point(warm)  # imports (torch, control) before the serial clock starts
     pairs = paired(pts, warm)
-    t0, c0 = wall_seconds(), time.process_time()
-    serial_rows = [run_point(p.tree) for p in pts]
-    serial, serial_cpu = wall_seconds() - t0, time.process_time() - c0
-    assert all(r["status"] == "ok" for r in serial_rows)
-    with tempfile.TemporaryDirectory() as out:
-        two = engine(pts, 2, out, warm)
+    serial, engine, pool = [], [], []
+    t0 = wall_seconds()
+    with tempfile.TemporaryDirectory() as out, connect(None, 2) as client, \
+            ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as ex:
+        up = wall_seconds() - t0
+        client.run(run_point, warm)
+        warm_s = wall_seconds() - t0 - up
+        list(ex.map(run_point, [warm] * 4, chunksize=1))
+        for _ in range(repeats):  # interleaved; the minimum of each is the least disturbed by others' work
+            t = wall_seconds()
+            assert all(run_point(tr)["status"] == "ok" for tr in trees)
+            serial.append(wall_seconds() - t)
+            rows = []
+            t = wall_seconds()
+            execute(client, pts, out, lambda p, r: rows.append(r), quiet=True)
+            engine.append(wall_seconds() - t)
+            assert len(rows) == n and all(r["status"] == "ok" for r in rows)
+            t = wall_seconds()
+            list(ex.map(run_point, trees, chunksize=1))
+            pool.append(wall_seconds() - t)
+        t = wall_seconds()
+        for _ in range(50):  # the engine's own round trip: submit, schedule, run nothing, return
+            client.submit(_nothing, pure=False).result()
+        trip = (wall_seconds() - t) / 50
+        t = wall_seconds()
+    close = wall_seconds() - t
+    s, e, b = min(serial), min(engine), min(pool)
     print(f"12 runs of the 400 s circle (6 PD, 6 RCT), in process; {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.1f} (others share this machine)")
-    print(f"  serial, this process: {serial:6.1f} s wall, {serial_cpu:6.1f} s CPU ({serial / n:.2f} s per run)")
-    print(f"  dask, 2 workers: {two['done'] - two['warm']:6.1f} s wall on warm workers; end to end "
-          f"{two['closed'] - two['start']:.1f} s (start-up {two['up'] - two['start']:.1f} s, warm-up "
-          f"{two['warm'] - two['up']:.1f} s, close {two['closed'] - two['done']:.1f} s)")
-    print(f"  speed-up, 2 workers over serial: {serial / (two['done'] - two['warm']):.2f}x on warm workers, "
-          f"{serial / (two['closed'] - two['start']):.2f}x end to end   (target >= 1.5x)")
+          f"load average {os.getloadavg()[0]:.1f} (others share this machine); best of {repeats}, interleaved")
+    print(f"  serial, this process:            {s:6.1f} s ({s / n:.2f} s per run; all: "
+          f"{', '.join(f'{x:.1f}' for x in serial)})")
+    print(f"  dask, 2 warm workers:            {e:6.1f} s (all: {', '.join(f'{x:.1f}' for x in engine)})")
+    print(f"  bare ProcessPoolExecutor of 2:   {b:6.1f} s (all: {', '.join(f'{x:.1f}' for x in pool)})")
+    print(f"  speed-up, 2 workers over serial: {s / e:.2f}x (target >= 1.5x); a bare pool of 2 processes: "
+          f"{s / b:.2f}x")
+    print(f"  once per sweep: cluster start-up {up:.1f} s, worker imports {warm_s:.1f} s, close (with the pool) "
+          f"{close:.1f} s; end to end these 12 runs would take {up + warm_s + e + close:.1f} s = "
+          f"{s / (up + warm_s + e + close):.2f}x")
+    print(f"  engine round trip of an empty task, one at a time: {1000 * trip:.1f} ms = {100 * trip / (s / n):.2f} % "
+          f"of a run   (target <= 3 %)")
     wall = sorted((b - a) / a for a, b, _, _ in pairs)
     cpu = sorted((d - c) / c for _, _, c, d in pairs)
     ms = sorted(1000 * (b - a) for a, b, _, _ in pairs)
     print(f"  engine overhead per run (one warm worker, each run submitted and awaited, paired with the same run "
           f"here): median {100 * wall[n // 2]:+.1f} % wall ({ms[n // 2]:+.0f} ms; range {100 * wall[0]:+.1f} to "
           f"{100 * wall[-1]:+.1f} %), median {100 * cpu[n // 2]:+.1f} % CPU   (target <= 3 %)")
-    start_cost = (two["up"] - two["start"]) + (two["warm"] - two["up"]) + (two["closed"] - two["done"])
-    print(f"  once per sweep: start-up, worker imports and close {start_cost:.1f} s "
-          f"(= {100 * start_cost / serial:.0f} % of these 12 runs flown serially)")
 
 
 if __name__ == "__main__":
