@@ -4,8 +4,7 @@ The in-process loop and every mesh service call these factories, so both fly the
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
+from services import parts
 from services.ground.core import GroundCore
 from services.link.clock_model import ClockModel
 from services.link.delivery import LinkReceiver
@@ -14,42 +13,57 @@ from services.onboard.controller import OnboardController
 from services.onboard.core import OnboardCore
 from services.options import RunOptions
 from services.plant.core import PlantCore
+from services.plant.disturbance import Disturbance
 from services.plant.model import Helicopter
 from services.seeding import rng
 
 
+def make_part(opts: RunOptions, kind: str):
+    """The part of `kind` the options name, built from its option table."""
+    part = parts.resolve(kind, getattr(opts, parts.KINDS[kind]))
+    return part.make(opts.config_of(part), parts.context_of(opts))
+
+
 def make_plant(opts: RunOptions) -> PlantCore:
-    return PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
+    plant = PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
+    plant.disturbance = make_part(opts, "disturbance")
+    return plant
 
 
 def make_onboard(opts: RunOptions) -> OnboardCore:
-    heli = Helicopter(opts.plant, opts.plant_dt)
     cfg = opts.onboard
-    controller = OnboardController(heli, opts.dt, cfg, delay=opts.actuation_delay)
+    controller = make_part(opts, "onboard")
     sensing = None
     if not opts.sensors.ideal:
         from services.onboard.sensors import Sensing
 
+        # The state estimator runs on the built-in controller's linear model.
         sensing = Sensing(opts.sensors, opts.seed, controller.design, opts.dt)
     return OnboardCore(controller, opts.gps_every, opts.path, cfg.link_timeout, cfg.fallback_tau, sensing)
 
 
 def make_ground(opts: RunOptions) -> GroundCore:
-    rct = None
-    if opts.controller == "rct":
-        from services.ground.rct import RCT, configure_torch
-
-        configure_torch()
-        rct = RCT(replace(opts.rct, kp=opts.onboard.kp), opts.seed)  # v = kp e + kd e_dot uses the onboard's kp
+    """The ground core with the run's compensator. rct-da is a ground of its own (GroundCoreDA: the delay
+    estimator, the preview, learning through the loop model), beyond what the Compensator Protocol carries."""
     if opts.controller == "rct-da":
         from services.ground.rct import configure_torch
         from services.ground.rct_da import RCTDA, GroundCoreDA
 
         configure_torch()
-        design = make_onboard(opts).controller.design  # the onboard's own linear model and LQR
+        design = make_part(opts, "onboard").design  # the onboard's own linear model and LQR
         rct_da = RCTDA(opts.rct_da, opts.seed, opts.rct, design, opts.onboard.kp, opts.dt)
         return GroundCoreDA(opts.path, opts.dt, opts.gps_every, rct_da, make_clock(opts), opts.onboard.link_timeout)
-    return GroundCore(opts.path, opts.dt, rct, opts.onboard.link_timeout, make_clock(opts))
+    return GroundCore(opts.path, opts.dt, make_part(opts, "compensator"), opts.onboard.link_timeout,
+                      make_clock(opts))
+
+def lqr_pd(config, ctx: parts.Context) -> OnboardController:
+    """The built-in onboard controller: LQR velocity loop + position P (services/onboard/controller.py)."""
+    return OnboardController(Helicopter(ctx.plant, ctx.plant_dt), ctx.dt, config, delay=ctx.actuation_delay)
+
+
+def vibration(config, ctx: parts.Context) -> Disturbance:
+    """The built-in engine-vibration disturbance (services/plant/disturbance.py)."""
+    return Disturbance(config, ctx.seed, ctx.plant_dt)
 
 
 def make_cores(opts: RunOptions):

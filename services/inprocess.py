@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import compose, graph, messages, reports
+from services import compose, graph, messages, parts, reports
 from services.clock import to_ns, wall_seconds
 from services.link.delivery import LinkReceiver
 from services.metrics import tracking_error
@@ -131,7 +131,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}
     summary["faults"] = fault_list(faults)
     if ground.rct is not None:
-        summary["rct"] = {"fixes_used": ground.fixes_used, "diverged": bool(ground.rct.diverged)}
+        summary["rct"] = {"fixes_used": ground.fixes_used, **parts.report(ground.rct)}  # the compensator's
     if hasattr(ground, "estimator"):
         summary["delay_estimate"] = ground.estimator.summary()
     return summary, series

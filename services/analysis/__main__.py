@@ -1,5 +1,5 @@
 """`python -m services.analysis report FILE -o DIR`, `compare A B ... -o DIR` (files or run directories) and
-`faults FILE -o DIR`."""
+`faults FILE -o DIR` and `sweep DIR` (the figures of a sweep, services/analysis/sweep.py)."""
 from __future__ import annotations
 
 import argparse
@@ -74,7 +74,18 @@ def main(argv=None) -> int:
     fl = sub.add_parser("faults", help="error and C_N against time with outages and fault events, from a log")
     fl.add_argument("file", help="run.mcap or a run directory containing it")
     fl.add_argument("-o", "--out", required=True, help="output directory (faults.png, faults.json)")
+    sw = sub.add_parser("sweep", help="figures of a sweep directory (python -m services.sweep): PNGs in DIR")
+    sw.add_argument("dir", help="the sweep's output directory (results.jsonl or results.csv)")
     args = p.parse_args(argv)
+    if args.command == "sweep":
+        from services.analysis.sweep import analyse
+
+        if not os.path.isdir(args.dir):
+            print(f"error: {args.dir!r} is not a directory", file=sys.stderr)
+            return 2
+        for line in analyse(args.dir):
+            print(line)
+        return 0
     try:
         if args.command == "report":
             m = report(args.file, args.out, not args.no_figures)

@@ -1,20 +1,27 @@
-"""The ground station's core: the path, the freshest GPS fix received, and (for `rct`) the compensator.
+"""The ground station's core: the path, the freshest GPS fix received, and the compensator (services.parts).
 
 The error fed to the network is measured at the fix's own stamp (path at t_fix minus the fix): over a delayed
 link the fix is old, and comparing it with the path *now* would add a spurious lag of delay x speed.
 
 No wind-up: every fix echoes the weight `comp` the onboard gave this ground's compensation. The network learns
 only from fixes flown with it as sent (comp = 1). While the ground is blind (the up link silent for
-`link_timeout`, or the onboard in its failsafe) the compensation is not checked by anything, so it leaks towards
-zero with rct.forget_tau instead of being flown stale when the link comes back.
+`link_timeout`, or the onboard in its failsafe) the compensation is not checked by anything, so it fades towards
+zero (the compensator's `fade`; RCT: rct.forget_tau) instead of being flown stale when the link comes back.
 """
 from __future__ import annotations
 
-import math
-
 from services.clock import from_ns, to_ns
 from services.messages import Fault, Gps, Ref
+from services.parts import Fix, PathPoint
 from services.rejects import Rejected, check_message
+
+
+def parts_fix(fix: Gps, path) -> Fix:
+    """A fix as services.parts.Compensator sees it, with the path at the fix's own stamp."""
+    t_fix = from_ns(fix.stamp_ns)
+    (fx, fy, _), (fvx, fvy, _), (fax, fay, _) = path.sample(t_fix)
+    return Fix(t_fix, (fix.x, fix.y), (fix.vx, fix.vy), PathPoint(t_fix, (fx, fy), (fvx, fvy), (fax, fay)),
+               (fix.cn_x, fix.cn_y), fix.comp, from_ns(fix.ref_stamp_ns) if fix.ref_stamp_ns >= 0 else None)
 
 
 class UpLinkWatch:
@@ -48,8 +55,9 @@ class UpLinkWatch:
 
 
 class GroundCore:
-    """`link_timeout` (s): an up-link arrival gap this long is a fault (reported in `faults`). `clock`: the
-    ground's clock model (services/link/clock_model.py); the stamps it writes are in it."""
+    """`rct`: any services.parts.Compensator (None = PD). `link_timeout` (s): an up-link arrival gap this long is
+    a fault (reported in `faults`). `clock`: the ground's clock model (services/link/clock_model.py); the stamps
+    it writes are in it."""
 
     def __init__(self, path, dt: float, rct=None, link_timeout: float = 0.5, clock=None):
         self.path = path
@@ -94,13 +102,15 @@ class GroundCore:
         self.watch.step(t, self._fresh)
         (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t)
         if self.rct is not None:
+            now = PathPoint(t, (xd, yd), (vxd, vyd), (axd, ayd))
             if self._fresh and self._fix.comp >= 1.0:
-                self._learn((xd, yd), (vxd, vyd), (axd, ayd))
-            elif self.blind:
-                self.rct.leak(math.exp(-(t - self._t_prev) / self.rct.config.forget_tau))
-                cn, cn_dot = self.rct.predict((xd, yd), (vxd, vyd), (axd, ayd))
-                self.cn = (float(cn[0]), float(cn[1]))
-                self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
+                self._learn(now)
+            elif self.blind and hasattr(self.rct, "fade"):
+                # Nobody checks this compensation: fade it (services.parts.Compensator.fade) rather than fly it
+                # stale when the link comes back.
+                faded = self.rct.fade(t - self._t_prev, now)
+                if faded is not None:
+                    self._set(*faded)
         self._t_prev = t
         self._fresh = False
         stamp = to_ns(t) if self.clock is None else self.clock.ground_ns(to_ns(t))
@@ -109,15 +119,13 @@ class GroundCore:
         self._seq += 1
         return msg
 
-    def _learn(self, xd, vd, ad) -> None:
-        fix = self._fix
-        (fx, fy, _), (fvx, fvy, _), _ = self.path.sample(from_ns(fix.stamp_ns))
-        e = (fx - fix.x, fy - fix.y)
-        edot = (fvx - fix.vx, fvy - fix.vy)
-        cn, cn_dot = self.rct.step(xd, vd, ad, e, edot)
+    def _learn(self, now: PathPoint) -> None:
+        self._set(*self.rct.step(now, parts_fix(self._fix, self.path)))
+        self.fixes_used += 1
+
+    def _set(self, cn, cn_dot) -> None:
         self.cn = (float(cn[0]), float(cn[1]))
         self.cn_dot = (float(cn_dot[0]), float(cn_dot[1]))
-        self.fixes_used += 1
 
     @property
     def faults(self) -> list[Fault]:

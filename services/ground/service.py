@@ -8,7 +8,7 @@ run dir, and a ground respawned by the launcher (--rejoin) restores it and start
 """
 import math
 
-from services import graph
+from services import graph, parts
 from services.clock import to_ns
 from services.compose import make_ground
 from services.ground.checkpoint import CHECKPOINT_S, restore, save, supported
@@ -58,7 +58,7 @@ async def body(shell):
     if hasattr(ground, "estimator"):
         extra["delay_estimate"] = ground.estimator.summary()
     if ground.rct is not None:
-        extra["rct"] = {"diverged": bool(ground.rct.diverged), "message": ground.rct.last_message}
+        extra["rct"] = parts.report(ground.rct)  # the compensator's own report (services.parts)
     shell.done(extra)
 
 
