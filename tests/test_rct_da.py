@@ -110,9 +110,11 @@ def test_clock_offset_leaves_pd_and_rct_unchanged():
 
 def test_bad_rct_da_option_names_the_field():
     with pytest.raises(OptionError, match="rct_da: .*lr"):
-        build({"scenario": "step", "rct_da": {"lr": 5.0}})
+        build({"scenario": "step", "controller": "rct-da", "rct_da": {"lr": 5.0}})
     with pytest.raises(OptionError, match="rct_da: unknown key"):
-        build({"scenario": "step", "rct_da": {"bogus": 1}})
+        build({"scenario": "step", "controller": "rct-da", "rct_da": {"bogus": 1}})
+    with pytest.raises(OptionError, match=r"rct_da.lr: set, but controller = 'pd' does not use \[rct_da\]"):
+        build({"scenario": "step", "rct_da": {"lr": 0.01}})  # it would be ignored
     with pytest.raises(OptionError, match="sensors: .*gps_dropout"):
         build({"scenario": "step", "sensors": {"gps_dropout": 120.0}})
     with pytest.raises(OptionError, match="clock_drift_ppm"):

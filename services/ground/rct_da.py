@@ -246,6 +246,10 @@ class RCTDA:
     def last_message(self) -> str | None:
         return self.net.last_message
 
+    def report(self) -> dict:
+        """For the summary (services.parts.report), as the paper's RCT reports."""
+        return {"diverged": bool(self.diverged), "message": self.last_message}
+
 
 def _due(sample, t: float) -> bool:
     """Is `sample` (see RCTDA._sample) what the onboard flies at t? A preview sample only from its play time."""
