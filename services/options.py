@@ -218,14 +218,10 @@ def build(tree: dict) -> RunOptions:
 def _table(name: str, cls, value) -> object:
     if not isinstance(value, dict):
         raise OptionError(f"{name}: must be a table")
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(value) - known)
-    if unknown:
-        raise OptionError(f"{name}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
     try:
-        return cls(**value)
-    except (ValueError, TypeError) as exc:
-        raise OptionError(f"{name}: {exc}") from None
+        return parts.fill(cls, value, name)
+    except parts.PartError as exc:
+        raise OptionError(str(exc)) from None
 
 
 def _get(tree: dict, dotted: str):

@@ -236,6 +236,11 @@ def make_config(part: Part, values: dict | None):
         if values:
             raise PartError(f"{table}: {part.name} takes no options, got {', '.join(sorted(values))}")
         return None
+    return fill(cls, values, table)
+
+
+def fill(cls, values: dict, table: str):
+    """`cls(**values)` for the option table `table`; PartError names the table and the key."""
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - known)
     if unknown:

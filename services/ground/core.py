@@ -24,6 +24,18 @@ def parts_fix(fix: Gps, path) -> Fix:
                (fix.cn_x, fix.cn_y), fix.comp, from_ns(fix.ref_stamp_ns) if fix.ref_stamp_ns >= 0 else None)
 
 
+def accept_fix(msg: Gps, rejected: dict) -> bool:
+    """A fix a ground may use: a valid Gps with comp in [0, 1]; a refusal is counted in `rejected` by reason."""
+    try:
+        check_message(msg, Gps)
+        if not 0.0 <= msg.comp <= 1.0:
+            raise Rejected("out of range", f"comp={msg.comp}")
+    except Rejected as exc:  # hostile or broken: counted, never learnt from
+        rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
+        return False
+    return True
+
+
 class UpLinkWatch:
     """The ground's view of the up link: a gap of `link_timeout` s between fresh fixes is a fault, and so is the
     end of it (Fault messages in `faults`). Shared by every ground core."""
@@ -77,12 +89,7 @@ class GroundCore:
 
     def on_gps(self, msg: Gps, t_rx_ns: int | None = None) -> None:
         """Keep the freshest fix by stamp, so arrival order and duplicates do not change the result."""
-        try:
-            check_message(msg, Gps)
-            if not 0.0 <= msg.comp <= 1.0:
-                raise Rejected("out of range", f"comp={msg.comp}")
-        except Rejected as exc:  # hostile or broken: counted, never learnt from
-            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+        if not accept_fix(msg, self.rejected):
             return
         if msg.stamp_ns > self._fix_stamp:
             self._fix, self._fix_stamp, self._fresh = msg, msg.stamp_ns, True

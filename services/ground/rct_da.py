@@ -29,12 +29,11 @@ from dataclasses import replace
 import numpy as np
 
 from services.clock import from_ns, to_ns
-from services.ground.core import UpLinkWatch
+from services.ground.core import UpLinkWatch, accept_fix
 from services.messages import DelayEstimate, Gps, Ref
 
 from services.onboard.core import OnboardCore
 from services.onboard.playout import Playout
-from services.rejects import Rejected, check_message
 
 from .delay_estimator import DelayEstimator
 from .loop_model import LoopModel
@@ -300,12 +299,7 @@ class GroundCoreDA:
 
     def on_gps(self, msg: Gps, t_rx_ns: int | None = None) -> None:
         """A fix delivered at t_rx_ns (run time; the ground reads it on its own clock)."""
-        try:
-            check_message(msg, Gps)
-            if not 0.0 <= msg.comp <= 1.0:
-                raise Rejected("out of range", f"comp={msg.comp}")
-        except Rejected as exc:  # hostile or broken: counted, never learnt from
-            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+        if not accept_fix(msg, self.rejected):
             return
         if t_rx_ns is not None:
             self.estimator.on_fix(msg, self.clock.ground_ns(t_rx_ns))
