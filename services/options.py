@@ -98,6 +98,8 @@ class RunOptions:
                               f"{self.actuation_delay!r}")
         if not isinstance(self.logger, bool):
             raise OptionError(f"logger: must be true or false, got {self.logger!r}")
+        if self.mode == "in-process" and not self.logger:
+            raise OptionError("logger: only a mesh run has a logger; the in-process loop would ignore it")
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:
             raise OptionError(f"gps_every: must be an integer >= 1, got {self.gps_every!r}")
 

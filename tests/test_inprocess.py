@@ -86,6 +86,7 @@ def test_summary_and_time_series_files(tmp_path):
     ({"scenario": "step", "plant_dt": 0.03}, "plant_dt"),
     ({"scenario": "step", "bogus": 1}, "bogus"),
     ({"scenario": "step", "clock": "wall"}, "clock"),
+    ({"scenario": "step", "logger": False}, "logger"),  # the in-process loop would ignore it
 ])
 def test_bad_options_name_the_field(tree, field):
     with pytest.raises(OptionError, match=field):
