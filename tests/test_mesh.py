@@ -59,6 +59,8 @@ def test_end_to_end_short_runs(tmp_path, scenario):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "mesh" and summary["clock"] == "sim" and summary["sim_s"] == pytest.approx(3.0)
+    ref, _ = run_inprocess(build({"scenario": scenario, "duration": 3.0}))
+    assert summary["error_cm"] == ref["error_cm"]  # the flight's outcome: the reference's, to the last bit
     assert (out / "run.mcap").stat().st_size > 0
     assert not processes_mentioning(str(out))
 
