@@ -22,16 +22,40 @@ from services.viewer.core import PREFIX as VIEW_PREFIX
 YIELD_EVERY = 256  # --fast: let the event loop breathe this often
 
 
-def file_topics(path: str) -> list[str]:
+def file_summary(path: str):
+    """The summary section of a finished MCAP file (None when it has none)."""
     check_file(path)
     with open(path, "rb") as f:
         try:
-            summary = make_reader(f).get_summary()
+            return make_reader(f).get_summary()
         except Exception as exc:
             raise _corrupt(path, exc) from None
+
+
+def file_topics(path: str) -> list[str]:
+    summary = file_summary(path)
     if summary is None:
         raise LogFileError(f"{path}: MCAP file has no summary (channels unknown)")
     return sorted({c.topic for c in summary.channels.values()})
+
+
+async def paced(path: str, topics, start_ns, end_ns, rate):
+    """The log's records (topic, log_ns, publish_ns, seq, data), each released at its log time divided by `rate`
+    from the first; with `rate` None back to back, letting the event loop run every YIELD_EVERY records."""
+    clock = WallClock()
+    first = None
+    n = 0
+    for record in iter_records(path, topics, start_ns, end_ns):
+        log_ns = record[1]
+        if rate is not None:
+            if first is None:
+                first = log_ns
+                clock.start()
+            await clock.sleep_until((log_ns - first) * 1e-9 / rate)
+        elif n % YIELD_EVERY == 0:
+            await asyncio.sleep(0)
+        yield record
+        n += 1
 
 
 def select_topics(topics: list[str], wanted: list[str] | None) -> list[str]:
@@ -80,17 +104,8 @@ async def replay(args) -> int:
 
 
 async def _one_pass(path, topics, pubs, start_ns, end_ns, rate) -> int:
-    clock = WallClock()
-    first = None
     n = 0
-    for topic, log_ns, _pub, _seq, data in iter_records(path, topics, start_ns, end_ns):
-        if rate is not None:
-            if first is None:
-                first = log_ns
-                clock.start()
-            await clock.sleep_until((log_ns - first) * 1e-9 / rate)
-        elif n % YIELD_EVERY == 0:
-            await asyncio.sleep(0)
+    async for topic, log_ns, _pub, _seq, data in paced(path, topics, start_ns, end_ns, rate):
         pubs[topic].put_raw(data, log_ns)
         n += 1
     return n

@@ -10,27 +10,19 @@ from __future__ import annotations
 import asyncio
 import sys
 
-from mcap.reader import make_reader
-
-from services.clock import WallClock, to_ns, wall_seconds
-from services.logger.reader import _corrupt, check_file, iter_records
+from services.clock import to_ns, wall_seconds
+from services.logger.replay import file_summary, paced
 from services.viewer.server import AddressError, LiveServer, parse_address
 
 BACKLOG = 1 << 16  # per client: a replay at --fast should not outrun a client that reads as it comes
 WAIT_S = 30.0  # default --wait with --live: time to open Foxglove and connect
 SETTLE_S = 0.5  # after the first subscription, for the client's other subscriptions to arrive
 LINGER_S = 1.0  # after the last message, before the server closes (queued messages leave)
-YIELD_EVERY = 256
 
 
 def file_channels(path: str) -> dict[str, tuple[str, bytes]]:
     """{topic: (schema name, schema bytes)} of a finished MCAP file."""
-    check_file(path)
-    with open(path, "rb") as f:
-        try:
-            summary = make_reader(f).get_summary()
-        except Exception as exc:
-            raise _corrupt(path, exc) from None
+    summary = file_summary(path)
     out = {}
     for ch in (summary.channels.values() if summary else ()):
         schema = summary.schemas.get(ch.schema_id)
@@ -52,18 +44,9 @@ async def _serve(args, server: LiveServer, topics: list[str]) -> int:
     rate = None if args.fast else args.rate
     total = 0
     while True:
-        clock, first, n = WallClock(), None, 0
-        for topic, log_ns, _pub, _seq, data in iter_records(args.file, topics, start_ns, end_ns):
-            if rate is not None:
-                if first is None:
-                    first = log_ns
-                    clock.start()
-                await clock.sleep_until((log_ns - first) * 1e-9 / rate)
-            elif n % YIELD_EVERY == 0:
-                await asyncio.sleep(0)
+        async for topic, log_ns, _pub, _seq, data in paced(args.file, topics, start_ns, end_ns, rate):
             server.log(topic, data, log_ns)
-            n += 1
-        total += n
+            total += 1
         if not args.loop:
             break
     await asyncio.sleep(LINGER_S)
