@@ -51,22 +51,25 @@ def hosts():
         sh("ip", "netns", "del", ground)
 
 
-def test_services_on_two_hosts_fly_the_in_process_run(hosts, tmp_path):
-    heli, ground = hosts
-    out = str(tmp_path)
-    tree = {"scenario": "circle", "controller": "rct", "duration": 6.0, "mode": "mesh", "out": out,
-            "link": {"delay": 0.2, "loss": 5.0}}
-    with open(os.path.join(out, "options.json"), "w") as f:
-        json.dump(build(tree).to_tree(), f)
-    plant, onboard, gnd = f"tcp/{HELI}:7447", f"tcp/{HELI}:7448", f"tcp/{GROUND}:7447"
-    common = ["--run", "twohosts", "--options", os.path.join(out, "options.json"), "--out", out]
-    services = {  # name: (host, module and its arguments)
+def endpoints(scheme: str):
+    """The plant's and the onboard's endpoints on the helicopter, the ground's on the ground station."""
+    return f"{scheme}/{HELI}:7447", f"{scheme}/{HELI}:7448", f"{scheme}/{GROUND}:7447"
+
+
+def two_host_services(heli: str, ground: str, scheme: str) -> dict:
+    """name: (host, module and its arguments), the way they would be started by hand on the two machines."""
+    plant, onboard, gnd = endpoints(scheme)
+    return {
         "plant": (heli, ["services.plant", "--listen", plant]),
         "onboard": (heli, ["services.onboard", "--listen", onboard, "--connect", plant]),
         "ground": (ground, ["services.ground", "--listen", gnd, "--connect", plant, "--connect", onboard]),
         "logger": (ground, ["services.logger", "record", "--connect", plant, "--connect", onboard,
                             "--connect", gnd]),
     }
+
+
+def fly_by_hand(services: dict, common: list[str]) -> None:
+    """Start each service in its namespace and wait for all to end of themselves; each must exit 0."""
     procs = {}
     try:
         for name, (ns, args) in services.items():
@@ -78,6 +81,17 @@ def test_services_on_two_hosts_fly_the_in_process_run(hosts, tmp_path):
             p.kill()
     for name, p in procs.items():
         assert p.returncode == 0, (name, results[name][1][-2000:])
+
+
+def test_services_on_two_hosts_fly_the_in_process_run(hosts, tmp_path):
+    heli, ground = hosts
+    out = str(tmp_path)
+    tree = {"scenario": "circle", "controller": "rct", "duration": 6.0, "mode": "mesh", "out": out,
+            "link": {"delay": 0.2, "loss": 5.0}}
+    with open(os.path.join(out, "options.json"), "w") as f:
+        json.dump(build(tree).to_tree(), f)
+    common = ["--run", "twohosts", "--options", os.path.join(out, "options.json"), "--out", out]
+    fly_by_hand(two_host_services(heli, ground, "tcp"), common)
     series = series_from_log(build(tree), os.path.join(out, "run.mcap"))  # no shared disk: what the mesh carried
     _, ref = run_inprocess(build({**tree, "mode": "in-process"}))
     assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9 and np.max(np.abs(series["y"] - ref["y"])) <= 1e-9
@@ -101,34 +115,21 @@ def test_two_hosts_over_mtls_refuse_and_deny_outsiders(hosts, tmp_path):
             "link": {"delay": 0.2, "loss": 5.0}}
     with open(os.path.join(out, "options.json"), "w") as f:
         json.dump(build(tree).to_tree(), f)
-    plant, onboard, gnd = f"tls/{HELI}:7447", f"tls/{HELI}:7448", f"tls/{GROUND}:7447"
+    plant, onboard, gnd = endpoints("tls")
     common = ["--run", "mtls", "--options", os.path.join(out, "options.json"), "--out", out, "--tls-dir", tls]
-    services = {
-        "plant": (heli, ["services.plant", "--listen", plant]),
-        "onboard": (heli, ["services.onboard", "--listen", onboard, "--connect", plant]),
-        "ground": (ground, ["services.ground", "--listen", gnd, "--connect", plant, "--connect", onboard]),
-        "logger": (ground, ["services.logger", "record", "--connect", plant, "--connect", onboard,
-                            "--connect", gnd]),
-    }
+    services = two_host_services(heli, ground, "tls")
     attackers = {"plant": (plant, "viewer"), "onboard": (onboard, "plant"), "ground": (gnd, "onboard")}
-    procs, outsiders = {}, {}
+    outsiders = {}
     try:
         for name, (ep, who) in attackers.items():
             outsiders[name] = subprocess.Popen(
                 ["ip", "netns", "exec", ground, sys.executable, "-m", "tests.helpers.outsider", "--run", "mtls",
                  "--endpoint", ep, "--tls-dir", tls, "--other-ca-dir", other, "--as", who],
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for name, (ns, args) in services.items():
-            procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", *args, *common],
-                                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        results = {name: p.communicate(timeout=120) for name, p in procs.items()}
+        fly_by_hand(services, common)
     finally:
-        for p in procs.values():
-            p.kill()
         for p in outsiders.values():
             p.kill()
-    for name, p in procs.items():
-        assert p.returncode == 0, (name, results[name][1][-2000:])
     for name, p in outsiders.items():
         lines = [json.loads(x) for x in p.communicate(timeout=10)[0].splitlines() if x.strip()]
         assert {"no certificate": "refused"} in lines and {"other CA": "refused"} in lines, (name, lines)
