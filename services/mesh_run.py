@@ -83,7 +83,7 @@ class Run:
         self.opts, self.out, self.run_id, self.quiet, self.live, self.secure = opts, out, run_id, quiet, live, secure
         self.names = service_names(opts.logger)
         self.reports: dict[str, dict] = {}  # done status bodies
-        self.series: dict[str, messages.Series] = {}
+        self.series: dict[str, reports.Parts] = {}  # the Series parts each service sent
         self.faults: list[messages.Fault] = []
         self.respawns: dict[str, int] = {}
         self.segments = ["run.mcap"] if opts.logger else []
@@ -247,9 +247,8 @@ class Run:
     # --- the result -----------------------------------------------------------------------------------------
     def _summary(self, wall: float):
         opts = self.opts
-        records = ((self.key(graph.report(n)), m) for n, p in self.series.items() for m in p.parts.values())
         try:
-            rows, cn = reports.from_records(records, opts.n_ticks)
+            rows, cn = reports.arrays(self.series, opts.n_ticks)
         except ValueError as exc:
             raise MeshError(f"{exc} arrived over the mesh", self.partial("incomplete")) from None
         series = to_series(opts, rows, cn)

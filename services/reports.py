@@ -70,8 +70,13 @@ def from_records(records, n_ticks: int) -> tuple[np.ndarray, np.ndarray]:
         for name, p in parts.items():
             if key.endswith("/" + graph.report(name)) and msg.service == name:
                 p.add(msg)
-    rows = parts["plant"].array(PLANT_COLUMNS, n_ticks)
-    cn = parts["onboard"].array(ONBOARD_COLUMNS, n_ticks)
+    return arrays(parts, n_ticks)
+
+
+def arrays(parts: dict[str, Parts], n_ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """(plant rows, onboard compensation) from each service's Parts; ValueError when either is incomplete."""
+    rows = parts["plant"].array(PLANT_COLUMNS, n_ticks) if "plant" in parts else None
+    cn = parts["onboard"].array(ONBOARD_COLUMNS, n_ticks) if "onboard" in parts else None
     if rows is None or cn is None:
         missing = [n for n, a in (("plant", rows), ("onboard", cn)) if a is None]
         raise ValueError(f"no complete time series from {' and '.join(missing)}")
