@@ -41,7 +41,11 @@ def sim_speed(duration: float | None) -> None:
           f"{loop / inproc['wall_s']:.1f} loop to loop (target <= 1.5)")
     cpu = {name: rep.get("cpu_s") for name, rep in mesh["services"].items()}
     print("  CPU seconds per service (imports and start-up included):",
-          ", ".join(f"{k} {v}" for k, v in sorted(cpu.items())))
+          ", ".join(f"{k} {v}" for k, v in sorted(cpu.items()) if v is not None))
+    print("  timeline, wall s from the launcher's start (spawned, main = imports done, session, built = cores made,"
+          " ready = barrier passed, loop_end, done, exited):")
+    for name, marks in mesh["timeline"].items():
+        print(f"    {name:8s} " + "  ".join(f"{k} {v:.3f}" for k, v in marks.items()))
 
 
 def wall_jitter(duration: float) -> None:

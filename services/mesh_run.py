@@ -25,7 +25,7 @@ import uuid
 from services import graph, messages, reports
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
-from services.mesh import security
+from services.mesh import placement, security
 from services.mesh.node import Node
 from services.mesh.statuses import StatusReader, max_announced
 from services.mesh.supervisor import ChildFailed, Supervisor, describe
@@ -103,7 +103,7 @@ class Run:
         sup = self.sup = Supervisor(out, grace=1.0)
         self.statuses = StatusReader(self.run_id, [*self.names, *viewer_hook.names(self.live)],
                                      max_count=max_announced(opts))
-        t0 = wall_seconds()
+        t0 = self.t0 = wall_seconds()
         try:
             sec = security.RunSecurity(out, self.run_id, topo, self.secure)
             cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect,
@@ -116,6 +116,9 @@ class Run:
                 self._common = ["--run", self.run_id, "--options", options_path, "--out", out,
                                 "--expect", ",".join(self.names)]
                 self._endpoints = {n: [*topo[n].args(), *sec.args()] for n in topo.services if n != "launcher"}
+                self._start_cpus, loop_cpus = self._placement()
+                for n, cpus in loop_cpus.items():
+                    self._endpoints[n] += ["--cpus", placement.format_set(cpus)]
                 progress = Progress(opts, self.quiet, t0)
                 if self.live:  # the viewer serves before the flight starts, outside it (services/viewer/hook.py)
                     try:
@@ -124,7 +127,7 @@ class Run:
                     except RuntimeError as exc:
                         raise MeshError(str(exc), self.partial("aborted")) from None
                 for name in self.names:
-                    sup.start(name, *self._command(name))
+                    sup.start(name, *self._command(name), cpus=self._start_cpus.get(name))
                 waiting = asyncio.ensure_future(sup.wait(self._on_failure))
                 watchdog = asyncio.ensure_future(self._stop_logger_when_alone())
                 try:
@@ -151,6 +154,12 @@ class Run:
         return self._summary(wall_seconds() - t0)
 
     # --- services -------------------------------------------------------------------------------------------
+    def _placement(self):
+        """(start-up, loop) CPU sets per service: lockstep only (at 1x the loop idles; the OS places it)."""
+        if self.opts.placement == "off" or self.opts.clock != "sim":
+            return {}, {}
+        return placement.plan(self.names, placement.available())
+
     def _command(self, name: str, rejoin: bool = False) -> tuple[str, list[str]]:
         args = [*self._common, *self._endpoints[name]]
         if name == "logger":
@@ -263,8 +272,19 @@ class Run:
         summary["link"] = {"up": self.reports.get("ground", {}).get("link_up"),
                            "down": self.reports.get("onboard", {}).get("link_down")}
         summary.update(self._fault_part())
+        summary["timeline"] = self._timeline()
         summary["status"] = "completed" if not self.dropped else "completed, service lost"
         return summary, series
+
+    def _timeline(self) -> dict:
+        """Per service, when each phase began (wall s from the launcher's start): spawned, main (imports done),
+        session, built (cores made), ready (barrier passed), loop_end, done, exited. Where start-up goes."""
+        out = {}
+        for name, child in self.sup.children.items():
+            phases = self.reports.get(name, {}).get("phases")
+            marks = {"spawned": child.started, **(phases if isinstance(phases, dict) else {}), "exited": child.exited}
+            out[name] = {k: round(v - self.t0, 4) for k, v in marks.items() if isinstance(v, (int, float))}
+        return out
 
     @property
     def dropped(self) -> list[str]:

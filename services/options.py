@@ -50,6 +50,7 @@ class RunOptions:
     gps_every: int = 5  # GPS fix (and the ground's sampling) every N control ticks: 10 Hz
     actuation_delay: int = 2  # ticks from the onboard's sample to the command taking effect (README, Model)
     logger: bool = True  # mesh: record every message to DIR/run.mcap
+    placement: str = "auto"  # mesh, sim clock: pin the services to cores (services/mesh/placement.py), or "off"
     plant: XCellParams = field(default_factory=XCellParams)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     onboard: ControllerConfig = field(default_factory=ControllerConfig)
@@ -98,6 +99,10 @@ class RunOptions:
                               f"{self.actuation_delay!r}")
         if not isinstance(self.logger, bool):
             raise OptionError(f"logger: must be true or false, got {self.logger!r}")
+        if self.placement not in ("auto", "off"):
+            raise OptionError(f"placement: unknown {self.placement!r}; choose auto or off")
+        if self.mode == "in-process" and self.placement != "auto":
+            raise OptionError("placement: only a mesh run places its services on cores")
         if self.mode == "in-process" and not self.logger:
             raise OptionError("logger: only a mesh run has a logger; the in-process loop would ignore it")
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:

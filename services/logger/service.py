@@ -105,6 +105,9 @@ async def record(args, tree: dict) -> int:
     from services.mesh import Node, config_from_args
     from services.options import build
 
+    from services.mesh import placement
+
+    cpus = placement.parse(getattr(args, "cpus", None))
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, args.file)
     prefix = messages.key(args.run, "")
@@ -117,8 +120,10 @@ async def record(args, tree: dict) -> int:
     # The live view's /view/* channels, so one layout opens a log and the live server; the per-tick ones at
     # VIEW_HZ (each costs the logger an MCAP write; the raw keys keep every tick).
     view = ViewCore(opts.path, opts.run_seconds, tick_every=max(1, round(1.0 / (VIEW_HZ * opts.dt))))
+    phases = {"main": getattr(args, "t_main", None)}
     try:
         async with Node(config_from_args(args, ME), name=ME) as node:
+            phases["session"] = wall_seconds()
             # Before the barrier: nothing published after it is missed. Read from zenoh's FIFO in batches (see
             # _poll) rather than one thread hand-off per message: the logger receives every message of the run.
             sub = node.subscribe(prefix + "**", blocking=True)
@@ -140,6 +145,8 @@ async def record(args, tree: dict) -> int:
 
             try:
                 await node.barrier(args.run, ME, drain.expected, args.barrier_timeout)
+                phases["ready"] = wall_seconds()
+                placement.pin(cpus)
                 deadline = None
                 while True:
                     consume(await _poll(sub, IDLE_S))
@@ -161,6 +168,7 @@ async def record(args, tree: dict) -> int:
                 reason = "cancelled (SIGTERM/Ctrl-C)"
             finally:
                 rec.close()
+            phases["done"] = wall_seconds()
             short = drain.short(counts)
             bad = sum(node.bad_counts.values())
             if short:
@@ -173,7 +181,8 @@ async def record(args, tree: dict) -> int:
             use = resource.getrusage(resource.RUSAGE_SELF)
             report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
                       "rejected": drain.rejected.merge(node.rejected),
-                      "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
+                      "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": phases,
+                      "cpus": placement.current()}
             node.status(args.run, ME, "done", json.dumps(report))
             await asyncio.sleep(0.1)  # let the put leave before the session closes
             return 0
@@ -203,6 +212,7 @@ async def _settle(sub, consume, quiet_s: float = 0.2) -> None:
 
 
 def _cmd_record(args) -> int:
+    args.t_main = wall_seconds()
     from services.mesh import run_service
     from services.options import OptionError, build
 
@@ -212,6 +222,13 @@ def _cmd_record(args) -> int:
         build(tree)  # refuse a bad options file before recording anything
     except (OSError, ValueError, OptionError) as exc:
         print(f"logger: error: --options {args.options!r}: {exc}", file=sys.stderr)
+        return 2
+    from services.mesh import placement
+
+    try:
+        placement.parse(args.cpus)
+    except ValueError as exc:
+        print(f"logger: error: {exc}", file=sys.stderr)
         return 2
     from services.mesh.security import SecurityError
 
@@ -237,5 +254,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--barrier-timeout", type=float, default=30.0, help="start-up barrier timeout, s")
     p.add_argument("--drain-timeout", type=float, default=10.0,
                    help="after every service is done, wait at most this long for announced messages, s")
+    p.add_argument("--cpus", default=None, metavar="N+M",
+                   help="run on these CPUs once the run has started (the launcher's placement)")
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_record)

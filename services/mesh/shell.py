@@ -25,6 +25,7 @@ import numpy as np
 
 from services import graph, messages, reports
 from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
+from services.mesh import placement
 from services.mesh.node import Node, Pub, Subscription, run_service
 from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
@@ -55,6 +56,8 @@ def parser(name: str, doc: str) -> argparse.ArgumentParser:
                    help="wait (up to REPORT_ACK_S) for the launcher to confirm each end-of-run report")
     p.add_argument("--rejoin", action="store_true",
                    help="wall clock: join a run in flight (respawned by the launcher): restore state, start now")
+    p.add_argument("--cpus", default=None, metavar="N+M",
+                   help="sim clock: run the lockstep loop on these CPUs (the launcher's placement)")
     add_zenoh_args(p)
     return p
 
@@ -96,6 +99,10 @@ class Shell:
         self.node = node
         self.run = args.run
         self.opts = load_options(args.options)
+        try:
+            self.cpus = placement.parse(getattr(args, "cpus", None))
+        except ValueError as exc:
+            raise OptionError(str(exc)) from None
         self.clock = WallClock() if self.opts.clock == "wall" else SimClock()
         self.lockstep = self.opts.clock == "sim"
         self.published: dict[str, int] = {}
@@ -103,6 +110,7 @@ class Shell:
         self.rejections = Rejections(name)  # inputs this service refused, per key and reason
         self._tracked: list[tuple[str, dict]] = []
         self._pubs: list[CountingPub] = []
+        self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}  # wall times, for bench_mesh's timeline
         # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
         # event loop: no Python signal handler would run there. A service keeps nothing it must write at a stop,
         # so SIGTERM ends the process at once (the launcher removes the sockets) and a stop never waits.
@@ -124,6 +132,7 @@ class Shell:
 
     async def start(self) -> None:
         """Start-up barrier; on the wall clock also a common t = 0, announced by the plant (the pace-maker)."""
+        self.phases["built"] = wall_seconds()
         expected = [s for s in self.args.expect.split(",") if s]
         if self.args.ack_reports:
             self._acks = self.node.subscribe(self.key(graph.ctl("launcher")))
@@ -132,7 +141,9 @@ class Shell:
             starts = self.node.subscribe(self.key(graph.ctl("plant")))
         await self.node.barrier(self.run, self.name, expected, self.args.barrier_timeout,
                                 publishers=[p._pub for p in self._pubs])
+        self.phases["ready"] = wall_seconds()
         if self.lockstep:
+            placement.pin(self.cpus)
             return
         if self.args.epoch is not None:
             self.clock.start(self.args.epoch)
@@ -181,6 +192,7 @@ class Shell:
     async def report(self, suffix: str, columns: list[str], rows: np.ndarray) -> None:
         """Send this service's per-tick record to the launcher (a Series message). A session closed right after a
         large put may not have sent it all, so with --ack-reports wait for the launcher's confirmation."""
+        self.phases.setdefault("loop_end", wall_seconds())
         pub = self.publisher(suffix, required=False)
         t_ns = to_ns(self.clock.now())
         for part in reports.split(self.name, columns, rows, t_ns):
@@ -201,9 +213,12 @@ class Shell:
 
     def done(self, extra: dict | None = None) -> None:
         use = resource.getrusage(resource.RUSAGE_SELF)  # all threads, zenoh's included
+        self.phases.setdefault("loop_end", wall_seconds())
+        self.phases["done"] = wall_seconds()
         body = {"published": self.published, "bad": self.node.bad_counts,
                 "rejected": self.rejected(),
-                "cpu_s": round(use.ru_utime + use.ru_stime, 3), **(extra or {})}
+                "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": self.phases, "cpus": placement.current(),
+                **(extra or {})}
         if not self.lockstep:
             body["deadline_misses"] = self.deadline_misses
         self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
@@ -268,6 +283,7 @@ async def recv_valid(shell: Shell, sub: Subscription, what: str, cls, seq: int |
 def main_for(name: str, doc: str, body) -> None:
     """Entry point of a service: parse, open the node, run `body(shell)`, report errors as one line."""
     args = parser(name, doc).parse_args()
+    args.t_main = wall_seconds()  # this service's modules are imported
     logging.basicConfig(level=logging.INFO, format=f"{name}: %(levelname)s %(message)s")
 
     async def amain():

@@ -41,8 +41,10 @@ class ChildFailed(RuntimeError):
                          f"({log_path}):\n{tail}")
 
 
-def _preexec(parent_pid: int):
+def _preexec(parent_pid: int, cpus: set[int] | None = None):
     def fn():
+        if cpus:  # inherited by every thread the service starts (services/mesh/placement.py)
+            os.sched_setaffinity(0, cpus)
         if sys.platform.startswith("linux"):
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
@@ -67,6 +69,8 @@ class Child:
     name: str
     proc: subprocess.Popen
     err_log: str
+    started: float = 0.0  # wall time of the spawn
+    exited: float | None = None  # wall time the exit was seen
 
     @property
     def pid(self) -> int:
@@ -82,19 +86,20 @@ class Supervisor:
         os.makedirs(self.run_dir, exist_ok=True)
 
     def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
-              cwd: str | None = None, restart: bool = False) -> Child:
-        """Start a child; `restart` replaces one that has exited (its logs are appended to)."""
+              cwd: str | None = None, restart: bool = False, cpus: set[int] | None = None) -> Child:
+        """Start a child (on `cpus`, if given); `restart` replaces one that has exited (its logs are appended to)."""
         old = self.children.get(name)
         if old is not None and not (restart and old.proc.poll() is not None):
             raise ValueError(f"service {name!r} already started")
         out_log = os.path.join(self.run_dir, f"{name}.out.log")
         err_log = os.path.join(self.run_dir, f"{name}.err.log")
         mode = "ab" if restart else "wb"
+        started = wall_seconds()
         with open(out_log, mode) as out, open(err_log, mode) as err:
             proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
                                     stdout=out, stderr=err, start_new_session=True, env=env, cwd=cwd,
-                                    preexec_fn=_preexec(os.getpid()))
-        child = self.children[name] = Child(name, proc, err_log)
+                                    preexec_fn=_preexec(os.getpid(), cpus))
+        child = self.children[name] = Child(name, proc, err_log, started)
         return child
 
     async def wait(self, on_failure=None) -> None:
@@ -135,6 +140,7 @@ class Supervisor:
         if fd is None:
             while proc.poll() is None:
                 await asyncio.sleep(0.05)
+            child.exited = wall_seconds()
             return child
         loop = asyncio.get_running_loop()
         exited = loop.create_future()
@@ -143,6 +149,7 @@ class Supervisor:
             if proc.poll() is None:
                 await exited
             proc.wait()
+            child.exited = wall_seconds()
         finally:
             loop.remove_reader(fd)
             os.close(fd)

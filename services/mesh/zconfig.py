@@ -55,7 +55,7 @@ def build_config(
     *,
     lowlatency: bool = True,
     config_file: str | os.PathLike | None = None,
-    connect_retry_ms: tuple[int, int] = (50, 1000),
+    connect_retry_ms: tuple[int, int] = (10, 200),
     extra: dict | None = None,
 ) -> zenoh.Config:
     """A peer-mode config. `extra` maps config paths to JSON-able values applied last (e.g. for benchmarks)."""
@@ -68,6 +68,9 @@ def build_config(
     settings: dict = {
         "mode": "peer",
         "scouting/multicast/enabled": False,
+        # Open at once: connections to peers not yet listening are retried in the background (connect/retry),
+        # and the start-up barrier waits for them. Zenoh's default holds open() 500 ms for them.
+        "scouting/delay": 0,
         "listen/endpoints": listen,
         "connect/endpoints": connect,
         # Peers start in any order: retry a missing listener quickly instead of the default 1 s..4 s backoff.
