@@ -37,6 +37,7 @@ from services.viewer import hook as viewer_hook
 MAX_RESPAWNS = 3
 BACKOFF_S = (0.2, 1.0, 3.0)  # before respawn 1, 2, 3
 REPORT_WAIT_S = 3.0  # after the services exit, how long to wait for reports still in flight
+POLL_S = 0.01  # the launcher's look at what has arrived
 LOGGER_GRACE_S = 3.0  # the logger's drain after every other service is done, before it is told to stop
 log = logging.getLogger("launcher")
 
@@ -132,7 +133,9 @@ class Run:
                 watchdog = asyncio.ensure_future(self._stop_logger_when_alone())
                 try:
                     while not waiting.done():
-                        item = await ctl.recv_timeout(0.1)
+                        # 10 ms: the reports (other keys) are taken between statuses, and the end of a run waits on
+                        # them; a wake-up costs ~20 us, well under 1 % of a core.
+                        item = await ctl.recv_timeout(POLL_S)
                         if item is not None:
                             self._on_status(item.msg, progress, item.key)
                         self._take(inputs)
@@ -163,7 +166,7 @@ class Run:
     def _command(self, name: str, rejoin: bool = False) -> tuple[str, list[str]]:
         args = [*self._common, *self._endpoints[name]]
         if name == "logger":
-            extra = ["record"]
+            extra = ["record", "--ack-reports"]
             if rejoin:
                 extra += ["--file", self.segments[-1], "--drain-timeout", "1"]
             return "services.logger", [*extra, *args]
@@ -222,6 +225,8 @@ class Run:
             self.clock.start(epoch)
             return
         self.statuses.handle(msg, key, self.reports, progress)
+        if msg.state == "done" and msg.service == "logger" and "logger" in self.reports:
+            self._node.status(self.run_id, "launcher", "received", "logger")  # it may close now
 
     def _take(self, inputs) -> None:
         for sub in inputs:
@@ -242,7 +247,7 @@ class Run:
             self._take(inputs)
             if all(s in self.series and self.series[s].complete for s in ("plant", "onboard")):
                 return
-            await asyncio.sleep(0.01)
+            await asyncio.sleep(POLL_S)
 
     def _fault(self, source: str, what: str) -> None:
         t = self.clock.now() if self.epoch is not None else 0.0

@@ -182,6 +182,21 @@ class Status(_Msg, tag="status"):
     t: float = 0.0  # the service's run time at this status (progress)
 
 
+class Tap(_Msg, tag="tap"):
+    """Sim clock: messages one service put on one of its lockstep keys (graph.TAPPED), in order, for the logger:
+    `key` the key suffix, and per message the attachment time (ns) and the payload bytes as put."""
+
+    service: str
+    key: str
+    t_ns: list[int]
+    data: list[bytes]
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.t_ns) != len(self.data):
+            raise ValueError(f"{len(self.t_ns)} times for {len(self.data)} payloads")
+
+
 KINDS: dict[str, type[_Msg]] = {
     "pose": Pose,
     "cmd": Cmd,
@@ -193,6 +208,7 @@ KINDS: dict[str, type[_Msg]] = {
     "series": Series,
     "delay": DelayEstimate,
     "status": Status,
+    "tap": Tap,
 }
 
 _encoder = msgspec.json.Encoder()

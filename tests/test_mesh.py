@@ -140,7 +140,7 @@ def interrupt_a_run(out: str, module: str | None, after_s: float, clock: str = "
     """Start a 400 s circle on the mesh, wait until `module`'s process (or every process) is up, let it run
     `after_s`, then SIGKILL that service (or SIGINT the launcher); returns (exit code, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet",
-                             "--clock", clock],
+                             "--clock", clock, "--duration", "1200"],  # in sim clock ~15 s: still flying when hit
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
@@ -249,7 +249,7 @@ def test_a_logger_killed_mid_run_leaves_a_recoverable_file(tmp_path):
     from services.logger.tools import recover
 
     out = str(tmp_path / "kill9")
-    code, err = interrupt_a_run(out, "services.logger", 4.0)  # a few seconds in: several flushes
+    code, err = interrupt_a_run(out, "services.logger", 3.0)  # a few seconds in: several flushes
     assert code != 0 and "logger" in err
     fixed = str(tmp_path / "fixed.mcap")
     report = recover(os.path.join(out, "run.mcap"), fixed, out=open(os.devnull, "w"))

@@ -115,8 +115,11 @@ def test_replay_bad_file_exits_2(tmp_path, mesh):
 
 # --- logger service -------------------------------------------------------------------------------------------
 def options_file(tmp_path):
+    """Wall clock: the logger subscribes to every key, as these fake services expect (in sim clock the lockstep
+    keys reach it in Tap batches instead: tests/test_tap.py)."""
     path = tmp_path / "options.json"
-    path.write_text(json.dumps({"scenario": "circle", "controller": "pd", "seed": 7, "mode": "mesh"}))
+    path.write_text(json.dumps({"scenario": "circle", "controller": "pd", "seed": 7, "mode": "mesh",
+                                "clock": "wall"}))
     return str(path)
 
 

@@ -16,7 +16,7 @@ from services.mesh import security
 from services.mesh_run import MeshError, run_mesh
 from services.options import build
 
-OPTS = {"scenario": "circle", "controller": "rct", "duration": 20.0, "mode": "mesh",
+OPTS = {"scenario": "circle", "controller": "rct", "duration": 200.0, "mode": "mesh",  # ~3 s: the attacks land
         "link": {"delay": 0.1, "loss": 2.0}}
 LISTENERS = ["launcher", *graph.SERVICES]
 

@@ -1,6 +1,7 @@
 """`python -m services.logger record`: the logger service. Records every message of a run to one MCAP file.
 
-Subscribes to rotorlink/<run>/** (validating decode: bad payloads are counted by the Node and dropped), then joins
+Subscribes to rotorlink/<run>/** (validating decode: bad payloads are counted by the Node and dropped; in sim clock
+every key but the lockstep ones, whose messages come in Tap batches from their owners: see `untap`), then joins
 the start-up barrier, so no first message is lost. Each sample is written with log_time = its attachment time,
 publish_time = stamp_ns, sequence = seq, payload bytes as received. The live view's channels (/view/*, from
 services/viewer/core.py) are written beside them, so the Foxglove layout opens a log like the live server; pose
@@ -34,6 +35,7 @@ from services.rejects import MAX_STAMP_NS, Rejected, Rejections, check_message
 IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
 POLL_S = 0.002  # how often the FIFO is looked at
 FLUSH_PERIOD_S = 1.0
+ACK_S = 3.0  # --ack-reports: the longest wait for the launcher to confirm the done report
 ME = "logger"
 VIEW_HZ = 10.0
 
@@ -124,14 +126,19 @@ async def record(args, tree: dict) -> int:
     try:
         async with Node(config_from_args(args, ME), name=ME) as node:
             phases["session"] = wall_seconds()
-            # Before the barrier: nothing published after it is missed. Read from zenoh's FIFO in batches (see
-            # _poll) rather than one thread hand-off per message: the logger receives every message of the run.
-            sub = node.subscribe(prefix + "**", blocking=True)
+            acks = node.subscribe(messages.key(args.run, graph.ctl("launcher"))) if args.ack_reports else None
+            # Before the barrier: nothing published after it is missed. Taken in batches (see _poll) rather than
+            # one thread hand-off per message: the logger receives every message of the run.
+            sub = _inputs(node, prefix, lockstep=opts.clock == "sim")
             write, flush, write_view, feed_view = rec.record, rec.flush_if_due, rec.record_extra, view.feed
             skip = len(prefix)
+            taps = {prefix + t: s for s, t in graph.TAPPED.items()}
 
             def consume(items) -> None:
                 for item in items:
+                    if item.key in taps:
+                        consume(untap(item, taps[item.key], prefix, drain.rejected))
+                        continue
                     key, msg = item.key, item.msg
                     if not (0 <= item.t_ns <= MAX_STAMP_NS and 0 <= msg.stamp_ns <= MAX_STAMP_NS):
                         drain.rejected.add(key, "bad stamp", f"{item.t_ns} / {msg.stamp_ns}")  # MCAP times are u64
@@ -184,10 +191,50 @@ async def record(args, tree: dict) -> int:
                       "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": phases,
                       "cpus": placement.current()}
             node.status(args.run, ME, "done", json.dumps(report))
-            await asyncio.sleep(0.1)  # let the put leave before the session closes
+            await _confirmed(acks)
             return 0
     finally:
         rec.close()
+
+
+def _inputs(node, prefix: str, lockstep: bool):
+    """Everything of the run; in sim clock every key but the tapped ones, whose messages come in Tap batches. Read
+    from zenoh's FIFO in batches (see _poll), or from one queue in arrival order for several keys."""
+    if not lockstep:
+        return node.subscribe(prefix + "**", blocking=True)
+    keys = [k for k in graph.TOPICS if k not in graph.TAPPED] + [graph.ctl("*")]
+    return node.subscribe_many([prefix + k for k in keys])
+
+
+def untap(item, suffix: str, prefix: str, rejected) -> list:
+    """The messages of one Tap (from tap/<service>, carrying `suffix`) as if received on their own key; a tap
+    for another key, or a payload that is not a valid message of the key's kind, is refused and counted."""
+    from services.mesh.node import Received
+
+    tap = item.msg
+    if tap.key != suffix or tap.service != graph.TOPICS[suffix].owner:
+        rejected.add(item.key, "bad tap", f"{tap.service!r} tapped {tap.key!r}")
+        return []
+    kind, key, out = graph.TOPICS[suffix].kind, prefix + suffix, []
+    for t_ns, data in zip(tap.t_ns, tap.data):
+        try:
+            out.append(Received(key, messages.decode(kind, data), t_ns, data))
+        except messages.MessageError as exc:
+            rejected.add(item.key, "undecodable", str(exc))
+    return out
+
+
+async def _confirmed(acks) -> None:
+    """Close once the launcher has the done report (--ack-reports, up to ACK_S), else after a pause long enough
+    for the put to leave."""
+    if acks is None:
+        await asyncio.sleep(0.1)
+        return
+    deadline = wall_seconds() + ACK_S
+    while (left := deadline - wall_seconds()) > 0:
+        item = await acks.recv_timeout(left)
+        if item is not None and item.msg.state == "received" and item.msg.message == ME:
+            return
 
 
 async def _poll(sub, timeout: float) -> list:
@@ -256,5 +303,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="after every service is done, wait at most this long for announced messages, s")
     p.add_argument("--cpus", default=None, metavar="N+M",
                    help="run on these CPUs once the run has started (the launcher's placement)")
+    p.add_argument("--ack-reports", action="store_true",
+                   help="at the end, wait (up to 3 s) for the launcher to confirm the done report")
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_record)

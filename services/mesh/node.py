@@ -32,6 +32,8 @@ log = logging.getLogger("rotorlink.mesh")
 
 _T = struct.Struct("<q")
 BAD_LOG_PERIOD_S = 10.0
+KIND_CACHE = 1024  # keys whose kind is remembered (a run has a few dozen; a flood of new keys is not cached)
+_UNSEEN = object()
 _open_sessions: "weakref.WeakSet[Node]" = weakref.WeakSet()
 
 
@@ -174,6 +176,34 @@ class BlockingSubscription:
         return out
 
 
+class MergedSubscription:
+    """Several key expressions as one queue in arrival order: per link, the order the messages were put (the
+    logger's view of a run depends on it; one FIFO per key would lose it). Zenoh's own thread queues each sample
+    (indirect=False: no Python thread in between, which would reorder keys); `drain` converts them."""
+
+    def __init__(self, node: "Node", key_exprs: list[str], decode: bool):
+        self._node = node
+        self.key_expr = ",".join(key_exprs)
+        self._decode = decode
+        self._q: collections.deque = collections.deque()
+        self.received = 0
+        self._z = [node.session.declare_subscriber(k, zenoh.handlers.Callback(self._q.append, indirect=False))
+                   for k in key_exprs]
+
+    def drain(self) -> list[Received]:
+        out = []
+        q, convert = self._q, self._node._convert
+        while q:
+            item = convert(q.popleft(), self._decode)
+            if item is not None:
+                out.append(item)
+        self.received += len(out)
+        return out
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+
 def _wake(fut: asyncio.Future) -> None:
     if not fut.done():
         fut.set_result(None)
@@ -194,6 +224,7 @@ class Node:
         self._bad_logged: dict[str, float] = {}
         self._tasks: set[asyncio.Task] = set()
         self._ctl_pubs: dict[str, Pub] = {}
+        self._kinds: dict[str, str | None] = {}  # full key -> message kind, the keys seen so far
         self._ctl_seq: dict[str, int] = {}
 
     # --- lifecycle ----------------------------------------------------------------------------------------
@@ -241,6 +272,10 @@ class Node:
         sub = Subscription(self, key_expr, decode)
         sub._z = self.session.declare_subscriber(key_expr, sub._on_sample)
         return sub
+
+    def subscribe_many(self, key_exprs: Iterable[str], *, decode: bool = True) -> "MergedSubscription":
+        """Several key expressions read as one FIFO, in arrival order (see MergedSubscription)."""
+        return MergedSubscription(self, list(key_exprs), decode)
 
     async def wait_matching(self, pubs: Pub | Iterable[Pub], timeout: float) -> None:
         """Wait until every publisher has a matching subscriber; TimeoutError names the unmatched keys."""
@@ -297,7 +332,11 @@ class Node:
                 return None
             msg = None
             if decode:
-                kind = messages.kind_for_key(key)
+                kind = self._kinds.get(key, _UNSEEN)
+                if kind is _UNSEEN:
+                    kind = messages.kind_for_key(key)
+                    if len(self._kinds) < KIND_CACHE:
+                        self._kinds[key] = kind
                 if kind is None:
                     self._bad(key, "no message kind for this key", "unknown key")
                     return None

@@ -71,22 +71,63 @@ def load_options(path: str):
     return build(tree)
 
 
-class CountingPub:
-    """A publisher that counts what it sent (for the logger's drain)."""
+TAP_EVERY = 50  # messages per Tap batch (one second of the 50 Hz loop)
+TAP_BYTES = 24_000  # or fewer: a batch, base64 in JSON, stays well inside one zenoh batch (64 kB, never fragmented)
 
-    def __init__(self, pub: Pub, counts: dict):
+
+class Tap:
+    """Sim clock: the logger's copy of what a service put on one lockstep key (graph.TAPPED), sent in batches."""
+
+    def __init__(self, pub: Pub, service: str, suffix: str):
+        self._pub, self.service, self.suffix = pub, service, suffix
+        self.seq = 0
+        self._t: list[int] = []
+        self._data: list[bytes] = []
+        self._bytes = 0
+
+    def add(self, t_ns: int, data: bytes) -> None:
+        self._t.append(t_ns)
+        self._data.append(data)
+        self._bytes += len(data)
+        if len(self._t) >= TAP_EVERY or self._bytes >= TAP_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._t:
+            return
+        t_last = self._t[-1]
+        self._pub.put(messages.Tap(stamp_ns=t_last, seq=self.seq, service=self.service, key=self.suffix,
+                                   t_ns=self._t, data=self._data), t_last)
+        self.seq += 1
+        self._t, self._data, self._bytes = [], [], 0
+
+
+class CountingPub:
+    """A publisher that counts what it sent (for the logger's drain); with a `tap`, it also hands the logger a
+    copy of each message (in sim clock the logger is not subscribed to the key itself)."""
+
+    def __init__(self, pub: Pub, counts: dict, tap: Tap | None = None):
         self._pub = pub
         self.key = pub.key
         self._counts = counts
+        self._tap = tap
         counts.setdefault(pub.key, 0)
 
     def put(self, msg, t_ns: int) -> int:
-        n = self._pub.put(msg, t_ns)
+        if self._tap is None:
+            n = self._pub.put(msg, t_ns)
+        else:
+            data = messages.encode(msg)
+            self._pub.put_raw(data, t_ns)
+            self._tap.add(t_ns, data)
+            n = len(data)
         self._counts[self.key] += 1
         return n
 
     def put_raw(self, data: bytes, t_ns: int) -> None:
         self._pub.put_raw(data, t_ns)
+        if self._tap is not None:
+            self._tap.add(t_ns, data)
         self._counts[self.key] += 1
 
 
@@ -110,6 +151,8 @@ class Shell:
         self.rejections = Rejections(name)  # inputs this service refused, per key and reason
         self._tracked: list[tuple[str, dict]] = []
         self._pubs: list[CountingPub] = []
+        self._taps: list[Tap] = []
+        self.expected = [s for s in args.expect.split(",") if s]
         self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}  # wall times, for bench_mesh's timeline
         # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
         # event loop: no Python signal handler would run there. A service keeps nothing it must write at a stop,
@@ -121,10 +164,19 @@ class Shell:
 
     def publisher(self, suffix: str, required: bool = True) -> CountingPub:
         """`required`: the start-up barrier waits until some subscriber matches it (not for optional outputs)."""
-        pub = CountingPub(self.node.publisher(self.key(suffix)), self.published)
+        tap = None
+        if self.lockstep and suffix in graph.TAPPED and self.opts.logger and "logger" in self.expected:
+            tap = Tap(self.node.publisher(self.key(graph.TAPPED[suffix])), self.name, suffix)
+            self._taps.append(tap)
+            self._pubs.append(CountingPub(tap._pub, {}))  # the barrier waits until the logger listens
+        pub = CountingPub(self.node.publisher(self.key(suffix)), self.published, tap)
         if required:
             self._pubs.append(pub)
         return pub
+
+    def flush_taps(self) -> None:
+        for tap in self._taps:
+            tap.flush()
 
     def subscribe(self, suffix: str):
         """A lockstep input: read blocking in sim mode (see BlockingSubscription), through the bridge in wall mode."""
@@ -133,7 +185,7 @@ class Shell:
     async def start(self) -> None:
         """Start-up barrier; on the wall clock also a common t = 0, announced by the plant (the pace-maker)."""
         self.phases["built"] = wall_seconds()
-        expected = [s for s in self.args.expect.split(",") if s]
+        expected = self.expected
         if self.args.ack_reports:
             self._acks = self.node.subscribe(self.key(graph.ctl("launcher")))
         starts = None
@@ -193,6 +245,7 @@ class Shell:
         """Send this service's per-tick record to the launcher (a Series message). A session closed right after a
         large put may not have sent it all, so with --ack-reports wait for the launcher's confirmation."""
         self.phases.setdefault("loop_end", wall_seconds())
+        self.flush_taps()
         pub = self.publisher(suffix, required=False)
         t_ns = to_ns(self.clock.now())
         for part in reports.split(self.name, columns, rows, t_ns):
@@ -214,6 +267,7 @@ class Shell:
     def done(self, extra: dict | None = None) -> None:
         use = resource.getrusage(resource.RUSAGE_SELF)  # all threads, zenoh's included
         self.phases.setdefault("loop_end", wall_seconds())
+        self.flush_taps()
         self.phases["done"] = wall_seconds()
         body = {"published": self.published, "bad": self.node.bad_counts,
                 "rejected": self.rejected(),
