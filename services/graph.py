@@ -28,16 +28,21 @@ FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher sa
 REPORT_PLANT = "report/plant"  # the plant's per-tick rows, at the end (report/<service>)
 REPORT_ONBOARD = "report/onboard"  # the compensation the onboard applied per tick, at the end
 CTL = "ctl"  # ctl/<service>: each service's Status
-TAP_PLANT = "tap/plant"  # sim clock: the logger's copy of the plant's lockstep messages, in batches (tap/<service>)
-TAP_ONBOARD = "tap/onboard"
-# The lockstep ping-pong's keys. In sim clock the logger does not subscribe to them: a second, cross-core
-# subscriber doubles the cost of every put (README, Performance). Their owners send the logger each message as it
-# was put (payload and attachment) in Tap batches instead; the logger records them under these keys.
-TAPPED = {POSE: TAP_PLANT, CMD: TAP_ONBOARD}
+# The per-tick and per-sample data keys. In sim clock the logger does not subscribe to them: a second, cross-core
+# subscriber doubles the cost of every put on the lockstep's critical path (README, Performance). Their owners
+# send the logger each message as it was put (payload and attachment), in order, in Tap batches on
+# tap/<owner>; the logger records them under their own keys. A link's deliveries and losses share one owner, so
+# their order (which the live view's link panel depends on) is kept.
+TAPPED = frozenset({POSE, CMD, GPS_SENT, GPS, REF_SENT, REF, GPS_LOST, REF_LOST})
 
 AIRCRAFT = ("plant", "onboard")  # losing one of these ends the flight
 SERVICES = ("logger", "ground", "onboard", "plant")  # launch order: the recorder first, the pace-maker last
 OBSERVERS = ("logger", "viewer")  # may subscribe to every key of the run, put only their own ctl/<name> status
+
+
+def tap(service: str) -> str:
+    """tap/<service>: the logger's batched copy of what `service` put on its TAPPED keys (sim clock)."""
+    return f"tap/{service}"
 
 
 @dataclass(frozen=True)
@@ -65,8 +70,7 @@ TOPICS: dict[str, Topic] = {t.suffix: t for t in (
     Topic(FAULTS_RUN, "fault", "launcher", ()),
     Topic(REPORT_PLANT, "series", "plant", ("launcher",)),
     Topic(REPORT_ONBOARD, "series", "onboard", ("launcher",)),
-    Topic(TAP_PLANT, "tap", "plant", ("logger",)),
-    Topic(TAP_ONBOARD, "tap", "onboard", ("logger",)),
+    *(Topic(tap(s), "tap", s, ("logger",)) for s in ("plant", "onboard", "ground")),
 )}
 
 LINKS = {"up": (GPS_SENT, GPS), "down": (REF_SENT, REF)}  # direction -> (sent side, delivered side)

@@ -183,18 +183,18 @@ class Status(_Msg, tag="status"):
 
 
 class Tap(_Msg, tag="tap"):
-    """Sim clock: messages one service put on one of its lockstep keys (graph.TAPPED), in order, for the logger:
-    `key` the key suffix, and per message the attachment time (ns) and the payload bytes as put."""
+    """Sim clock: messages one service put on its tapped keys (graph.TAPPED), in the order it put them, for the
+    logger: per message the key suffix, the attachment time (ns) and the payload bytes as put."""
 
     service: str
-    key: str
+    keys: list[str]
     t_ns: list[int]
     data: list[bytes]
 
     def __post_init__(self):
         super().__post_init__()
-        if len(self.t_ns) != len(self.data):
-            raise ValueError(f"{len(self.t_ns)} times for {len(self.data)} payloads")
+        if not len(self.keys) == len(self.t_ns) == len(self.data):
+            raise ValueError(f"{len(self.keys)} keys, {len(self.t_ns)} times and {len(self.data)} payloads")
 
 
 KINDS: dict[str, type[_Msg]] = {

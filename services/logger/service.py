@@ -132,12 +132,12 @@ async def record(args, tree: dict) -> int:
             sub = _inputs(node, prefix, lockstep=opts.clock == "sim")
             write, flush, write_view, feed_view = rec.record, rec.flush_if_due, rec.record_extra, view.feed
             skip = len(prefix)
-            taps = {prefix + t: s for s, t in graph.TAPPED.items()}
+            taps = {prefix + graph.tap(s) for s in graph.SERVICES}
 
             def consume(items) -> None:
                 for item in items:
                     if item.key in taps:
-                        consume(untap(item, taps[item.key], prefix, drain.rejected))
+                        consume(untap(item, prefix, drain.rejected))
                         continue
                     key, msg = item.key, item.msg
                     if not (0 <= item.t_ns <= MAX_STAMP_NS and 0 <= msg.stamp_ns <= MAX_STAMP_NS):
@@ -206,19 +206,24 @@ def _inputs(node, prefix: str, lockstep: bool):
     return node.subscribe_many([prefix + k for k in keys])
 
 
-def untap(item, suffix: str, prefix: str, rejected) -> list:
-    """The messages of one Tap (from tap/<service>, carrying `suffix`) as if received on their own key; a tap
-    for another key, or a payload that is not a valid message of the key's kind, is refused and counted."""
+def untap(item, prefix: str, rejected) -> list:
+    """The messages of one Tap (from tap/<service>) as if received on their own keys, in order. A tap from another
+    service than its key's, for a key that is not tapped or that its service does not own, or a payload that is
+    not a valid message of its key's kind, is refused and counted (the rest of the batch is kept)."""
     from services.mesh.node import Received
 
     tap = item.msg
-    if tap.key != suffix or tap.service != graph.TOPICS[suffix].owner:
-        rejected.add(item.key, "bad tap", f"{tap.service!r} tapped {tap.key!r}")
+    if item.key != prefix + graph.tap(tap.service):
+        rejected.add(item.key, "bad tap", f"from {tap.service!r}")
         return []
-    kind, key, out = graph.TOPICS[suffix].kind, prefix + suffix, []
-    for t_ns, data in zip(tap.t_ns, tap.data):
+    owned = set(graph.published_by(tap.service)) & graph.TAPPED
+    out = []
+    for suffix, t_ns, data in zip(tap.keys, tap.t_ns, tap.data):
+        if suffix not in owned:
+            rejected.add(item.key, "bad tap", f"{tap.service!r} tapped {suffix!r}")
+            continue
         try:
-            out.append(Received(key, messages.decode(kind, data), t_ns, data))
+            out.append(Received(prefix + suffix, messages.decode(graph.TOPICS[suffix].kind, data), t_ns, data))
         except messages.MessageError as exc:
             rejected.add(item.key, "undecodable", str(exc))
     return out

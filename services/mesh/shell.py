@@ -76,16 +76,19 @@ TAP_BYTES = 24_000  # or fewer: a batch, base64 in JSON, stays well inside one z
 
 
 class Tap:
-    """Sim clock: the logger's copy of what a service put on one lockstep key (graph.TAPPED), sent in batches."""
+    """Sim clock: the logger's copy of what this service put on its tapped keys (graph.TAPPED), in put order,
+    sent in batches on tap/<service>."""
 
-    def __init__(self, pub: Pub, service: str, suffix: str):
-        self._pub, self.service, self.suffix = pub, service, suffix
+    def __init__(self, pub: Pub, service: str):
+        self._pub, self.service = pub, service
         self.seq = 0
+        self._keys: list[str] = []
         self._t: list[int] = []
         self._data: list[bytes] = []
         self._bytes = 0
 
-    def add(self, t_ns: int, data: bytes) -> None:
+    def add(self, suffix: str, t_ns: int, data: bytes) -> None:
+        self._keys.append(suffix)
         self._t.append(t_ns)
         self._data.append(data)
         self._bytes += len(data)
@@ -96,19 +99,20 @@ class Tap:
         if not self._t:
             return
         t_last = self._t[-1]
-        self._pub.put(messages.Tap(stamp_ns=t_last, seq=self.seq, service=self.service, key=self.suffix,
+        self._pub.put(messages.Tap(stamp_ns=t_last, seq=self.seq, service=self.service, keys=self._keys,
                                    t_ns=self._t, data=self._data), t_last)
         self.seq += 1
-        self._t, self._data, self._bytes = [], [], 0
+        self._keys, self._t, self._data, self._bytes = [], [], [], 0
 
 
 class CountingPub:
     """A publisher that counts what it sent (for the logger's drain); with a `tap`, it also hands the logger a
     copy of each message (in sim clock the logger is not subscribed to the key itself)."""
 
-    def __init__(self, pub: Pub, counts: dict, tap: Tap | None = None):
+    def __init__(self, pub: Pub, counts: dict, tap: Tap | None = None, suffix: str = ""):
         self._pub = pub
         self.key = pub.key
+        self._suffix = suffix
         self._counts = counts
         self._tap = tap
         counts.setdefault(pub.key, 0)
@@ -119,7 +123,7 @@ class CountingPub:
         else:
             data = messages.encode(msg)
             self._pub.put_raw(data, t_ns)
-            self._tap.add(t_ns, data)
+            self._tap.add(self._suffix, t_ns, data)
             n = len(data)
         self._counts[self.key] += 1
         return n
@@ -127,7 +131,7 @@ class CountingPub:
     def put_raw(self, data: bytes, t_ns: int) -> None:
         self._pub.put_raw(data, t_ns)
         if self._tap is not None:
-            self._tap.add(t_ns, data)
+            self._tap.add(self._suffix, t_ns, data)
         self._counts[self.key] += 1
 
 
@@ -151,7 +155,7 @@ class Shell:
         self.rejections = Rejections(name)  # inputs this service refused, per key and reason
         self._tracked: list[tuple[str, dict]] = []
         self._pubs: list[CountingPub] = []
-        self._taps: list[Tap] = []
+        self._tap: Tap | None = None
         self.expected = [s for s in args.expect.split(",") if s]
         self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}  # wall times, for bench_mesh's timeline
         # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
@@ -166,17 +170,18 @@ class Shell:
         """`required`: the start-up barrier waits until some subscriber matches it (not for optional outputs)."""
         tap = None
         if self.lockstep and suffix in graph.TAPPED and self.opts.logger and "logger" in self.expected:
-            tap = Tap(self.node.publisher(self.key(graph.TAPPED[suffix])), self.name, suffix)
-            self._taps.append(tap)
-            self._pubs.append(CountingPub(tap._pub, {}))  # the barrier waits until the logger listens
-        pub = CountingPub(self.node.publisher(self.key(suffix)), self.published, tap)
+            if self._tap is None:
+                self._tap = Tap(self.node.publisher(self.key(graph.tap(self.name))), self.name)
+                self._pubs.append(CountingPub(self._tap._pub, {}))  # the barrier waits until the logger listens
+            tap = self._tap
+        pub = CountingPub(self.node.publisher(self.key(suffix)), self.published, tap, suffix)
         if required:
             self._pubs.append(pub)
         return pub
 
     def flush_taps(self) -> None:
-        for tap in self._taps:
-            tap.flush()
+        if self._tap is not None:
+            self._tap.flush()
 
     def subscribe(self, suffix: str):
         """A lockstep input: read blocking in sim mode (see BlockingSubscription), through the bridge in wall mode."""
