@@ -121,14 +121,19 @@ class Run:
                 for n, cpus in loop_cpus.items():
                     self._endpoints[n] += ["--cpus", placement.format_set(cpus)]
                 progress = Progress(opts, self.quiet, t0)
+                def start(names):
+                    for name in names:
+                        if name not in sup.children:
+                            sup.start(name, *self._command(name), cpus=self._start_cpus.get(name))
+
                 if self.live:  # the viewer serves before the flight starts, outside it (services/viewer/hook.py)
                     try:
                         await viewer_hook.start(sup, ctl, self.live, self._common, self._endpoints["viewer"],
-                                                lambda msg: self._on_status(msg, progress))
+                                                lambda msg: self._on_status(msg, progress),
+                                                meanwhile=lambda: start(n for n in self.names if n != "plant"))
                     except RuntimeError as exc:
                         raise MeshError(str(exc), self.partial("aborted")) from None
-                for name in self.names:
-                    sup.start(name, *self._command(name), cpus=self._start_cpus.get(name))
+                start(self.names)
                 waiting = asyncio.ensure_future(sup.wait(self._on_failure))
                 watchdog = asyncio.ensure_future(self._stop_logger_when_alone())
                 try:
@@ -161,7 +166,8 @@ class Run:
         """(start-up, loop) CPU sets per service: lockstep only (at 1x the loop idles; the OS places it)."""
         if self.opts.placement == "off" or self.opts.clock != "sim":
             return {}, {}
-        return placement.plan(self.names, placement.available())
+        torch = self.opts.controller != "pd"  # rct, rct-da, or a plug-in compensator that may use it
+        return placement.plan(self.names, placement.available(), "ground" if torch else None)
 
     def _command(self, name: str, rejoin: bool = False) -> tuple[str, list[str]]:
         args = [*self._common, *self._endpoints[name]]

@@ -13,15 +13,16 @@ NAMES = ["logger", "ground", "onboard", "plant"]
 
 
 def test_the_pair_shares_a_core_and_the_ground_starts_alone():
-    start, loop = placement.plan(NAMES, [0, 1])
+    start, loop = placement.plan(NAMES, [0, 1], "ground")
     assert loop == {"plant": {0}, "onboard": {0}, "ground": {1}, "logger": {1}}
     assert start == {"ground": {0}, "plant": {1}, "onboard": {1}, "logger": {1}}
+    assert placement.plan(NAMES, [0, 1]) == ({}, loop)  # nobody with a long start-up: the OS spreads them
     _, loop4 = placement.plan(NAMES, [2, 3, 5, 7])
     assert loop4 == {"plant": {2}, "onboard": {2}, "logger": {3}, "ground": {5}}
 
 
 def test_one_cpu_pins_nothing():
-    assert placement.plan(NAMES, [0]) == ({}, {})
+    assert placement.plan(NAMES, [0], "ground") == ({}, {})
 
 
 def test_cpus_argument_is_checked():

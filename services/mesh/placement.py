@@ -3,7 +3,7 @@
 Measured on 2 cores (README, Performance): the lockstep loop is a ping-pong between the plant and the onboard, and
 a zenoh hop between two processes on the same core costs about half of one across cores (no cross-core wake-up,
 warm caches); the ground and the logger, which only keep up with that pair, are best kept off its core. At start-up
-the ground is the critical path (torch's import, about a second of CPU), so it gets a core of its own while the
+a ground that imports torch is the critical path (about a second of CPU), so it gets a core of its own while the
 others import and open their sessions on the rest.
 
 `plan` is pure (service names and the CPUs at hand in, CPU sets out); `pin` applies a set to every thread of the
@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 
 PAIR = ("plant", "onboard")  # the lockstep ping-pong: one core
-ALONE_AT_START = "ground"  # the longest start-up (torch)
 MODES = ("auto", "off")
 
 
@@ -26,11 +25,13 @@ def available() -> list[int]:
         return []
 
 
-def plan(names, cpus: list[int]) -> tuple[dict[str, set[int]], dict[str, set[int]]]:
+def plan(names, cpus: list[int], alone_at_start: str | None = None
+         ) -> tuple[dict[str, set[int]], dict[str, set[int]]]:
     """(start-up sets, loop sets) per service in `names`; empty dicts (no pinning) with fewer than 2 CPUs.
 
     Loop: the plant and the onboard on the first CPU; every other service spread over the rest, round robin.
-    Start-up: the ground alone on the first CPU, everyone else on the rest."""
+    Start-up: `alone_at_start` (the service with the longest start-up: a ground that imports torch) alone on the
+    first CPU and everyone else on the rest; without one, no start-up pinning."""
     names = list(names)
     if len(cpus) < 2:
         return {}, {}
@@ -42,7 +43,8 @@ def plan(names, cpus: list[int]) -> tuple[dict[str, set[int]], dict[str, set[int
             loop[n] = set(first)
     for i, n in enumerate(others):
         loop[n] = {rest[i % len(rest)]}
-    start = {n: (set(first) if n == ALONE_AT_START else set(rest)) for n in names}
+    start = {} if alone_at_start not in names else \
+        {n: (set(first) if n == alone_at_start else set(rest)) for n in names}
     return start, loop
 
 

@@ -36,6 +36,7 @@ from services import messages
 from services.clock import wall_seconds
 from services.mesh.node import Node, run_service
 from services.mesh.shell import load_options
+from services.logger.service import untap
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError
 from services.viewer.core import CHANNELS, ViewCore
@@ -52,6 +53,7 @@ DUTY_PERIOD_S, DUTY_ON_S = 0.2, 0.04  # sim clock: subscribed 20 % of the time (
 RING_WALL = 1024
 RING_FAULTS = 1024
 FAULT_KEYS = (graph.FAULTS_AIR, graph.FAULTS_GROUND, graph.FAULTS_RUN)
+TAP_KEYS = tuple(graph.tap(s) for s in ("plant", "onboard", "ground"))
 IDLE_S = 1.0  # undeclare the subscribers this long after the last client subscription went away
 READY_PERIOD_S = 0.1
 STALE_S = 30.0  # no status from any flight service for this long: the run is gone
@@ -66,6 +68,7 @@ class Feed:
         self.node = node
         self.ring = ring
         self.run = run
+        self.prefix = messages.key(run, "")
         self.suffixes = suffixes
         self._subs: list[tuple[str, object]] = []
         self._last_seq: dict[str, int] = {}
@@ -91,24 +94,38 @@ class Feed:
             z.undeclare()
 
     def drain(self):
-        """(suffix, Received) of everything in the rings, key by key; bad payloads are counted by the node."""
+        """(suffix, Received) of everything in the rings, key by key; bad payloads are counted by the node. A tap
+        (sim clock) is unpacked into its keys, each thinned to the ring's size as if it had its own ring."""
         out = []
         convert = self.node._convert
         for suffix, z in self._subs:
-            last = self._last_seq.get(suffix)
+            got: dict[str, list] = {}
             while (sample := z.try_recv()) is not None:
                 item = convert(sample, True)
                 if item is None:
                     continue
-                seq = item.msg.seq
-                if last is not None and seq > last + 1 and suffix not in NO_GAP_COUNT:
-                    self.overwritten[suffix] = self.overwritten.get(suffix, 0) + seq - last - 1
-                last = seq if last is None else max(last, seq)
-                out.append((suffix, item))
-            if last is not None:
-                self._last_seq[suffix] = last
+                if suffix in TAP_KEYS:
+                    for it in untap(item, self.prefix, self.node.rejected):
+                        got.setdefault(it.key[len(self.prefix):], []).append(it)
+                else:
+                    got.setdefault(suffix, []).append(item)
+            for key, items in got.items():
+                if suffix in TAP_KEYS:
+                    items = items[-self.ring:]
+                out += self._gaps(key, items)
         self.received += len(out)
         return out
+
+    def _gaps(self, suffix: str, items: list):
+        last = self._last_seq.get(suffix)
+        for item in items:
+            seq = item.msg.seq
+            if last is not None and seq > last + 1 and suffix not in NO_GAP_COUNT:
+                self.overwritten[suffix] = self.overwritten.get(suffix, 0) + seq - last - 1
+            last = seq if last is None else max(last, seq)
+            yield suffix, item
+        if last is not None:
+            self._last_seq[suffix] = last
 
 
 class Duty:
@@ -135,7 +152,7 @@ class EndOfRun:
     def __init__(self, expected, now: float):
         self.expected = set(expected) - set(graph.OBSERVERS)
         self.done: set[str] = set()
-        self.heard = False
+        self.plant_heard = False  # the launcher starts the plant once it has seen the viewer serve
         self.stop = False
         self.last_heard = now
 
@@ -143,7 +160,7 @@ class EndOfRun:
         if st.service == "launcher" and st.state == "stop":
             self.stop = True
         elif st.service in self.expected:
-            self.heard = True
+            self.plant_heard = self.plant_heard or st.service == "plant"
             self.last_heard = now
             if st.state in ("done", "error"):
                 self.done.add(st.service)
@@ -158,12 +175,15 @@ class EndOfRun:
         return None
 
 
-async def serve(args, server: LiveServer, core: ViewCore, clock: str) -> dict:
+async def serve(args, server: LiveServer, core: ViewCore, clock: str, tapped: bool = False) -> dict:
+    """`tapped`: the flight sends the logger its data keys in Tap batches (sim clock with a logger); the view
+    reads those rather than add a subscriber on the lockstep's critical path."""
     run = args.run
     async with Node(config_from_args(args, ME), name=ME) as node:
         keys = core.keys()
         faults = Feed(node, run, [k for k in keys if k in FAULT_KEYS], RING_FAULTS)
-        feed = Feed(node, run, [k for k in keys if k not in FAULT_KEYS], RING_SIM if clock == "sim" else RING_WALL)
+        data = [k for k in keys if k not in FAULT_KEYS and not (tapped and k in graph.TAPPED)]
+        feed = Feed(node, run, data + (list(TAP_KEYS) if tapped else []), RING_SIM if clock == "sim" else RING_WALL)
         duty = Duty(clock == "sim")
         ctl = node.subscribe(messages.key(run, graph.ctl("*")))
         end = EndOfRun([s for s in args.expect.split(",") if s], wall_seconds())
@@ -181,7 +201,7 @@ async def serve(args, server: LiveServer, core: ViewCore, clock: str) -> dict:
                 reason = end.over(now)
                 if reason:
                     break
-                if not end.heard and now >= next_ready:
+                if not end.plant_heard and now >= next_ready:
                     node.status(run, ME, SERVING, url)
                     next_ready = now + READY_PERIOD_S
                 if server.subscribed:
@@ -258,7 +278,8 @@ def main(argv=None) -> int:
         return 2
     print(f"{ME}: Foxglove live view on ws://{host}:{server.port}", file=sys.stderr, flush=True)
     try:
-        report = run_service(lambda: serve(args, server, core, opts.clock))
+        tapped = opts.clock == "sim" and opts.logger and "logger" in args.expect.split(",")
+        report = run_service(lambda: serve(args, server, core, opts.clock, tapped))
     except KeyboardInterrupt:
         return 130
     finally:
