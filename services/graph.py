@@ -73,6 +73,7 @@ TOPICS: dict[str, Topic] = {t.suffix: t for t in (
     *(Topic(tap(s), "tap", s, ("logger",)) for s in ("plant", "onboard", "ground")),
 )}
 
+TAP_KEYS = tuple(t.suffix for t in TOPICS.values() if t.kind == "tap")
 LINKS = {"up": (GPS_SENT, GPS), "down": (REF_SENT, REF)}  # direction -> (sent side, delivered side)
 LOST = {"up": GPS_LOST, "down": REF_LOST}
 STATS = {"up": UP_STATS, "down": DOWN_STATS}

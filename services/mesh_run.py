@@ -121,6 +121,7 @@ class Run:
                 for n, cpus in loop_cpus.items():
                     self._endpoints[n] += ["--cpus", placement.format_set(cpus)]
                 progress = Progress(opts, self.quiet, t0)
+
                 def start(names):
                     for name in names:
                         if name not in sup.children:

@@ -6,8 +6,8 @@ import pytest
 
 from services import graph, messages as m
 from services.logger.reader import iter_records
-from services.logger.service import untap
-from services.mesh import shell
+from services.mesh import tap as taps
+from services.mesh.tap import untap
 from services.mesh.node import Received
 from services.mesh_run import run_mesh
 from services.options import build
@@ -39,11 +39,11 @@ def tap_item(tap: m.Tap, key: str = TAP_PLANT) -> Received:
 
 def test_a_tap_batches_in_order_and_flushes_what_is_left():
     pub = Recorded()
-    tap = shell.Tap(pub, "plant")
-    n = shell.TAP_EVERY + 7
+    tap = taps.Tap(pub, "plant")
+    n = taps.TAP_EVERY + 7
     for k in range(n):
         tap.add(graph.POSE, 1000 + k, m.encode(pose(k)))
-    assert len(pub.msgs) == 1 and len(pub.msgs[0][0].t_ns) == shell.TAP_EVERY
+    assert len(pub.msgs) == 1 and len(pub.msgs[0][0].t_ns) == taps.TAP_EVERY
     tap.flush()
     tap.flush()  # nothing left: no empty batch
     batches = [msg for msg, _ in pub.msgs]

@@ -1,7 +1,7 @@
 """`python -m services.logger record`: the logger service. Records every message of a run to one MCAP file.
 
 Subscribes to rotorlink/<run>/** (validating decode: bad payloads are counted by the Node and dropped; in sim clock
-every key but the lockstep ones, whose messages come in Tap batches from their owners: see `untap`), then joins
+every key but the tapped ones, whose messages come in Tap batches from their owners: services/mesh/tap.py), then joins
 the start-up barrier, so no first message is lost. Each sample is written with log_time = its attachment time,
 publish_time = stamp_ns, sequence = seq, payload bytes as received. The live view's channels (/view/*, from
 services/viewer/core.py) are written beside them, so the Foxglove layout opens a log like the live server; pose
@@ -29,6 +29,7 @@ from services import graph
 from services import messages
 from services.clock import wall_seconds
 from services.logger.recorder import Recorder, run_metadata
+from services.mesh.tap import untap
 from services.viewer.core import CHANNELS as VIEW_CHANNELS, ViewCore
 from services.rejects import MAX_STAMP_NS, Rejected, Rejections, check_message
 
@@ -104,10 +105,8 @@ class Drain:
 
 
 async def record(args, tree: dict) -> int:
-    from services.mesh import Node, config_from_args
+    from services.mesh import Node, config_from_args, placement
     from services.options import build
-
-    from services.mesh import placement
 
     cpus = placement.parse(getattr(args, "cpus", None))
     os.makedirs(args.out, exist_ok=True)
@@ -132,7 +131,7 @@ async def record(args, tree: dict) -> int:
             sub = _inputs(node, prefix, lockstep=opts.clock == "sim")
             write, flush, write_view, feed_view = rec.record, rec.flush_if_due, rec.record_extra, view.feed
             skip = len(prefix)
-            taps = {prefix + graph.tap(s) for s in graph.SERVICES}
+            taps = {prefix + k for k in graph.TAP_KEYS}
 
             def consume(items) -> None:
                 for item in items:
@@ -204,29 +203,6 @@ def _inputs(node, prefix: str, lockstep: bool):
         return node.subscribe(prefix + "**", blocking=True)
     keys = [k for k in graph.TOPICS if k not in graph.TAPPED] + [graph.ctl("*")]
     return node.subscribe_many([prefix + k for k in keys])
-
-
-def untap(item, prefix: str, rejected) -> list:
-    """The messages of one Tap (from tap/<service>) as if received on their own keys, in order. A tap from another
-    service than its key's, for a key that is not tapped or that its service does not own, or a payload that is
-    not a valid message of its key's kind, is refused and counted (the rest of the batch is kept)."""
-    from services.mesh.node import Received
-
-    tap = item.msg
-    if item.key != prefix + graph.tap(tap.service):
-        rejected.add(item.key, "bad tap", f"from {tap.service!r}")
-        return []
-    owned = set(graph.published_by(tap.service)) & graph.TAPPED
-    out = []
-    for suffix, t_ns, data in zip(tap.keys, tap.t_ns, tap.data):
-        if suffix not in owned:
-            rejected.add(item.key, "bad tap", f"{tap.service!r} tapped {suffix!r}")
-            continue
-        try:
-            out.append(Received(prefix + suffix, messages.decode(graph.TOPICS[suffix].kind, data), t_ns, data))
-        except messages.MessageError as exc:
-            rejected.add(item.key, "undecodable", str(exc))
-    return out
 
 
 async def _confirmed(acks) -> None:

@@ -27,6 +27,7 @@ from services import graph, messages, reports
 from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
 from services.mesh import placement
 from services.mesh.node import Node, Pub, Subscription, run_service
+from services.mesh.tap import Tap
 from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
@@ -69,40 +70,6 @@ def load_options(path: str):
     except (OSError, ValueError) as exc:
         raise OptionError(f"--options {path!r}: {exc}") from None
     return build(tree)
-
-
-TAP_EVERY = 50  # messages per Tap batch (one second of the 50 Hz loop)
-TAP_BYTES = 24_000  # or fewer: a batch, base64 in JSON, stays well inside one zenoh batch (64 kB, never fragmented)
-
-
-class Tap:
-    """Sim clock: the logger's copy of what this service put on its tapped keys (graph.TAPPED), in put order,
-    sent in batches on tap/<service>."""
-
-    def __init__(self, pub: Pub, service: str):
-        self._pub, self.service = pub, service
-        self.seq = 0
-        self._keys: list[str] = []
-        self._t: list[int] = []
-        self._data: list[bytes] = []
-        self._bytes = 0
-
-    def add(self, suffix: str, t_ns: int, data: bytes) -> None:
-        self._keys.append(suffix)
-        self._t.append(t_ns)
-        self._data.append(data)
-        self._bytes += len(data)
-        if len(self._t) >= TAP_EVERY or self._bytes >= TAP_BYTES:
-            self.flush()
-
-    def flush(self) -> None:
-        if not self._t:
-            return
-        t_last = self._t[-1]
-        self._pub.put(messages.Tap(stamp_ns=t_last, seq=self.seq, service=self.service, keys=self._keys,
-                                   t_ns=self._t, data=self._data), t_last)
-        self.seq += 1
-        self._keys, self._t, self._data, self._bytes = [], [], [], 0
 
 
 class CountingPub:
@@ -157,7 +124,8 @@ class Shell:
         self._pubs: list[CountingPub] = []
         self._tap: Tap | None = None
         self.expected = [s for s in args.expect.split(",") if s]
-        self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}  # wall times, for bench_mesh's timeline
+        # Wall times of the start-up phases and the end, for the run's timeline (bench_mesh prints it).
+        self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}
         # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
         # event loop: no Python signal handler would run there. A service keeps nothing it must write at a stop,
         # so SIGTERM ends the process at once (the launcher removes the sockets) and a stop never waits.

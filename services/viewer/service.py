@@ -36,7 +36,7 @@ from services import messages
 from services.clock import wall_seconds
 from services.mesh.node import Node, run_service
 from services.mesh.shell import load_options
-from services.logger.service import untap
+from services.mesh.tap import untap
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError
 from services.viewer.core import CHANNELS, ViewCore
@@ -53,7 +53,7 @@ DUTY_PERIOD_S, DUTY_ON_S = 0.2, 0.04  # sim clock: subscribed 20 % of the time (
 RING_WALL = 1024
 RING_FAULTS = 1024
 FAULT_KEYS = (graph.FAULTS_AIR, graph.FAULTS_GROUND, graph.FAULTS_RUN)
-TAP_KEYS = tuple(graph.tap(s) for s in ("plant", "onboard", "ground"))
+TAP_KEYS = graph.TAP_KEYS
 IDLE_S = 1.0  # undeclare the subscribers this long after the last client subscription went away
 READY_PERIOD_S = 0.1
 STALE_S = 30.0  # no status from any flight service for this long: the run is gone
