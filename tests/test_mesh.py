@@ -103,7 +103,8 @@ GARBAGE = [b"\x00\xff\x10garbage", b'{"type":"pose","x":1.0,', b'{"type":"cmd","
 
 def test_garbage_on_every_key_is_dropped_and_counted(tmp_path):
     out = str(tmp_path)
-    tree = {"scenario": "step", "duration": 20.0, "mode": "mesh", "out": out, "controller": "rct"}
+    # 60 s: long enough (a couple of seconds of wall time) that the garbage arrives while the services fly
+    tree = {"scenario": "step", "duration": 60.0, "mode": "mesh", "out": out, "controller": "rct"}
     ref_summary, ref = run_inprocess(build({**tree, "mode": "in-process"}))
     result = {}
     runner = threading.Thread(target=lambda: result.update(r=run_mesh(build(tree), out, True, run_id="junk",

@@ -111,7 +111,8 @@ def test_two_hosts_over_mtls_refuse_and_deny_outsiders(hosts, tmp_path):
     tls, other = str(tmp_path / "tls"), str(tmp_path / "other")
     certs.make_all(tls, (HELI, GROUND))
     certs.make_all(other, (HELI, GROUND))
-    tree = {"scenario": "circle", "controller": "rct", "duration": 6.0, "mode": "mesh", "out": out,
+    # 120 s: a few seconds of wall time, so every attack (each refusal takes up to 0.5 s) lands during the flight
+    tree = {"scenario": "circle", "controller": "rct", "duration": 120.0, "mode": "mesh", "out": out,
             "link": {"delay": 0.2, "loss": 5.0}}
     with open(os.path.join(out, "options.json"), "w") as f:
         json.dump(build(tree).to_tree(), f)
