@@ -87,6 +87,11 @@ class LinkReceiver:
             stamp, seq = msg.stamp_ns, msg.seq
             if stamp < self._last_stamp:
                 raise Rejected("stale stamp", f"{stamp} after {self._last_stamp}")
+            # A stamp from the future is refused as such whatever its seq (checked before the seq, so the reason
+            # counted does not depend on when a forgery arrives).
+            sent = stamp if self._send_ns is None else self._send_ns(stamp)  # in the receiver's clock
+            if self.max_lead_ns is not None and now_ns is not None and sent > now_ns + self.max_lead_ns:
+                raise Rejected("future stamp", f"{stamp} ns, receiver at {now_ns} ns")
             if self.strict_seq:
                 if seq <= self.arrived_through:
                     raise Rejected("duplicate seq", f"{seq} after {self.arrived_through}")
@@ -94,9 +99,6 @@ class LinkReceiver:
                     raise Rejected("seq gap", f"{seq} after {self.arrived_through}")
             elif stamp == self._last_stamp and seq == self.arrived_through:
                 raise Rejected("duplicate seq", str(seq))
-            sent = stamp if self._send_ns is None else self._send_ns(stamp)  # in the receiver's clock
-            if self.max_lead_ns is not None and now_ns is not None and sent > now_ns + self.max_lead_ns:
-                raise Rejected("future stamp", f"{stamp} ns, receiver at {now_ns} ns")
         except Rejected as exc:
             self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             raise
