@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import operator
+import typing
 
 import msgspec
 
@@ -26,24 +27,33 @@ class _Msg(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
         if self.seq < 0:
             raise ValueError(f"seq must be >= 0, got {self.seq}")
         # One C-level sum over the float fields: non-finite iff some field is (this runs for every message).
-        getter = _FLOAT_GETTERS.get(type(self)) or _float_getter(type(self))
-        if getter is not _NO_FLOATS and not math.isfinite(sum(getter(msgspec.structs.astuple(self)))):
+        values = float_values(self)
+        if values is None or not math.isfinite(sum(values)):
             for name in self.__struct_fields__:
                 value = getattr(self, name)
                 if isinstance(value, float) and not math.isfinite(value):
                     raise ValueError(f"field {name!r} must be finite, got {value}")
 
 
+def float_values(msg) -> tuple | None:
+    """The values of `msg`'s float fields in one C-level pass (the fast path of every check on them); None when
+    some field's type might hold a float another way (a union), so the caller must look field by field."""
+    getter = _FLOAT_GETTERS.get(type(msg), _UNSEEN)
+    if getter is _UNSEEN:
+        getter = _FLOAT_GETTERS[type(msg)] = _float_getter(type(msg))
+    return None if getter is None else getter(msgspec.structs.astuple(msg))
+
+
 _FLOAT_GETTERS: dict = {}
-_NO_FLOATS = object()
+_UNSEEN = object()
 
 
 def _float_getter(cls):
-    hints = msgspec.structs.fields(cls)
-    idx = [i for i, f in enumerate(hints) if f.type is float]
-    getter = operator.itemgetter(*idx, *idx[:1]) if idx else _NO_FLOATS  # at least two items: always a tuple
-    _FLOAT_GETTERS[cls] = getter
-    return getter
+    fields = msgspec.structs.fields(cls)
+    if not all(f.type in (float, int, str, bytes, bool) or typing.get_origin(f.type) is list for f in fields):
+        return None
+    idx = [i for i, f in enumerate(fields) if f.type is float]
+    return operator.itemgetter(*idx, *idx[:1]) if idx else (lambda t: ())  # at least two items: always a tuple
 
 
 class Pose(_Msg, tag="pose"):

@@ -9,12 +9,9 @@ from __future__ import annotations
 
 import logging
 import math
-import operator
-
-import msgspec
 import threading
-import typing
 
+from services import messages
 from services.clock import wall_seconds
 
 log = logging.getLogger("rotorlink.rejects")
@@ -78,22 +75,6 @@ class Rejections:
         return out
 
 
-def _floats(msg) -> tuple | None:
-    """The values of `msg`'s float fields, or None when some field's type might hold a float another way."""
-    getter = _FLOAT_FIELDS.get(type(msg), _UNSEEN)
-    if getter is _UNSEEN:
-        fields = msgspec.structs.fields(type(msg))
-        plain = all(f.type in (float, int, str, bytes, bool) or typing.get_origin(f.type) is list for f in fields)
-        idx = [i for i, f in enumerate(fields) if f.type is float]
-        getter = _FLOAT_FIELDS[type(msg)] = None if not plain else \
-            (operator.itemgetter(*idx, *idx[:1]) if idx else (lambda t: ()))  # at least two: always a tuple
-    return None if getter is None else getter(msgspec.structs.astuple(msg))
-
-
-_UNSEEN = object()
-_FLOAT_FIELDS: dict = {}
-
-
 def check_message(msg, cls, *, max_abs: float = MAX_ABS) -> None:
     """Raise Rejected unless `msg` is a `cls` with a plausible stamp, seq and every number within max_abs."""
     if not isinstance(msg, cls):
@@ -103,7 +84,7 @@ def check_message(msg, cls, *, max_abs: float = MAX_ABS) -> None:
         raise Rejected("bad stamp", repr(stamp))
     if type(seq) is not int or not 0 <= seq <= MAX_SEQ:
         raise Rejected("bad seq", repr(seq))
-    floats = _floats(msg)  # one C-level pass for the common case; the loop below names the culprit
+    floats = messages.float_values(msg)  # one C-level pass for the common case; the loop below names the culprit
     if floats is not None and (not floats or (math.isfinite(sum(floats)) and max(map(abs, floats)) <= max_abs)):
         return
     for name in msg.__struct_fields__:

@@ -108,7 +108,7 @@ async def record(args, tree: dict) -> int:
     from services.mesh import Node, config_from_args, placement
     from services.options import build
 
-    cpus = placement.parse(getattr(args, "cpus", None))
+    cpus = getattr(args, "cpus", None)  # parsed by _cmd_record
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, args.file)
     prefix = messages.key(args.run, "")
@@ -254,7 +254,7 @@ def _cmd_record(args) -> int:
     from services.mesh import placement
 
     try:
-        placement.parse(args.cpus)
+        args.cpus = placement.parse(args.cpus)
     except ValueError as exc:
         print(f"logger: error: {exc}", file=sys.stderr)
         return 2

@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 
 PAIR = ("plant", "onboard")  # the lockstep ping-pong: one core
-MODES = ("auto", "off")
 
 
 def available() -> list[int]:

@@ -121,7 +121,7 @@ class Shell:
         self.deadline_misses = 0  # wall clock: ticks whose input or turn came too late (see each service)
         self.rejections = Rejections(name)  # inputs this service refused, per key and reason
         self._tracked: list[tuple[str, dict]] = []
-        self._pubs: list[CountingPub] = []
+        self._required: list[Pub] = []  # publishers the barrier waits to see matched
         self._tap: Tap | None = None
         self.expected = [s for s in args.expect.split(",") if s]
         # Wall times of the start-up phases and the end, for the run's timeline (bench_mesh prints it).
@@ -140,11 +140,11 @@ class Shell:
         if self.lockstep and suffix in graph.TAPPED and self.opts.logger and "logger" in self.expected:
             if self._tap is None:
                 self._tap = Tap(self.node.publisher(self.key(graph.tap(self.name))), self.name)
-                self._pubs.append(CountingPub(self._tap._pub, {}))  # the barrier waits until the logger listens
+                self._required.append(self._tap._pub)  # the barrier waits until the logger listens
             tap = self._tap
         pub = CountingPub(self.node.publisher(self.key(suffix)), self.published, tap, suffix)
         if required:
-            self._pubs.append(pub)
+            self._required.append(pub._pub)
         return pub
 
     def flush_taps(self) -> None:
@@ -165,7 +165,7 @@ class Shell:
         if not self.lockstep and self.name != "plant":
             starts = self.node.subscribe(self.key(graph.ctl("plant")))
         await self.node.barrier(self.run, self.name, expected, self.args.barrier_timeout,
-                                publishers=[p._pub for p in self._pubs])
+                                publishers=self._required)
         self.phases["ready"] = wall_seconds()
         if self.lockstep:
             placement.pin(self.cpus)

@@ -99,20 +99,19 @@ class Feed:
         out = []
         convert = self.node._convert
         for suffix, z in self._subs:
+            tap = suffix in TAP_KEYS
             got: dict[str, list] = {}
             while (sample := z.try_recv()) is not None:
                 item = convert(sample, True)
                 if item is None:
                     continue
-                if suffix in TAP_KEYS:
+                if tap:
                     for it in untap(item, self.prefix, self.node.rejected):
                         got.setdefault(it.key[len(self.prefix):], []).append(it)
                 else:
                     got.setdefault(suffix, []).append(item)
             for key, items in got.items():
-                if suffix in TAP_KEYS:
-                    items = items[-self.ring:]
-                out += self._gaps(key, items)
+                out += self._gaps(key, items[-self.ring:] if tap else items)
         self.received += len(out)
         return out
 
