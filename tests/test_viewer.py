@@ -215,7 +215,7 @@ def test_a_replay_with_live_serves_the_recorded_messages_in_order(live_wall_run)
 
 
 def run_sim(out, live: bool):
-    args = ["circle", "--duration", "40", "--delay", "0.1", "--loss", "5"]
+    args = ["circle", "--duration", "120", "--delay", "0.1", "--loss", "5"]  # 120 s: a second or so of flight
     client = None
     if live:
         port = free_tcp_ports(1)[0]
@@ -239,5 +239,8 @@ def test_live_leaves_the_sim_clock_result_bit_identical(tmp_path):
         assert np.array_equal(series[name], ref[name]), name
     assert summary["error_cm"] == ref_summary["error_cm"] and summary["link"] == ref_summary["link"]
     assert summary["services"]["viewer"]["reason"] == "flight done" and "viewer" not in ref_summary["services"]
+    served = summary["services"]["viewer"]["served"]  # what came in the flight's taps reached the client
+    for topic in (core.POSE, core.CMD, core.CN, core.LINK["up"], core.LINK["down"]):
+        assert served.get(topic, 0) > 0, (topic, served)
     logger = summary["services"]["logger"]
     assert logger["reason"] == "drained" and logger["short"] == {}  # the viewer announced nothing to drain
