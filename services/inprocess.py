@@ -20,28 +20,18 @@ from services.link.delivery import LinkReceiver
 from services.metrics import tracking_error
 from services.options import RunOptions
 from services.plant.model import world_velocity
-
-SERIES = ("t", "x_d", "y_d", "z_d", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
-          "lat", "lon", "col", "ped", "cn_x", "cn_y")
-
-
-PLANT_ROW = len(reports.PLANT_COLUMNS)  # what the plant records per tick: t, the 12 states, the applied command
-
+from services.state import N_STATE, SERIES
 
 def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:
-    """The SERIES time series from the plant's per-tick rows and the compensation the onboard applied: one
-    definition for the in-process loop and the mesh (services/mesh_run.py)."""
-    t, states = rows[:, 0], rows[:, 1:13]
+    """The time series (columns services.state.SERIES) from the plant's per-tick rows (reports.PLANT_COLUMNS) and
+    the compensation the onboard applied: one definition for the in-process loop and the mesh (mesh_run.py)."""
+    cols = dict(zip(reports.PLANT_COLUMNS, rows.T))
+    states = rows[:, 1:1 + N_STATE]
     path = opts.path
-    desired = np.array([path.sample(tk)[0] for tk in t]).reshape(-1, 3)
+    desired = np.array([path.sample(tk)[0] for tk in cols["t"]]).reshape(-1, 3)
     vel = np.array([world_velocity(st) for st in states]).reshape(-1, 3)
-    cols = {"t": t, "x_d": desired[:, 0], "y_d": desired[:, 1], "z_d": desired[:, 2],
-            "x": states[:, 0], "y": states[:, 1], "z": states[:, 2],
-            "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
-            "phi": states[:, 6], "theta": states[:, 7], "psi": states[:, 8],
-            "p": states[:, 9], "q": states[:, 10], "r": states[:, 11],
-            "lat": rows[:, 13], "lon": rows[:, 14], "col": rows[:, 15], "ped": rows[:, 16],
-            "cn_x": cn[:, 0], "cn_y": cn[:, 1]}
+    cols.update(x_d=desired[:, 0], y_d=desired[:, 1], z_d=desired[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
+                cn_x=cn[:, 0], cn_y=cn[:, 1])
     return {name: np.ascontiguousarray(cols[name]) for name in SERIES}
 
 
@@ -84,9 +74,9 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     plant, onboard, ground = compose.make_cores(opts)
     link_up, link_down = compose.make_links(opts)
-    up, down = compose.make_receiver(opts, "up", link_up), compose.make_receiver(opts, "down", link_down)
+    up, down = compose.make_receivers(opts, link_up, link_down)
     n = opts.n_ticks
-    rows = np.empty((n, PLANT_ROW))
+    rows = np.empty((n, reports.PLANT_ROW))
     cn = np.empty((n, 2))
     faults: list = []
     dt = opts.dt
@@ -104,7 +94,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
         if k % opts.gps_every == 0:  # the ground samples at the GPS rate
             _through(down, ground.tick(k), tap)
             _faults(ground.take_faults(), graph.FAULTS_GROUND, faults, tap)
-            if tap is not None and getattr(ground, "estimate", None) is not None:
+            if tap is not None and ground.estimate is not None:
                 tap.on(graph.DELAY, ground.estimate, to_ns(t))
         cmd, gps = onboard.tick(k, pose)
         if onboard.faults:
@@ -132,8 +122,7 @@ def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
     summary["faults"] = fault_list(faults)
     if ground.rct is not None:
         summary["rct"] = {"fixes_used": ground.fixes_used, **parts.report(ground.rct)}  # the compensator's
-    if hasattr(ground, "estimator"):
-        summary["delay_estimate"] = ground.estimator.summary()
+    summary.update(ground.report())
     return summary, series
 
 

@@ -12,7 +12,7 @@ import typing
 
 import msgspec
 
-from services import graph
+from services import graph, state
 
 
 class MessageError(ValueError):
@@ -56,21 +56,9 @@ def _float_getter(cls):
     return operator.itemgetter(*idx, *idx[:1]) if idx else (lambda t: ())  # at least two items: always a tuple
 
 
-class Pose(_Msg, tag="pose"):
-    """True plant state at stamp: world position (NED, m), body velocity (m/s), Euler angles (rad), body rates."""
-
-    x: float
-    y: float
-    z: float
-    u: float
-    v: float
-    w: float
-    phi: float
-    theta: float
-    psi: float
-    p: float
-    q: float
-    r: float
+# The true plant state at stamp: the fields of services.state.State, in its order and units.
+Pose = msgspec.defstruct("Pose", [(name, float) for name in state.STATE_NAMES], bases=(_Msg,), tag="pose",
+                         module=__name__, namespace={"__doc__": "True plant state at stamp: " + state.State.__doc__})
 
 
 class Cmd(_Msg, tag="cmd"):

@@ -111,8 +111,15 @@ class RunOptions:
     @functools.cached_property
     def path(self):
         """The flown path (services.parts.Path), built once."""
-        part = parts.resolve("path", self.scenario)
-        return part.make(self.config_of(part), parts.context_of(self))
+        return self.make_part("path")
+
+    def part(self, kind: str) -> "parts.Part":
+        """The part of `kind` the options name (services/parts.py)."""
+        return parts.resolve(kind, getattr(self, parts.KINDS[kind]))
+
+    def make_part(self, kind: str):
+        """The part of `kind` the options name, built from its option table (None for `pd`)."""
+        return self.part(kind).build(self)
 
     def config_of(self, part: "parts.Part"):
         """The config a part is built with: its option table's value (None when it takes no options)."""

@@ -4,7 +4,7 @@ Four kinds of part, each chosen by one top-level option:
 
 | kind          | option               | built-ins                                   | option table of a built-in  |
 |---------------|----------------------|---------------------------------------------|-----------------------------|
-| `compensator` | `controller`         | `pd` (none), `rct`                          | `[rct]`                     |
+| `compensator` | `controller`         | `pd` (none), `rct`; `rct-da` (a Ground)     | `[rct]`, `[rct_da]`         |
 | `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
 | `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
 | `disturbance` | `disturbance_model`  | `vibration`                                 | `[disturbance]`             |
@@ -23,21 +23,27 @@ torch stays unloaded while options are read); its options are then the table nam
              rct_form=True)
 
 A compensator written in RCT's own form, `Class(config, seed)` with `step(xd, vd, ad, e, edot)`, adds
-`rct_form=True` (services/ground/compensators.py adapts it).
+`rct_form=True` (services/ground/compensators.py adapts it). The `controller` option may also name a whole ground
+station of its own (`ground=True`, the Ground Protocol: rct-da, with its delay estimator and preview); its factory
+is called as `factory(config, opts)` with the run's options, since a ground needs more than the Context.
+
+The factories of the cores live beside their classes (make_plant in services/plant/core.py, make_onboard,
+make_ground, make_link, make_receiver, make_clock) and take the run's options; services/compose.py only wires.
 """
 from __future__ import annotations
 
 import dataclasses
 import importlib
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Optional, Protocol, runtime_checkable
+from typing import Any, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
+from services.ground.core import XY, Fix, PathPoint  # noqa: F401 (what a Compensator is given)
 from services.seeding import rng
+from services.state import State
 
-XY = tuple[float, float]  # (north, east)
-NED = tuple[float, float, float]
+NED = tuple[float, float, float]  # (north, east, down)
 
 
 class PartError(ValueError):
@@ -67,27 +73,6 @@ def context_of(opts) -> Context:
     """The Context of a run (services.options.RunOptions)."""
     return Context(seed=opts.seed, dt=opts.dt, plant_dt=opts.plant_dt, sample_dt=opts.dt * opts.gps_every,
                    kp=opts.onboard.kp, actuation_delay=opts.actuation_delay, plant=opts.plant)
-
-
-class PathPoint(NamedTuple):
-    """The desired path at time t, horizontal axes only (north x, east y)."""
-
-    t: float  # s, run time
-    pos: XY  # m
-    vel: XY  # m/s
-    acc: XY  # m/s²
-
-
-class Fix(NamedTuple):
-    """A GPS fix as the ground sees it, with what the onboard was flying when it was taken."""
-
-    t: float  # s, run time at which the fix was measured (it is older than `now` by the up-link delay and more)
-    pos: XY  # m, measured position
-    vel: XY  # m/s, measured velocity
-    path: PathPoint  # the desired path at the fix's time t (the error is path.pos - pos, path.vel - vel)
-    cn: XY  # m, compensation C_N the onboard applied at t (advanced along Ċ_N since its path message arrived)
-    comp: float  # weight the onboard gave the ground's compensation: 1 = as sent (always 1 when the call is made)
-    ref_t: Optional[float]  # s, stamp of the path message the onboard was flying at t (None before the first)
 
 
 @runtime_checkable
@@ -125,10 +110,11 @@ class OnboardController(Protocol):
 
     dt: float
 
-    def command(self, s: tuple, ref) -> tuple[float, float, float, float]:
-        """Controls (lat, lon, col, ped) in rad for the plant state s = (x, y, z [m, NED], u, v, w [m/s, body],
-        phi, theta, psi [rad], p, q, r [rad/s]) and `ref`, a services.onboard.controller.Reference: x_d, y_d, z_d
-        (m), vx_d, vy_d (m/s), cn_x, cn_y (m), cn_dot_x, cn_dot_y (m/s). Saturate to the actuator limits."""
+    def command(self, s: State, ref) -> tuple[float, float, float, float]:
+        """Controls (lat, lon, col, ped) in rad for the plant state s (services.state.State: x, y, z [m, NED],
+        u, v, w [m/s, body], phi, theta, psi [rad], p, q, r [rad/s]; a plain 12-tuple in that order is allowed)
+        and `ref`, a services.onboard.controller.Reference: x_d, y_d, z_d (m), vx_d, vy_d (m/s), cn_x, cn_y (m),
+        cn_dot_x, cn_dot_y (m/s). Saturate to the actuator limits."""
         ...
 
 
@@ -139,6 +125,32 @@ class Disturbance(Protocol):
     def sample(self, t: float) -> NED:
         """Acceleration (north, east, down) in m/s² at t (s); called once per plant step, in time order."""
         ...
+
+
+@runtime_checkable
+class Ground(Protocol):
+    """A whole ground station: services.ground.core.GroundCore flies a Compensator; rct-da is one of its own
+    (services/ground/rct_da.py). Every ground sample (ctx.sample_dt s) `tick(k)` returns the Ref message for
+    control tick k (path sample at t_k = k dt in m, m/s, plus C_N in m and Ċ_N in m/s); `on_gps(msg, t_rx_ns)`
+    hands it a Gps fix delivered at t_rx_ns (run time, ns); `start_at(k, every)` restarts it at tick k (a respawned
+    ground); `take_faults()` returns and clears its Fault messages. `estimate`: a DelayEstimate due this sample
+    (published on graph.DELAY when `delay_estimates`), else None. `report()`: what it adds to the summary."""
+
+    rct: Any  # its compensator (its `report()` goes in the summary), None for plain PD
+    fixes_used: int  # fixes it learnt from
+    rejected: dict  # reason -> fixes refused
+    delay_estimates: bool
+    estimate: Any
+
+    def on_gps(self, msg, t_rx_ns: int | None = None) -> None: ...
+
+    def tick(self, k: int): ...
+
+    def start_at(self, k: int, every: int) -> None: ...
+
+    def take_faults(self) -> list: ...
+
+    def report(self) -> dict: ...
 
 
 # ----------------------------------------------------------------------------------------------- the registry
@@ -157,6 +169,7 @@ class Part:
     table: Optional[str] = None  # dotted name of its option table
     rct_form: bool = False  # a compensator in RCT's own form (services/ground/compensators.py)
     also: tuple = ()  # other tables the part reads (rct-da: [rct], its network)
+    ground: bool = False  # a whole Ground, built as factory(config, opts) (rct-da)
 
     @property
     def config_class(self):
@@ -166,7 +179,8 @@ class Part:
     def plugin(self) -> bool:
         return ":" in self.name
 
-    def make(self, config, ctx: Context):
+    def make(self, config, ctx):
+        """The part from its config and the run's Context (a Ground: the run's options)."""
         if self.factory is None:
             return None
         if self.rct_form:
@@ -176,23 +190,30 @@ class Part:
         f = _load(self.factory) if isinstance(self.factory, str) else self.factory
         return f(config, ctx)
 
+    def build(self, opts):
+        """The part for the run `opts` (services.options.RunOptions), from its option table."""
+        return self.make(opts.config_of(self), opts if self.ground else context_of(opts))
+
 
 REGISTRY: dict[str, dict[str, Part]] = {kind: {} for kind in KINDS}
 
 
 def register(kind: str, name: str, factory, config=None, table: str | None = None, rct_form: bool = False,
-             also: tuple = ()) -> None:
+             also: tuple = (), ground: bool = False) -> None:
     """Name a built-in part. `factory(config, ctx)` builds it (a class is a factory); `table` defaults to `name`
     when the part has a config. `rct_form`: a compensator written like RCT, `Class(config, seed)` with
-    `step(xd, vd, ad, e, edot)` (factory is then "module:Class"), adapted to the Compensator Protocol."""
+    `step(xd, vd, ad, e, edot)` (factory is then "module:Class"), adapted to the Compensator Protocol.
+    `ground`: the `controller` names a whole Ground, `factory(config, opts)`."""
     if kind not in REGISTRY:
         raise ValueError(f"unknown part kind {kind!r}; one of {', '.join(KINDS)}")
     if ":" in name or "." in name:
         raise ValueError(f"built-in part name {name!r} must not contain ':' or '.'")
     if rct_form and (kind != "compensator" or not isinstance(factory, str)):
         raise ValueError("rct_form is for a compensator named as \"module:Class\"")
+    if ground and kind != "compensator":
+        raise ValueError("ground is for a part the controller option names")
     REGISTRY[kind][name] = Part(kind, name, factory, config, table or (name if config is not None else None),
-                                rct_form, tuple(also))
+                                rct_form, tuple(also), ground)
 
 
 def builtins(kind: str) -> list[str]:
@@ -304,14 +325,13 @@ def _path(config, ctx):
 
 register("compensator", "pd", None)
 register("compensator", "rct", "services.ground.rct:RCT", config="services.ground.rct_config:RCTConfig", rct_form=True)
-# rct-da is a ground of its own (services/compose.py make_ground builds GroundCoreDA): no Compensator factory.
-register("compensator", "rct-da", None, config="services.ground.rct_da_config:RCTDAConfig", table="rct_da",
-         also=("rct",))
+register("compensator", "rct-da", "services.ground.rct_da:rct_da_ground",
+         config="services.ground.rct_da_config:RCTDAConfig", table="rct_da", also=("rct",), ground=True)
 register("path", "step", _path, config="services.ground.trajectory:Step")
 register("path", "circle", _path, config="services.ground.trajectory:Circle")
 register("path", "figure8", _path, config="services.ground.trajectory:FigureEight")
 register("path", "waypoints", _path, config="services.ground.trajectory:Waypoints")
-register("onboard", "lqr-pd", "services.compose:lqr_pd", config="services.onboard.controller:ControllerConfig",
-         table="onboard")
-register("disturbance", "vibration", "services.compose:vibration",
+register("onboard", "lqr-pd", "services.onboard.controller:lqr_pd",
+         config="services.onboard.controller:ControllerConfig", table="onboard")
+register("disturbance", "vibration", "services.plant.disturbance:vibration",
          config="services.plant.disturbance:DisturbanceConfig", table="disturbance")

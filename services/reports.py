@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import graph, messages
+from services import graph, messages, state
 
 PART_BYTES = 32_768  # raw bytes per part: ~44 kB of base64 JSON, under zenoh's 64 kB batch (no fragmentation
 # on the low-latency transport)
-PLANT_COLUMNS = ("t", "x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r", "lat", "lon", "col", "ped")
+PLANT_COLUMNS = ("t", *state.STATE_NAMES, *state.CONTROL_NAMES)  # per tick: the state and the applied command
+PLANT_ROW = len(PLANT_COLUMNS)
 ONBOARD_COLUMNS = ("cn_x", "cn_y")  # the compensation the onboard applied, per tick
 
 

@@ -96,7 +96,7 @@ def test_the_design_needs_no_python_control_and_matches_it_bit_for_bit():
     Qz[:6, :6] = d.Q
     K, _, _ = control.dlqr(Az, Bz, Qz, d.R)
     assert np.array_equal(np.asarray(K), d.K)
-    code = ("import sys; from services.compose import make_onboard; from services.options import build; "
+    code = ("import sys; from services.onboard.core import make_onboard; from services.options import build; "
             "make_onboard(build({'scenario': 'circle'})); print('control' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"  # the onboard's start-up path does not load python-control

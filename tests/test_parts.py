@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from services import compose, parts
+from services import parts
+from services.ground.core import make_ground
 from services.ground.trajectory import FigureEight, Waypoints
 from services.inprocess import run
 from services.launch import main as launch_main
@@ -13,9 +14,8 @@ from services.options import OptionError, build
 PLUGINS = '''
 from dataclasses import dataclass
 
-from services import compose
 from services.ground.trajectory import Circle
-from services.onboard.controller import ControllerConfig
+from services.onboard.controller import ControllerConfig, lqr_pd
 
 
 class NoForce:
@@ -30,7 +30,7 @@ class MyPD:
     """The built-in LQR-PD, wrapped: a plug-in onboard controller."""
 
     def __init__(self, config, ctx):
-        self.inner = compose.lqr_pd(ControllerConfig(), ctx)
+        self.inner = lqr_pd(ControllerConfig(), ctx)
         self.dt = ctx.dt
 
     def command(self, s, ref):
@@ -92,10 +92,13 @@ def test_a_built_in_is_registered_in_one_line(monkeypatch):
 
 def test_the_built_in_rct_meets_the_protocol():
     opts = build({"scenario": "circle", "controller": "rct"})
-    assert isinstance(compose.make_part(opts, "compensator"), parts.Compensator)
+    assert isinstance(opts.make_part("compensator"), parts.Compensator)
     assert isinstance(opts.path, parts.Path)
-    assert isinstance(compose.make_part(opts, "onboard"), parts.OnboardController)
-    assert isinstance(compose.make_part(opts, "disturbance"), parts.Disturbance)
+    assert isinstance(opts.make_part("onboard"), parts.OnboardController)
+    assert isinstance(opts.make_part("disturbance"), parts.Disturbance)
+    assert isinstance(make_ground(opts), parts.Ground)
+    da = build({"scenario": "circle", "controller": "rct-da"})
+    assert da.part("compensator").ground and isinstance(make_ground(da), parts.Ground)
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -127,10 +130,10 @@ def test_path_parameters_and_lqr_weights_are_used():
     t = big["t"]
     w = 2 * math.pi / 200.0
     assert np.allclose(big["x_d"], 1.5 * np.sin(w * t)) and np.allclose(big["y_d"], 1.5 * (1 - np.cos(w * t)))
-    k = {r: compose.make_part(build({"scenario": "circle", "onboard": {"r": r}}), "onboard").design.K
+    k = {r: build({"scenario": "circle", "onboard": {"r": r}}).make_part("onboard").design.K
          for r in (10.0, 1.0)}
     assert not np.allclose(k[10.0], k[1.0])
-    q = compose.make_part(build({"scenario": "circle", "onboard": {"q": [1, 1, 0.1, 0.1, 5, 5]}}), "onboard")
+    q = build({"scenario": "circle", "onboard": {"q": [1, 1, 0.1, 0.1, 5, 5]}}).make_part("onboard")
     assert np.diag(q.design.Q).tolist() == [1, 1, 0.1, 0.1, 5, 5]
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 import math
 
-from services.parts import Context, Fix, PathPoint
+from services.ground.core import Fix, PathPoint
 
 
 class ErrorDriven:
@@ -43,7 +43,7 @@ class ErrorDriven:
 
 def error_driven(dotted: str):
     """A factory (config, ctx) -> ErrorDriven(Class(config, ctx.seed)) for `module:Class` (imported when built)."""
-    def factory(config, ctx: Context):
+    def factory(config, ctx):  # ctx: services.parts.Context
         module, _, name = dotted.partition(":")
         mod = importlib.import_module(module)
         if hasattr(mod, "configure_torch"):  # torch modules: one thread, reproducible (services/ground/rct.py)

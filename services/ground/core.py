@@ -10,10 +10,43 @@ zero (the compensator's `fade`; RCT: rct.forget_tau) instead of being flown stal
 """
 from __future__ import annotations
 
+from typing import NamedTuple, Optional
+
 from services.clock import from_ns, to_ns
+from services.link.clock_model import make_clock
 from services.messages import Fault, Gps, Ref
-from services.parts import Fix, PathPoint
 from services.rejects import Rejected, check_message
+
+XY = tuple[float, float]  # (north, east)
+
+
+class PathPoint(NamedTuple):
+    """The desired path at time t, horizontal axes only (north x, east y)."""
+
+    t: float  # s, run time
+    pos: XY  # m
+    vel: XY  # m/s
+    acc: XY  # m/s²
+
+
+class Fix(NamedTuple):
+    """A GPS fix as the ground sees it, with what the onboard was flying when it was taken."""
+
+    t: float  # s, run time at which the fix was measured (it is older than `now` by the up-link delay and more)
+    pos: XY  # m, measured position
+    vel: XY  # m/s, measured velocity
+    path: PathPoint  # the desired path at the fix's time t (the error is path.pos - pos, path.vel - vel)
+    cn: XY  # m, compensation C_N the onboard applied at t (advanced along Ċ_N since its path message arrived)
+    comp: float  # weight the onboard gave the ground's compensation: 1 = as sent (always 1 when the call is made)
+    ref_t: Optional[float]  # s, stamp of the path message the onboard was flying at t (None before the first)
+
+
+def make_ground(opts):
+    """The ground of the run (services.options.RunOptions): the standard one flying the options' compensator, or
+    the ground the `controller` names when it is a ground of its own (rct-da; services.parts.Ground)."""
+    if opts.part("compensator").ground:
+        return opts.make_part("compensator")
+    return GroundCore(opts.path, opts.dt, opts.make_part("compensator"), opts.onboard.link_timeout, make_clock(opts))
 
 
 def parts_fix(fix: Gps, path) -> Fix:
@@ -67,9 +100,12 @@ class UpLinkWatch:
 
 
 class GroundCore:
-    """`rct`: any services.parts.Compensator (None = PD). `link_timeout` (s): an up-link arrival gap this long is
-    a fault (reported in `faults`). `clock`: the ground's clock model (services/link/clock_model.py); the stamps
-    it writes are in it."""
+    """The standard services.parts.Ground. `rct`: any services.parts.Compensator (None = PD). `link_timeout` (s):
+    an up-link arrival gap this long is a fault (reported in `faults`). `clock`: the ground's clock model
+    (services/link/clock_model.py); the stamps it writes are in it."""
+
+    delay_estimates = False  # it publishes no link estimate (graph.DELAY)
+    estimate = None
 
     def __init__(self, path, dt: float, rct=None, link_timeout: float = 0.5, clock=None):
         self.path = path
@@ -140,3 +176,6 @@ class GroundCore:
 
     def take_faults(self) -> list[Fault]:
         return self.watch.take()
+
+    def report(self) -> dict:
+        return {}

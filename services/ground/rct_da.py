@@ -30,6 +30,7 @@ import numpy as np
 
 from services.clock import from_ns, to_ns
 from services.ground.core import UpLinkWatch, accept_fix
+from services.link.clock_model import make_clock
 from services.messages import DelayEstimate, Gps, Ref
 
 from services.onboard.core import OnboardCore
@@ -261,8 +262,11 @@ def _due(sample, t: float) -> bool:
 
 
 class GroundCoreDA:
-    """The ground station for rct-da: GroundCore's role (path, freshest fix, Ref every sample) with the delay
-    estimator, the preview and the delay-aware learner. A fix is taken at its own time, stamp - age_ns."""
+    """The ground station for rct-da (a services.parts.Ground): GroundCore's role (path, freshest fix, Ref every
+    sample) with the delay estimator, the preview and the delay-aware learner. A fix is taken at its own time,
+    stamp - age_ns."""
+
+    delay_estimates = True  # it publishes its link estimate (`estimate`, graph.DELAY)
 
     def __init__(self, path, dt: float, gps_every: int, rct: RCTDA, clock, link_timeout: float = 0.5):
         self.path = path
@@ -292,6 +296,9 @@ class GroundCoreDA:
 
     def take_faults(self) -> list:
         return self.watch.take()
+
+    def report(self) -> dict:
+        return {"delay_estimate": self.estimator.summary()}
 
     def start_at(self, k: int, every: int) -> None:
         """A ground (re)started mid-run: its first sample is tick k (seq = k // every)."""
@@ -355,3 +362,14 @@ class GroundCoreDA:
             self._est_seq += 1
             self.history.append((k * self.dt, {**s, "playout_s": self.playout_s}))
         return msg
+
+
+def rct_da_ground(config: RCTDAConfig, opts) -> GroundCoreDA:
+    """The rct-da part: a ground of its own (services.parts.Ground), built from the run's options: its network
+    from [rct], the onboard's own linear model and LQR for its loop model, the ground's clock."""
+    from .rct import configure_torch
+
+    configure_torch()
+    design = opts.make_part("onboard").design
+    rct_da = RCTDA(config, opts.seed, opts.rct, design, opts.onboard.kp, opts.dt)
+    return GroundCoreDA(opts.path, opts.dt, opts.gps_every, rct_da, make_clock(opts), opts.onboard.link_timeout)

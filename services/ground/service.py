@@ -10,8 +10,8 @@ import math
 
 from services import graph, parts
 from services.clock import to_ns
-from services.compose import make_ground
 from services.ground.checkpoint import CHECKPOINT_S, restore, save, supported
+from services.ground.core import make_ground
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv
 
@@ -23,7 +23,7 @@ async def body(shell):
     ref_pub = shell.publisher(graph.REF_SENT)
     fault_pub = shell.publisher(graph.FAULTS_GROUND, required=False)
     up = LinkEnd(shell, "up")
-    est_pub = shell.publisher(graph.DELAY, required=False) if hasattr(ground, "estimator") else None
+    est_pub = shell.publisher(graph.DELAY, required=False) if ground.delay_estimates else None
     await shell.start()
     every, dt = opts.gps_every, opts.dt
     k0 = 0
@@ -54,9 +54,7 @@ async def body(shell):
             save(shell.args.out, ground)
             next_checkpoint = t + CHECKPOINT_S
     await up.finish(opts.n_samples, recv)
-    extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
-    if hasattr(ground, "estimator"):
-        extra["delay_estimate"] = ground.estimator.summary()
+    extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict(), **ground.report()}
     if ground.rct is not None:
         extra["rct"] = parts.report(ground.rct)  # the compensator's own report (services.parts)
     shell.done(extra)

@@ -42,3 +42,8 @@ class ClockModel:
             if self.ground_ns(c) == ground_ns:
                 return c
         return t
+
+
+def make_clock(opts) -> ClockModel:
+    """The ground's clock against the helicopter's (the run's time), from the run's options."""
+    return ClockModel(opts.link.clock_offset, opts.link.clock_drift_ppm)

@@ -21,8 +21,9 @@ from services.messages import KINDS, LinkStats, Lost
 from services.rejects import Rejected, check_message
 
 from . import visible_tick
+from .clock_model import make_clock
 from .config import LinkConfig
-from .netem import Link
+from .netem import Link, make_link
 
 
 class Deliveries:
@@ -148,3 +149,12 @@ def min_latency(config: LinkConfig) -> float:
 def lookahead_ticks(config: LinkConfig, dt: float) -> int:
     """A message sent at tick j is never visible before tick j + lookahead (at least 1, docs/conventions.md)."""
     return max(1, math.floor(min_latency(config) / dt + 1e-6))
+
+
+def make_receiver(opts, direction: str, link: Link | None = None, **checks) -> LinkReceiver:
+    """One direction's receiving end for the run's options; the down link's sender (the ground) stamps in its own
+    clock. `checks`: LinkReceiver's strict_seq and max_lead_ns (the mesh's guards against hostile stamps)."""
+    link = link or make_link(opts, direction)
+    clock = make_clock(opts)
+    send_ns = clock.true_ns if direction == "down" and not clock.identity else None
+    return LinkReceiver(link, opts.dt, direction, send_ns, **checks)

@@ -14,6 +14,8 @@ from statistics import NormalDist
 
 import numpy as np
 
+from services.seeding import rng
+
 from .config import LinkConfig
 from .crandom import CorrelatedUniform
 
@@ -207,3 +209,8 @@ class Link:
             "hist_edges_s": list(HIST_EDGES_S),
             "hist_counts": list(s.hist_counts),
         }
+
+
+def make_link(opts, direction: str) -> Link:
+    """One direction's link core ("up" or "down"), seeded from the run's options."""
+    return Link(getattr(opts.link, direction), rng(opts.seed, f"link-{direction}"))

@@ -12,8 +12,7 @@ import logging
 
 from services import graph
 from services.clock import to_ns
-from services.compose import make_receiver
-from services.link.delivery import lookahead_ticks
+from services.link.delivery import lookahead_ticks, make_receiver
 from services.rejects import Rejected
 
 LEAD_SLACK_S = 1.0  # beyond the lockstep's bound on how far the sender may run ahead of this end

@@ -15,8 +15,9 @@ import math
 from dataclasses import dataclass
 
 from services.plant.model import Helicopter, world_velocity
+from services.state import State
 
-from .linear import Q_DEFAULT, R_DEFAULT, Design, design
+from .linear import LQR_STATES, Q_DEFAULT, R_DEFAULT, Design, design
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ class OnboardController:
         # Gains on the commands still in flight (oldest first) and those commands as deviations from trim.
         self._Ku = [[float(v) for v in row[6:]] for row in d.K]
         self._in_flight = [0.0] * (2 * d.delay)
-        self._trim_x = [d.trim_state[i] for i in (7, 6, 10, 9, 3, 4)]
+        self._trim_x = [d.trim_state[i] for i in LQR_STATES]  # theta phi q p u v
         self._trim_u = tuple(float(v) for v in d.trim_controls)
         # Collective and pedal control effectiveness on w' and r' from the full linear model.
         b_col = float(d.B_full[5, 2])
@@ -77,14 +78,14 @@ class OnboardController:
         self._kpsi, self._kr = wn * wn / b_ped, 2.0 * wn / b_ped
         self._limits = self.heli.limits
 
-    def command(self, s, ref: Reference):
-        """Controls (lat, lon, col, ped), saturated, for plant state `s` and reference `ref`."""
+    def command(self, s: State, ref: Reference):
+        """Controls (lat, lon, col, ped), saturated, for plant state `s` (services.state) and reference `ref`."""
         cfg = self.config
         kp = cfg.kp
-        psi = s[8]
+        x, y, z, u, v, _, phi, theta, psi, p, q, r = s
         vN, vE, vD = world_velocity(s)
-        vrn = ref.vx_d + ref.cn_dot_x + kp * (ref.x_d + ref.cn_x - s[0])
-        vre = ref.vy_d + ref.cn_dot_y + kp * (ref.y_d + ref.cn_y - s[1])
+        vrn = ref.vx_d + ref.cn_dot_x + kp * (ref.x_d + ref.cn_x - x)
+        vre = ref.vy_d + ref.cn_dot_y + kp * (ref.y_d + ref.cn_y - y)
         speed = math.hypot(vrn, vre)
         if speed > cfg.v_max:
             vrn, vre = vrn * cfg.v_max / speed, vre * cfg.v_max / speed
@@ -92,7 +93,7 @@ class OnboardController:
         u_ref = cp * vrn + sp * vre
         v_ref = -sp * vrn + cp * vre
         t = self._trim_x
-        dx = (s[7] - t[0], s[6] - t[1], s[10] - t[2], s[9] - t[3], s[3] - t[4] - u_ref, s[4] - t[5] - v_ref)
+        dx = (theta - t[0], phi - t[1], q - t[2], p - t[3], u - t[4] - u_ref, v - t[5] - v_ref)
         k0, k1 = self._K
         lat = self._trim_u[0] - sum(k * e for k, e in zip(k0, dx))
         lon = self._trim_u[1] - sum(k * e for k, e in zip(k1, dx))
@@ -101,9 +102,9 @@ class OnboardController:
             lat -= sum(k * e for k, e in zip(self._Ku[0], hist))
             lon -= sum(k * e for k, e in zip(self._Ku[1], hist))
         # Altitude (z down) and heading: w' = b_col dcol, r' = b_ped dped.
-        col = self._trim_u[2] - self._kz * (s[2] - ref.z_d) - self._kvz * vD
+        col = self._trim_u[2] - self._kz * (z - ref.z_d) - self._kvz * vD
         dpsi = (psi + math.pi) % (2.0 * math.pi) - math.pi
-        ped = self._trim_u[3] - self._kpsi * dpsi - self._kr * s[11]
+        ped = self._trim_u[3] - self._kpsi * dpsi - self._kr * r
         lim = self._limits
         lat, lon = _clip(lat, lim[0]), _clip(lon, lim[1])
         if hist:  # this command joins the ones in flight (what the plant will actually get)
@@ -115,3 +116,9 @@ class OnboardController:
 def _clip(value, limit):
     return -limit if value < -limit else limit if value > limit else value
 
+
+
+def lqr_pd(config: ControllerConfig, ctx) -> OnboardController:
+    """The built-in onboard controller part (services.parts.OnboardController), built with the run's
+    services.parts.Context."""
+    return OnboardController(Helicopter(ctx.plant, ctx.plant_dt), ctx.dt, config, delay=ctx.actuation_delay)

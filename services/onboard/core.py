@@ -5,6 +5,7 @@ from services.clock import to_ns
 from services.messages import Cmd, Fault, Gps, Pose, Ref
 from services.plant.model import world_velocity
 from services.rejects import Rejected, check_message
+from services.state import state_of
 
 from .controller import OnboardController, Reference
 from .failsafe import Failsafe
@@ -74,7 +75,7 @@ class OnboardCore:
 
     def tick(self, k: int, pose: Pose):
         """Command for this tick and, every gps_every ticks, the GPS fix to send down the link (else None)."""
-        s = (pose.x, pose.y, pose.z, pose.u, pose.v, pose.w, pose.phi, pose.theta, pose.psi, pose.p, pose.q, pose.r)
+        s = state_of(pose)
         tau = min((k - self._ref_tick) * self.dt, self.HOLD_S)
         r, f = self.received, self.ref
         f.x_d, f.y_d, f.z_d = r.x_d + r.vx_d * tau, r.y_d + r.vy_d * tau, r.z_d
@@ -120,3 +121,16 @@ class OnboardCore:
     def take_faults(self) -> list[Fault]:
         out, self.faults = self.faults, []
         return out
+
+
+def make_onboard(opts) -> OnboardCore:
+    """The onboard of the run (services.options.RunOptions), with the controller part the options name."""
+    controller = opts.make_part("onboard")
+    sensing = None
+    if not opts.sensors.ideal:
+        from .sensors import Sensing
+
+        # The state estimator runs on the built-in controller's linear model.
+        sensing = Sensing(opts.sensors, opts.seed, controller.design, opts.dt)
+    return OnboardCore(controller, opts.gps_every, opts.path, opts.onboard.link_timeout, opts.onboard.fallback_tau,
+                       sensing)

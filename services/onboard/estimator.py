@@ -15,6 +15,10 @@ from __future__ import annotations
 import math
 from collections import deque
 
+from services.state import State
+
+from .linear import LQR_STATES
+
 
 class StateEstimator:
     """`tick(k, imu, applied)` gives the 12-state the controller flies on; `gps(k_fix, pos, vel)` fuses a fix
@@ -29,15 +33,15 @@ class StateEstimator:
         self._Bu = [float(v) for v in B[4]]
         self._Bv = [float(v) for v in B[5]]
         ts = design.trim_state
-        self._trim = [ts[i] for i in (7, 6, 10, 9, 3, 4)]  # theta phi q p u v
+        self._trim = [ts[i] for i in LQR_STATES]  # theta phi q p u v
         self._trim_u = (float(design.trim_controls[0]), float(design.trim_controls[1]))
-        self._z0 = ts[2]
+        self._z0 = ts.z
         self._Rp = max(gps_std, 1e-3) ** 2
         self._Rv = max(gps_vel_std, 1e-3) ** 2
         self._qa = accel_std ** 2 * dt  # white acceleration noise, per tick
         self._qb = pos_walk ** 2 * dt  # random walk of the unmodelled acceleration, per tick
         # Per axis: x = [p, v, b], P (symmetric, 6 entries: pp pv pb vv vb bb).
-        self.x = [[ts[0], 0.0, 0.0], [ts[1], 0.0, 0.0], [ts[2], 0.0, 0.0]]
+        self.x = [[ts.x, 0.0, 0.0], [ts.y, 0.0, 0.0], [ts.z, 0.0, 0.0]]
         self.P = [[0.01, 0.0, 0.0, 0.01, 0.0, 0.25] for _ in range(3)]
         self._hist = deque(maxlen=latency_ticks + 2)  # (tick, copies of x) for the delayed update
         self._acc = (0.0, 0.0, 0.0)
@@ -63,7 +67,7 @@ class StateEstimator:
         av = sum(a * e for a, e in zip(self._Av, dx)) + self._Bv[0] * du[0] + self._Bv[1] * du[1]
         self._acc = (cp * au - sp * av, sp * au + cp * av, 0.0)
         x = self.x
-        return (x[0][0], x[1][0], x[2][0], u, v, w, phi, theta, psi, p, q, r)
+        return State(x[0][0], x[1][0], x[2][0], u, v, w, phi, theta, psi, p, q, r)
 
     def _predict(self, n: int) -> None:
         h = self.dt

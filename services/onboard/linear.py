@@ -13,11 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.plant.model import N_STATE, Helicopter
+from services.plant.model import Helicopter
+from services.state import CONTROL_NAMES, N_STATE, State, indices
 
-# Indices of the paper's 6-state model in the 12-state plant, and of its two inputs in the 4 controls.
-LQR_STATES = (7, 6, 10, 9, 3, 4)  # theta phi q p u v
-LQR_INPUTS = (0, 1)  # lat lon
+# The paper's 6-state model in the 12-state plant, and its two inputs in the 4 controls.
+LQR_NAMES = ("theta", "phi", "q", "p", "u", "v")
+LQR_STATES = indices(*LQR_NAMES)
+LQR_INPUTS = (CONTROL_NAMES.index("lat"), CONTROL_NAMES.index("lon"))
 Q_DEFAULT = (1.0, 1.0, 0.1, 0.1, 1.0, 1.0)
 R_DEFAULT = 10.0
 
@@ -44,7 +46,7 @@ class Design:
     """Everything the onboard controller needs from the linear design."""
 
     dt: float
-    trim_state: list
+    trim_state: State
     trim_controls: tuple
     A_full: np.ndarray
     B_full: np.ndarray
@@ -148,10 +150,9 @@ def main(argv=None) -> int:
 
     delay = int(sys.argv[1]) if argv is None and len(sys.argv) > 1 else 2
     d = design(delay=delay)
-    names = "theta phi q p u v".split()
     print("hover trim: state phi=%.5f theta=%.5f rad; controls lat=%.5f lon=%.5f col=%.5f ped=%.5f rad"
-          % (d.trim_state[6], d.trim_state[7], *d.trim_controls))
-    print("\nA (x = [%s])\n%s" % (" ".join(names), d.A))
+          % (d.trim_state.phi, d.trim_state.theta, *d.trim_controls))
+    print("\nA (x = [%s])\n%s" % (" ".join(LQR_NAMES), d.A))
     print("\nB (u = [lat lon])\n%s" % d.B)
     print("\neig(A) =", np.sort_complex(np.linalg.eigvals(d.A)))
     print("\nreference A (xcell-model.md §3)\n%s\nreference B\n%s" % (REFERENCE_A, REFERENCE_B))

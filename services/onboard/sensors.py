@@ -16,6 +16,7 @@ from dataclasses import dataclass, fields
 
 from services.plant.model import world_velocity
 from services.seeding import rng
+from services.state import state_of
 
 
 @dataclass(frozen=True)
@@ -72,8 +73,7 @@ class Sensors:
 
     def record(self, pose) -> None:
         """Every tick: the truth the receiver will report `latency` later."""
-        s = (pose.x, pose.y, pose.z, pose.u, pose.v, pose.w, pose.phi, pose.theta, pose.psi)
-        self._past.append((pose.stamp_ns, (pose.x, pose.y, pose.z), world_velocity(s)))
+        self._past.append((pose.stamp_ns, (pose.x, pose.y, pose.z), world_velocity(state_of(pose))))
 
     def gps(self) -> tuple[int, tuple, tuple, bool]:
         """The fix the receiver gives now: (its time ns, position, velocity, fresh). A dropout repeats the

@@ -9,7 +9,7 @@ Changes of failsafe state go out on air/fault; at the end the compensation appli
 import numpy as np
 
 from services import graph
-from services.compose import make_onboard
+from services.onboard.core import make_onboard
 from services.reports import ONBOARD_COLUMNS
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv, recv_valid

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from services.clock import to_ns
 from services.messages import Cmd, Pose
+from services.state import STATE_NAMES
 
 from .disturbance import Disturbance, DisturbanceConfig
 from .model import Helicopter
@@ -22,9 +23,7 @@ class PlantCore:
         self._seq = 0
 
     def pose(self) -> Pose:
-        s = self.state
-        msg = Pose(stamp_ns=to_ns(self.k * self.dt), seq=self._seq, x=s[0], y=s[1], z=s[2], u=s[3], v=s[4],
-                   w=s[5], phi=s[6], theta=s[7], psi=s[8], p=s[9], q=s[10], r=s[11])
+        msg = Pose(stamp_ns=to_ns(self.k * self.dt), seq=self._seq, **dict(zip(STATE_NAMES, self.state)))
         self._seq += 1
         return msg
 
@@ -43,3 +42,10 @@ class PlantCore:
             s = self.heli.step(s, controls, self.disturbance.sample(t0 + i * h))
         self.state = s
         self.k += 1
+
+
+def make_plant(opts) -> PlantCore:
+    """The plant of the run (services.options.RunOptions), with the disturbance part the options name."""
+    plant = PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
+    plant.disturbance = opts.make_part("disturbance")
+    return plant

@@ -67,3 +67,9 @@ class Disturbance:
             dx += ramp * self._noise[0]
             dy += ramp * self._noise[1]
         return (dx, dy, 0.0)
+
+
+def vibration(config: DisturbanceConfig, ctx) -> Disturbance:
+    """The built-in engine-vibration disturbance part (services.parts.Disturbance), built with the run's
+    services.parts.Context."""
+    return Disturbance(config, ctx.seed, ctx.plant_dt)

@@ -1,8 +1,6 @@
 """Nonlinear 6-DOF X-Cell model: rigid body eqs. (1)-(2), main rotor (3)-(6), quasi-steady flapping (7)-(8).
 
-State (12 floats, this order): x y z (world NED position, m), u v w (body velocity, m/s),
-phi theta psi (ZYX Euler angles, rad), p q r (body rates, rad/s).
-Controls (rad): lat, lon (cyclic), col (main rotor collective), ped (tail rotor collective).
+The state and the controls, their order and units, are defined once in services/state.py (State, Controls).
 
 Conventions and choices (README "Model" has the long form):
 - Flapping follows the paper's (Padfield's) convention: a1 > 0 tilts the disc forward, b1 > 0 to the left, so
@@ -24,11 +22,9 @@ import math
 
 import numpy as np
 
-from .params import XCellParams
+from services.state import CONTROL_NAMES, State
 
-STATE_NAMES = ("x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r")
-CONTROL_NAMES = ("lat", "lon", "col", "ped")
-N_STATE = 12
+from .params import XCellParams
 
 
 class Helicopter:
@@ -72,10 +68,10 @@ class Helicopter:
             k3 = f([a + h2 * b for a, b in zip(s, k2)], u, dist)
             k4 = f([a + h * b for a, b in zip(s, k3)], u, dist)
             s = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
-        return s
+        return State._make(s)
 
     def trim(self, psi: float = 0.0):
-        """Hover trim at rest: returns (state, controls) with every acceleration zero (to ~1e-12)."""
+        """Hover trim at rest: returns (State, controls) with every acceleration zero (to ~1e-12)."""
 
         def residual(z):
             col, lat, lon, ped, phi, theta = z
@@ -93,8 +89,7 @@ class Helicopter:
             if abs(value) > limit:
                 raise ValueError(f"hover needs {name} = {value:.4f} rad, beyond its limit {limit}: "
                                  "so the parameters cannot hover")
-        state = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, phi, theta, psi, 0.0, 0.0, 0.0]
-        return state, controls
+        return State(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, phi, theta, psi, 0.0, 0.0, 0.0), controls
 
 
 def _newton(f, z0, iters: int = 30, eps: float = 1e-7):

@@ -15,9 +15,8 @@ import numpy as np
 
 from services import graph
 from services.clock import to_ns, wall_seconds
-from services.compose import make_plant
-from services.inprocess import PLANT_ROW
-from services.reports import PLANT_COLUMNS
+from services.plant.core import make_plant
+from services.reports import PLANT_COLUMNS, PLANT_ROW
 from services.mesh.shell import main_for, recv_valid
 from services.messages import Cmd
 from services.rejects import Rejected, check_message
