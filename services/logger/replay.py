@@ -12,50 +12,10 @@ import argparse
 import asyncio
 import sys
 
-from mcap.reader import make_reader
-
-from services.clock import WallClock, to_ns
-from services.logger.reader import LogFileError, _corrupt, check_file, iter_records
+from services.logger.playback import file_topics, paced, window
+from services.logger.reader import LogFileError, check_file
 from services.logger.recorder import DERIVED_SUFFIX
 from services.viewer.core import PREFIX as VIEW_PREFIX
-
-YIELD_EVERY = 256  # --fast: let the event loop breathe this often
-
-
-def file_summary(path: str):
-    """The summary section of a finished MCAP file (None when it has none)."""
-    check_file(path)
-    with open(path, "rb") as f:
-        try:
-            return make_reader(f).get_summary()
-        except Exception as exc:
-            raise _corrupt(path, exc) from None
-
-
-def file_topics(path: str) -> list[str]:
-    summary = file_summary(path)
-    if summary is None:
-        raise LogFileError(f"{path}: MCAP file has no summary (channels unknown)")
-    return sorted({c.topic for c in summary.channels.values()})
-
-
-async def paced(path: str, topics, start_ns, end_ns, rate):
-    """The log's records (topic, log_ns, publish_ns, seq, data), each released at its log time divided by `rate`
-    from the first; with `rate` None back to back, letting the event loop run every YIELD_EVERY records."""
-    clock = WallClock()
-    first = None
-    n = 0
-    for record in iter_records(path, topics, start_ns, end_ns):
-        log_ns = record[1]
-        if rate is not None:
-            if first is None:
-                first = log_ns
-                clock.start()
-            await clock.sleep_until((log_ns - first) * 1e-9 / rate)
-        elif n % YIELD_EVERY == 0:
-            await asyncio.sleep(0)
-        yield record
-        n += 1
 
 
 def select_topics(topics: list[str], wanted: list[str] | None) -> list[str]:
@@ -82,11 +42,7 @@ async def replay(args) -> int:
     from services.mesh import Node, config_from_args
 
     topics = select_topics(file_topics(args.file), args.topics)
-    start_ns = None if args.start is None else to_ns(args.start)
-    end_ns = None if args.end is None else to_ns(args.end)
-    rate = None if args.fast else args.rate
-    if rate is not None and not rate > 0:
-        raise SystemExit("error: --rate must be > 0")
+    start_ns, end_ns, rate = window(args)
     async with Node(config_from_args(args), name="replay") as node:
         pubs = {t: node.publisher(retopic(t, args.prefix)) for t in topics}
         try:

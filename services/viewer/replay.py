@@ -10,8 +10,8 @@ from __future__ import annotations
 import asyncio
 import sys
 
-from services.clock import to_ns, wall_seconds
-from services.logger.replay import file_summary, paced
+from services.clock import wall_seconds
+from services.logger.playback import file_summary, paced, window
 from services.viewer.server import AddressError, LiveServer, parse_address
 
 BACKLOG = 1 << 16  # per client: a replay at --fast should not outrun a client that reads as it comes
@@ -39,9 +39,7 @@ async def _serve(args, server: LiveServer, topics: list[str]) -> int:
         await asyncio.sleep(SETTLE_S)
     else:
         print(f"replay: no client subscribed within {wait:g} s; serving anyway", file=sys.stderr)
-    start_ns = None if args.start is None else to_ns(args.start)
-    end_ns = None if args.end is None else to_ns(args.end)
-    rate = None if args.fast else args.rate
+    start_ns, end_ns, rate = window(args)
     total = 0
     while True:
         async for topic, log_ns, _pub, _seq, data in paced(args.file, topics, start_ns, end_ns, rate):
@@ -55,8 +53,7 @@ async def _serve(args, server: LiveServer, topics: list[str]) -> int:
 
 def serve_file(args, topics: list[str]) -> int:
     """The replay command's --live path; topics: the recorded topics to serve."""
-    if args.rate is not None and not args.rate > 0:
-        raise SystemExit("error: --rate must be > 0")
+    window(args)  # a bad --rate fails before the server starts
     try:
         host, port = parse_address(args.live)
         channels = file_channels(args.file)
