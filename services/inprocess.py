@@ -35,7 +35,7 @@ def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:
     return {name: np.ascontiguousarray(cols[name]) for name in SERIES}
 
 
-class Tap:
+class Observer:
     """Sees every message the mesh would carry, with the time it would appear there (`on(suffix, msg, t_ns)`):
     how services.analysis.synth writes an MCAP log of an in-process run. The base class ignores them."""
 
@@ -43,7 +43,7 @@ class Tap:
         pass
 
 
-def _through(rx: LinkReceiver, msg, tap: Tap | None) -> None:
+def _through(rx: LinkReceiver, msg, tap: Observer | None) -> None:
     """One message over one link direction, as the mesh's receiving end (services/mesh/linkend.py) handles it."""
     sent, delivered = graph.LINKS[rx.direction]
     copies = rx.arrive(msg, len(messages.encode(msg)))
@@ -57,7 +57,7 @@ def _through(rx: LinkReceiver, msg, tap: Tap | None) -> None:
             tap.on(graph.STATS[rx.direction], rx.stats_message(msg.stamp_ns), msg.stamp_ns)
 
 
-def _faults(new: list, suffix: str, faults: list, tap: Tap | None) -> None:
+def _faults(new: list, suffix: str, faults: list, tap: Observer | None) -> None:
     faults += new
     if tap is not None:
         for f in new:
@@ -70,7 +70,7 @@ def fault_list(faults) -> list[dict]:
     return sorted(rows, key=lambda r: r["t"])
 
 
-def run(opts: RunOptions, tap: Tap | None = None) -> tuple[dict, dict]:
+def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     plant, onboard, ground = compose.make_cores(opts)
     link_up, link_down = compose.make_links(opts)

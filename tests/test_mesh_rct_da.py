@@ -6,7 +6,7 @@ import os
 import numpy as np
 
 from services import graph
-from services.inprocess import Tap
+from services.inprocess import Observer
 from services.inprocess import run as run_inprocess
 from services.logger.reader import iter_records
 from services.mesh_run import run_mesh
@@ -25,7 +25,7 @@ def test_rct_da_mesh_equals_in_process_to_1e_9(tmp_path):
     summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
     estimates = []
 
-    class Estimates(Tap):
+    class Estimates(Observer):
         def on(self, suffix, msg, t_ns):
             if suffix == graph.DELAY:
                 estimates.append(msg)

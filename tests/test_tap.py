@@ -39,7 +39,7 @@ def tap_item(tap: m.Tap, key: str = TAP_PLANT) -> Received:
 
 def test_a_tap_batches_in_order_and_flushes_what_is_left():
     pub = Recorded()
-    tap = taps.Tap(pub, "plant")
+    tap = taps.TapSender(pub, "plant")
     n = taps.TAP_EVERY + 7
     for k in range(n):
         tap.add(graph.POSE, 1000 + k, m.encode(pose(k)))

@@ -27,7 +27,7 @@ from services import graph, messages, reports
 from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
 from services.mesh import placement
 from services.mesh.node import Node, Pub, Subscription, run_service
-from services.mesh.tap import Tap
+from services.mesh.tap import TapSender
 from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
@@ -76,7 +76,7 @@ class CountingPub:
     """A publisher that counts what it sent (for the logger's drain); with a `tap`, it also hands the logger a
     copy of each message (in sim clock the logger is not subscribed to the key itself)."""
 
-    def __init__(self, pub: Pub, counts: dict, tap: Tap | None = None, suffix: str = ""):
+    def __init__(self, pub: Pub, counts: dict, tap: TapSender | None = None, suffix: str = ""):
         self._pub = pub
         self.key = pub.key
         self._suffix = suffix
@@ -122,7 +122,7 @@ class Shell:
         self.rejections = Rejections(name)  # inputs this service refused, per key and reason
         self._tracked: list[tuple[str, dict]] = []
         self._required: list[Pub] = []  # publishers the barrier waits to see matched
-        self._tap: Tap | None = None
+        self._tap: TapSender | None = None
         self.expected = [s for s in args.expect.split(",") if s]
         # Wall times of the start-up phases and the end, for the run's timeline (bench_mesh prints it).
         self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}
@@ -139,8 +139,8 @@ class Shell:
         tap = None
         if self.lockstep and suffix in graph.TAPPED and self.opts.logger and "logger" in self.expected:
             if self._tap is None:
-                self._tap = Tap(self.node.publisher(self.key(graph.tap(self.name))), self.name)
-                self._required.append(self._tap._pub)  # the barrier waits until the logger listens
+                self._tap = TapSender(self.node.publisher(self.key(graph.tap(self.name))), self.name)
+                self._required.append(self._tap.pub)  # the barrier waits until the logger listens
             tap = self._tap
         pub = CountingPub(self.node.publisher(self.key(suffix)), self.published, tap, suffix)
         if required:

@@ -14,12 +14,12 @@ TAP_EVERY = 50  # messages per Tap batch (one second of the 50 Hz loop)
 TAP_BYTES = 24_000  # or fewer: a batch, base64 in JSON, stays well inside one zenoh batch (64 kB, never fragmented)
 
 
-class Tap:
+class TapSender:
     """Sim clock: the logger's copy of what this service put on its tapped keys (graph.TAPPED), in put order,
     sent in batches on tap/<service>."""
 
     def __init__(self, pub: Pub, service: str):
-        self._pub, self.service = pub, service
+        self.pub, self.service = pub, service
         self.seq = 0
         self._keys: list[str] = []
         self._t: list[int] = []
@@ -38,7 +38,7 @@ class Tap:
         if not self._t:
             return
         t_last = self._t[-1]
-        self._pub.put(messages.Tap(stamp_ns=t_last, seq=self.seq, service=self.service, keys=self._keys,
+        self.pub.put(messages.Tap(stamp_ns=t_last, seq=self.seq, service=self.service, keys=self._keys,
                                    t_ns=self._t, data=self._data), t_last)
         self.seq += 1
         self._keys, self._t, self._data, self._bytes = [], [], [], 0
