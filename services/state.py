@@ -10,24 +10,18 @@ from typing import NamedTuple
 
 # (name, unit, meaning), in the state's order.
 STATE_FIELDS = (
-    ("x", "m", "north position (world frame, NED)"),
-    ("y", "m", "east position"),
-    ("z", "m", "down position (altitude is -z)"),
-    ("u", "m/s", "forward velocity (body frame)"),
-    ("v", "m/s", "rightward velocity (body frame)"),
-    ("w", "m/s", "downward velocity (body frame)"),
-    ("phi", "rad", "roll (ZYX Euler angle)"),
-    ("theta", "rad", "pitch"),
-    ("psi", "rad", "heading"),
-    ("p", "rad/s", "roll rate (body frame)"),
-    ("q", "rad/s", "pitch rate"),
-    ("r", "rad/s", "yaw rate"),
+    # position, world frame north-east-down
+    ("x", "m", "north position"), ("y", "m", "east position"), ("z", "m", "down position (altitude is -z)"),
+    # velocity, body frame
+    ("u", "m/s", "forward velocity"), ("v", "m/s", "rightward velocity"), ("w", "m/s", "downward velocity"),
+    # ZYX Euler angles
+    ("phi", "rad", "roll"), ("theta", "rad", "pitch"), ("psi", "rad", "heading"),
+    # body rates
+    ("p", "rad/s", "roll rate"), ("q", "rad/s", "pitch rate"), ("r", "rad/s", "yaw rate"),
 )
 CONTROL_FIELDS = (
-    ("lat", "rad", "lateral cyclic"),
-    ("lon", "rad", "longitudinal cyclic (forward stick is negative)"),
-    ("col", "rad", "main rotor collective"),
-    ("ped", "rad", "tail rotor collective (pedal)"),
+    ("lat", "rad", "lateral cyclic"), ("lon", "rad", "longitudinal cyclic (forward stick is negative)"),
+    ("col", "rad", "main rotor collective"), ("ped", "rad", "tail rotor collective (pedal)"),
 )
 
 State = NamedTuple("State", [(name, float) for name, _, _ in STATE_FIELDS])
@@ -44,13 +38,9 @@ state_of = operator.attrgetter(*STATE_NAMES)  # the state of anything with these
 # rates, the applied command and the compensation the onboard applied.
 SERIES_FIELDS = (
     ("t", "s", "run time"),
-    ("x_d", "m", "desired north position"),
-    ("y_d", "m", "desired east position"),
-    ("z_d", "m", "desired down position"),
+    *((f"{name}_d", unit, "desired " + meaning) for name, unit, meaning in STATE_FIELDS[:3]),
     *STATE_FIELDS[:3],
-    ("vx", "m/s", "north velocity (world frame)"),
-    ("vy", "m/s", "east velocity"),
-    ("vz", "m/s", "down velocity"),
+    *((f"v{axis}", "m/s", f"{way} velocity (world frame)") for axis, way in zip("xyz", ("north", "east", "down"))),
     *STATE_FIELDS[6:],
     *CONTROL_FIELDS,
     ("cn_x", "m", "north compensation C_N the onboard applied"),
