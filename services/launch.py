@@ -38,12 +38,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-logger", action="store_true", help="mesh: do not record the run to MCAP")
     p.add_argument("--no-disturbance", action="store_true", help="switch the engine-vibration disturbance off")
     for name, kind in LINK_FLAGS.items():
-        p.add_argument(f"--{name}", type=kind, help=f"link {name} for both directions (see README, Link)")
+        p.add_argument(f"--{name}", type=kind, help=f"link {name} for both directions (see docs/link.md)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any option by its dotted name, e.g. --set rct.lr=0.005 --set link.up.delay=0.5")
     p.add_argument("--quiet", action="store_true", help="no progress lines on a mesh run")
     p.add_argument("--live", metavar="[HOST:]PORT",
-                   help="mesh: serve a live Foxglove view of the run here (README, Live view)")
+                   help="mesh: serve a live Foxglove view of the run here (docs/live-view.md)")
     return p
 
 
@@ -83,7 +83,7 @@ def default_out(opts) -> str:
     return os.path.join("runs", f"{opts.scenario}-{opts.controller}-{stamp}")
 
 
-# Exit codes (README, Faults and failsafes).
+# Exit codes (docs/faults.md).
 EXIT_OK = 0  # the flight completed (faults, if any, recovered: summary.json lists them)
 EXIT_ABORTED = 1  # the flight did not complete: an aircraft service was lost, or any service in sim clock
 EXIT_USAGE = 2  # a bad option or config

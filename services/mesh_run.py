@@ -5,7 +5,7 @@ time, speed factor, live error) from the plant's status messages, and on complet
 summary as the in-process loop from what the services report over the mesh (no shared disk: a Series message from
 the plant and one from the onboard, faults on their fault keys, counts in their done status).
 
-Which losses end a run (README, Faults and failsafes): the aircraft (plant, onboard) always; any service in sim
+Which losses end a run (docs/faults.md): the aircraft (plant, onboard) always; any service in sim
 clock (lockstep is deterministic only whole). In wall clock a lost ground or logger is a fault: recorded, and the
 service respawned (back-off, at most MAX_RESPAWNS times) while the aircraft flies on (its failsafe covers the
 gap). A respawned ground restores its checkpoint; a respawned logger writes the next segment, run.<n>.mcap.

@@ -1,5 +1,5 @@
 """Faults in sim clock: the onboard failsafe, no wind-up at the ground, outages that are deterministic and equal
-on the mesh and in process (README, Faults and failsafes)."""
+on the mesh and in process (docs/faults.md)."""
 import os
 
 import numpy as np

@@ -40,7 +40,7 @@ def test_closed_loop_is_stable(lin):
     assert np.all(np.linalg.eigvals(lin.A - lin.B @ Kc).real < 0)
 
 
-# Dominant entries (rate damping, cross-coupling, control moments, +-g, rotor force) of xcell-model.md §3.
+# Dominant entries (rate damping, cross-coupling, control moments, +-g, rotor force) of docs/model.md §3.
 DOMINANT_A = [(2, 2), (2, 3), (3, 2), (3, 3), (4, 0), (5, 1), (4, 2), (5, 3), (0, 2), (1, 3)]
 DOMINANT_B = [(2, 0), (2, 1), (3, 0), (3, 1), (4, 0), (4, 1), (5, 0), (5, 1)]
 
@@ -50,7 +50,7 @@ def test_linear_model_matches_the_derived_model_in_its_dominant_entries(lin):
         assert lin.A[i, j] == pytest.approx(REFERENCE_A[i, j], rel=0.15), (i, j)
     for i, j in DOMINANT_B:
         assert lin.B[i, j] == pytest.approx(REFERENCE_B[i, j], rel=0.15), (i, j)
-    # Documented differences (README, Model): the tail rotor, absent from the derived model, adds side-velocity
+    # Documented differences (docs/model.md §3): the tail rotor, absent from the derived model, adds side-velocity
     # damping A[5,5] and a v -> p coupling A[3,5]; both are small next to the entries above.
     assert -0.5 < lin.A[5, 5] < -0.05
     assert abs(lin.A[3, 5]) < 1.0

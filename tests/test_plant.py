@@ -36,7 +36,7 @@ def test_body_rates_decay_on_their_own(heli, index):
 
 def test_forward_cyclic_accelerates_forward(heli):
     state, (lat, lon, col, ped) = heli.trim()
-    # With eq. (8) as printed, forward stick is negative lon (README, Model).
+    # With eq. (8) as printed, forward stick is negative lon (docs/model.md §2).
     s = state
     for _ in range(20):
         s = heli.step(s, (lat, lon - 0.02, col, ped))

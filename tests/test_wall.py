@@ -1,5 +1,5 @@
 """Wall clock (1x): the flight equals the sim-clock flight of the same options, and it survives losing the ground
-or the logger (README, Faults and failsafes). Each test flies real time: 20-40 s."""
+or the logger (docs/faults.md). Each test flies real time: 20-40 s."""
 import json
 import os
 import re

@@ -18,7 +18,7 @@ from services.analysis.load import load  # noqa: E402
 from services.analysis.metrics import metrics  # noqa: E402
 
 RUNS = (("pd", "pd", 0.0), ("rct", "rct", 0.0), ("rct-1s", "rct", 1.0))
-PAPER = {  # Eom & Jung 2005, §5 (xcell-model.md §5): what the text says of each case
+PAPER = {  # Eom & Jung 2005, §5 (docs/model.md §5): what the text says of each case
     ("circle", "pd"): "≈ 15 / ≈ 10",
     ("circle", "rct"): "≈ 4 / < 1",
     ("circle", "rct-1s"): "between the two",

@@ -9,7 +9,7 @@ on-line to minimise E = ½ vᵀv with the training signal v = kp e + kd ė (eq. 
 where Ċ_N = (∂C_N/∂input)·(d input/dt) is the derivative of the output along the path (d input/dt from v_d, a_d).
 Forward pass, path derivative and weight gradient are written analytically (no autograd on the hot path: ~4x faster).
 
-What the network really does (xcell-model.md §7): its inputs barely change along a slow path, so it cannot store a
+What the network really does (docs/model.md §7): its inputs barely change along a slow path, so it cannot store a
 time-varying disturbance as a function of them; the on-line update acts as adaptive integral action on v. With the
 NLMS step, g = kp C_N + kd Ċ_N moves by exactly lr·v per update (decoupled form), i.e. an integral gain of
 lr/(dt·update_every) per second.

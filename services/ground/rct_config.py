@@ -13,7 +13,7 @@ ON_DIVERGE = ("zero", "reinit")
 
 @dataclass(frozen=True)
 class RCTConfig:
-    """Defaults reproduce the paper's setting as far as the text allows (choices from xcell-model.md §6-7).
+    """Defaults reproduce the paper's setting as far as the text allows (choices from docs/model.md §6-7).
 
     form: "decoupled" = one net per axis (Jung's RCT papers; each net sees its own axis' x_d, v_d and emits one
         output); "coupled" = one net with all 4 inputs and 2 outputs.
@@ -22,7 +22,7 @@ class RCTConfig:
     lr: learning rate. With `normalised` it is the NLMS step: each update moves kp C_N + kd Ċ_N by lr·v. With a
         fix every 0.1 s (10 Hz GPS, the default) 0.05 is an adaptive integral gain of 0.5 /s, the prototype's
         (0.005 at 100 Hz). On the full plant it meets the paper's circle figures with no delay and stays stable
-        with 1 s each way, where 1.5 times that oscillates (README, Results).
+        with 1 s each way, where 1.5 times that oscillates (docs/results.md).
     normalised: divide the gradient step by (eps + ||∂g/∂w||²) (NLMS). Without it the effective gain depends on the
         weights; the prototype found plain descent fragile.
     eps: NLMS regulariser (the b2 term alone already gives ||∂g/∂w||² >= kp²).
@@ -38,7 +38,7 @@ class RCTConfig:
     diverge_factor: raw |C_N| > diverge_factor·max_output (or |Ċ_N| > diverge_factor·max_rate) counts as divergence.
     forget_tau (s): while the ground is blind (the up link silent, or fixes flown in the onboard's failsafe) the
         output layer leaks with this time constant: a compensation nobody is checking goes stale, and fading it
-        towards plain PD keeps it from returning out of date (README, Faults and failsafes).
+        towards plain PD keeps it from returning out of date (docs/faults.md).
     on_diverge: "zero" = latch off: return zeros and stop learning until `reset()` (safe: plain PD);
         "reinit" = re-draw the weights from the seeded generator and keep learning.
     """

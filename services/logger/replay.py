@@ -142,6 +142,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait", type=float, help="wait this long for subscribers to match, s (default 3; with --live "
                                              "30, for a Foxglove client to subscribe)")
     p.add_argument("--live", metavar="[HOST:]PORT",
-                   help="serve the file to Foxglove clients (WebSocket) here instead of the mesh (README, Live view)")
+                   help="serve the file to Foxglove clients (WebSocket) here instead of the mesh (docs/live-view.md)")
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_replay)

@@ -146,7 +146,7 @@ class Subscription:
 class BlockingSubscription:
     """A lockstep input read from zenoh's FIFO in the caller's thread, no bridge. In virtual-time lockstep the
     awaited message is the only thing a service can act on, so blocking the loop while waiting costs nothing and
-    saves the thread hand-off of the asyncio bridge (README, Performance). `recv` has no timeout: a stalled peer
+    saves the thread hand-off of the asyncio bridge (docs/performance.md). `recv` has no timeout: a stalled peer
     is caught by the launcher, or by the shell's watchdog when a service runs on its own."""
 
     def __init__(self, node: "Node", key_expr: str, decode: bool):

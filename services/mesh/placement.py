@@ -1,6 +1,6 @@
 """Which cores each service runs on (Linux CPU affinity), chosen by the launcher for a lockstep run.
 
-Measured on 2 cores (README, Performance): the lockstep loop is a ping-pong between the plant and the onboard, and
+Measured on 2 cores (docs/performance.md): the lockstep loop is a ping-pong between the plant and the onboard, and
 a zenoh hop between two processes on the same core costs about half of one across cores (no cross-core wake-up,
 warm caches); the ground and the logger, which only keep up with that pair, are best kept off its core. At start-up
 a ground that imports torch is the critical path (about a second of CPU), so it gets a core of its own while the

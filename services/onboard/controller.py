@@ -21,7 +21,7 @@ from .linear import Q_DEFAULT, R_DEFAULT, Design, design
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    kp: float = 1.0  # position loop gain, 1/s (xcell-model §7)
+    kp: float = 1.0  # position loop gain, 1/s (docs/model.md §7)
     v_max: float = 1.0  # m/s, bound on the velocity reference (protects against large errors)
     alt_wn: float = 2.0  # rad/s, altitude hold natural frequency (damping 1)
     yaw_wn: float = 4.0  # rad/s, heading hold natural frequency (damping 1)

@@ -4,7 +4,7 @@ A (6x6), B (6x2) for x = [theta phi q p u v], u = [lat lon] come from a central-
 nonlinear plant at its hover trim. The LQR is designed in DISCRETE time for the zero-order-hold model at the
 control rate (the controller runs at 50 Hz, so the discrete design is the one the loop actually executes), with
 the actuation delay (a command computed at tick k is applied from tick k + delay) as extra states:
-K = dlqr(Az, Bz, diag(Q, 0), R) with Q = diag(1, 1, 0.1, 0.1, 1, 1), R = 10 I (xcell-model §7). Run
+K = dlqr(Az, Bz, diag(Q, 0), R) with Q = diag(1, 1, 0.1, 0.1, 1, 1), R = 10 I (docs/model.md §7). Run
 `python -m services.onboard.linear` to print A, B, the eigenvalues and the gains.
 """
 from __future__ import annotations
@@ -128,7 +128,7 @@ def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DE
                   K=np.asarray(K), delay=delay, Q=Q, R=R)
 
 
-# The derived hover model of xcell-model.md §3, for the cross-check.
+# The derived hover model of docs/model.md §3, for the cross-check.
 REFERENCE_A = np.array([
     [0, 0, 1, 0, 0, 0],
     [0, 0, 0, 1, 0, 0],
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
     print("\nA (x = [%s])\n%s" % (" ".join(names), d.A))
     print("\nB (u = [lat lon])\n%s" % d.B)
     print("\neig(A) =", np.sort_complex(np.linalg.eigvals(d.A)))
-    print("\nreference A (xcell-model.md §3)\n%s\nreference B\n%s" % (REFERENCE_A, REFERENCE_B))
+    print("\nreference A (docs/model.md §3)\n%s\nreference B\n%s" % (REFERENCE_A, REFERENCE_B))
     print("\ndiscrete LQR at %.0f Hz with %d ticks of actuation delay, Q = diag%s, R = %g I"
           % (1 / d.dt, d.delay, tuple(float(v) for v in np.diag(d.Q)), d.R[0, 0]))
     print("K =\n%s" % d.K)

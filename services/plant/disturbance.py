@@ -1,7 +1,7 @@
 """The "virtual disturbance of vibration caused from the engine" (paper §5.1), as a seeded force process.
 
 The paper gives no model, only its effect: PD alone tracks the circle with about 15 cm error in x and 10 cm in y.
-Real X-Cell vibration lines are high (27 Hz and up, xcell-model §4) and the rigid body filters them out, so what
+Real X-Cell vibration lines are high (27 Hz and up, docs/model.md §4) and the rigid body filters them out, so what
 moves the helicopter by decimetres must be slow. The default is the slow part alone: a horizontal acceleration
 (world frame, m/s^2) per axis
 
@@ -10,7 +10,7 @@ moves the helicopter by decimetres must be slow. The default is the slow part al
 with ramp(t) a smooth 0 -> 1 over `ramp_s` seconds (a disturbance switched on at full amplitude at t = 0 leaves a
 PD-sized transient), phases drawn from the run's seed, and `noise` an optional band-limited (first-order
 Gauss-Markov) random force, off by default. Frequency matters: the RCT acts like adaptive integral action and its
-residual grows with disturbance frequency (xcell-model §7); `--dist-freq` lets a user see that.
+residual grows with disturbance frequency (docs/model.md §7); `--dist-freq` lets a user see that.
 """
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ from services.seeding import rng
 
 @dataclass(frozen=True)
 class DisturbanceConfig:
-    enabled: bool = True
-    amp_x: float = 0.39  # m/s^2, tuned so PD shows the paper's circle errors (README, Results)
+    enabled: bool = True  # false: no disturbance (--no-disturbance)
+    amp_x: float = 0.39  # m/s^2, tuned so PD shows the paper's circle errors (docs/results.md)
     amp_y: float = 0.255  # m/s^2
     freq: float = 0.03  # rad/s (period about 209 s)
     ramp_s: float = 20.0  # s

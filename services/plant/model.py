@@ -4,13 +4,13 @@ State (12 floats, this order): x y z (world NED position, m), u v w (body veloci
 phi theta psi (ZYX Euler angles, rad), p q r (body rates, rad/s).
 Controls (rad): lat, lon (cyclic), col (main rotor collective), ped (tail rotor collective).
 
-Conventions and choices (README "Model" has the long form):
+Conventions and choices (docs/model.md §8 has the long form):
 - Flapping follows the paper's (Padfield's) convention: a1 > 0 tilts the disc forward, b1 > 0 to the left, so
   X_mr = T a1 and Y_mr = -T b1. The paper's moments (5)-(6) come from Gavrilets, whose a1, b1 have the opposite
-  sign; taken literally they make the rate damping positive (xcell-model §2). We use L = -(K_beta + T h) b1,
+  sign; taken literally they make the rate damping positive (docs/model.md §2). We use L = -(K_beta + T h) b1,
   M = -(K_beta + T h) a1, which gives a stable flapping-damped body.
 - With eq. (8) as printed, positive lon tilts the disc aft: forward stick is NEGATIVE lon.
-- The 16/gamma terms of (7)-(8) use the flybar Lock number (xcell-model §2).
+- The 16/gamma terms of (7)-(8) use the flybar Lock number (docs/model.md §2).
 - The rotational equations are Euler's (I_xx p' = (I_yy - I_zz) q r + L, ...); the paper prints the inertia
   differences with the opposite sign, which only matters at large rates.
 - Thrust: blade-element C_T = (a sigma / 4)(2/3 theta0 - lambda) with the inflow frozen at its hover value and

@@ -1,6 +1,6 @@
 """X-Cell parameters: Table I of Eom & Jung (2005) where it has them, Gavrilets' X-Cell 60 table otherwise.
 
-Sources (see ../shared/reference/xcell-model.md §1):
+Sources (see docs/model.md §1):
   [EJ]  Eom & Jung, ICCAS 2005, Table I.
   [G]   V. Gavrilets, "Dynamic Model for a Miniature Aerobatic Helicopter", Handbook of UAVs ch. 15
         (MIT X-Cell 60 SE table).
@@ -25,7 +25,7 @@ class XCellParams:
     c_mr: float = 0.06  # m [EJ]
     h_mr: float = 0.235  # m, hub above c.g. [EJ]
     a_mr: float = 5.5  # 1/rad [EJ]
-    gamma_fb: float = 1.05  # flybar Lock number [EJ]; used in the 16/gamma terms (xcell-model §2)
+    gamma_fb: float = 1.05  # flybar Lock number [EJ]; used in the 16/gamma terms (docs/model.md §2)
     gamma_mr: float = 4.0  # blade Lock number [EJ]; fixes I_beta, hence S_beta
     omega_mr: float = 167.0  # rad/s [EJ]
     K_beta: float = 54.0  # N m/rad hub torsional stiffness [G]
@@ -78,7 +78,7 @@ class XCellParams:
 
     @property
     def I_beta(self) -> float:
-        """Blade flapping inertia implied by gamma_mr = rho a c R^4 / I_beta (xcell-model §2: 0.032 kg m^2)."""
+        """Blade flapping inertia implied by gamma_mr = rho a c R^4 / I_beta (docs/model.md §2: 0.032 kg m^2)."""
         return self.rho * self.a_mr * self.c_mr * self.R_mr**4 / self.gamma_mr
 
     @property
