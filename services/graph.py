@@ -11,16 +11,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 # Keys (suffixes after rotorlink/<run>/).
-POSE = "heli/pose"
-CMD = "heli/cmd"
-GPS_SENT = "air/gps"  # onboard -> up link
-GPS = "ground/gps"  # up link (at the ground) -> ground
-REF_SENT = "ground/ref"  # ground -> down link
-REF = "air/ref"  # down link (at the onboard) -> onboard
-GPS_LOST = "ground/gps/lost"
-REF_LOST = "air/ref/lost"
-UP_STATS = "link/up/stats"
-DOWN_STATS = "link/down/stats"
+POSE = "heli/pose"  # the true state: position NED, body velocity, Euler angles, rates
+CMD = "heli/cmd"  # lat, lon, col, ped (rad)
+GPS_SENT = "air/gps"  # onboard -> up link: position and velocity, world frame
+GPS = "ground/gps"  # up link (at the ground) -> ground: the same bytes, at the delivery time
+REF_SENT = "ground/ref"  # ground -> down link: path sample + C_N + its rate, as in the paper
+REF = "air/ref"  # down link (at the onboard) -> onboard: the same bytes, at the delivery time
+GPS_LOST = "ground/gps/lost"  # the up link dropped that fix
+REF_LOST = "air/ref/lost"  # the down link dropped that path message
+UP_STATS = "link/up/stats"  # sent, delivered, dropped, duplicated, reordered, delay histogram
+DOWN_STATS = "link/down/stats"  # the same for the down link
 DELAY = "ground/delay"  # rct-da: the ground's estimate of the link's delays and the clocks' offset
 FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes
 FAULTS_GROUND = "ground/fault"  # the ground's view of the up link
@@ -29,7 +29,7 @@ REPORT_PLANT = "report/plant"  # the plant's per-tick rows, at the end (report/<
 REPORT_ONBOARD = "report/onboard"  # the compensation the onboard applied per tick, at the end
 CTL = "ctl"  # ctl/<service>: each service's Status
 # The per-tick and per-sample data keys. In sim clock the logger does not subscribe to them: a second, cross-core
-# subscriber doubles the cost of every put on the lockstep's critical path (README, Performance). Their owners
+# subscriber doubles the cost of every put on the lockstep's critical path (docs/performance.md). Their owners
 # send the logger each message as it was put (payload and attachment), in order, in Tap batches on
 # tap/<owner>; the logger records them under their own keys. A link's deliveries and losses share one owner, so
 # their order (which the live view's link panel depends on) is kept.

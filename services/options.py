@@ -38,17 +38,17 @@ class OptionError(ValueError):
 class RunOptions:
     scenario: str  # the path: a built-in (services.parts) or module:Class
     controller: str = "pd"  # the ground's compensator: pd (none), rct, or module:Class (flown with PD)
-    onboard_controller: str = "lqr-pd"
-    disturbance_model: str = "vibration"
-    seed: int = 0
+    onboard_controller: str = "lqr-pd"  # the onboard's controller: lqr-pd (the paper's) or module:Class
+    disturbance_model: str = "vibration"  # the force on the helicopter: vibration or module:Class
+    seed: int = 0  # seeds every random source: disturbance phases, link, network weights, sensors
     duration: float | None = None  # s; None = the scenario's own length
-    out: str | None = None
-    mode: str = "in-process"
-    clock: str = "sim"
+    out: str | None = None  # the run directory (--out); none = runs/<scenario>-<controller>-<time>
+    mode: str = "in-process"  # "in-process" (one process, the reference) or "mesh" (set by the launcher)
+    clock: str = "sim"  # "sim": lockstep, as fast as the machine allows; "wall": real time, 1x (mesh only)
     dt: float = 0.02  # control period (50 Hz)
     plant_dt: float = 0.01  # RK4 step (Gavrilets' own)
     gps_every: int = 5  # GPS fix (and the ground's sampling) every N control ticks: 10 Hz
-    actuation_delay: int = 2  # ticks from the onboard's sample to the command taking effect (README, Model)
+    actuation_delay: int = 2  # ticks from the onboard's sample to the command taking effect (docs/model.md §8)
     logger: bool = True  # mesh: record every message to DIR/run.mcap
     placement: str = "auto"  # mesh, sim clock: pin the services to cores (services/mesh/placement.py), or "off"
     plant: XCellParams = field(default_factory=XCellParams)

@@ -1,25 +1,24 @@
 """Max tracking error against the one-way link delay for PD, the paper's RCT and the delay-aware RCT (in-process
 runs: the mesh equals them), the fraction of the no-delay improvement each keeps, and the step and circle at 1 s.
 
-    python -m services.analysis.delay_sweep -o docs/results [--delays 0,0.5,1,2,3,4,5] [--readme README.md]
+    python -m services.analysis.delay_sweep -o docs/results [--delays 0,0.5,1,2,3,4,5] [--doc docs/rct-da.md]
 
-Writes OUT/delay_sweep.png, OUT/delay_sweep.md (the tables) and, with --readme, the block between
-<!-- delay-sweep:start --> and <!-- delay-sweep:end --> of that README.
+Writes OUT/delay_sweep.png, OUT/delay_sweep.md (the tables) and, with --doc, the block between
+<!-- delay-sweep:start --> and <!-- delay-sweep:end --> of that page.
 """
 from __future__ import annotations
 
 import argparse
 import os
-import re
 
 import numpy as np
 
+from services.docs import replace_block
 from services.inprocess import run
 from services.options import build
 
 CONTROLLERS = (("pd", "PD (LQR + P)"), ("rct", "PD + RCT (paper)"), ("rct-da", "PD + RCT-DA"))
 DELAYS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
-BLOCK = re.compile(r"(<!-- delay-sweep:start -->\n).*?(<!-- delay-sweep:end -->)", re.S)
 
 
 def fly(scenario: str, controller: str, delay: float, seed: int = 0) -> tuple[dict, dict]:
@@ -131,7 +130,7 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--out", required=True)
     p.add_argument("--delays", default=",".join(f"{d:g}" for d in DELAYS))
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--readme")
+    p.add_argument("--doc", "--readme", dest="doc", help="also replace the delay-sweep block of this page")
     p.add_argument("--ablation", action="store_true", help="only the table of each element's contribution")
     args = p.parse_args(argv)
     if args.ablation:
@@ -144,13 +143,15 @@ def main(argv=None) -> int:
     with open(os.path.join(args.out, "delay_sweep.md"), "w") as f:
         f.write(text)
     print(text, end="")
-    if args.readme:
-        with open(args.readme) as f:
-            readme = f.read()
-        if not BLOCK.search(readme):
-            raise SystemExit(f"error: {args.readme} has no <!-- delay-sweep:start/end --> block")
-        with open(args.readme, "w") as f:
-            f.write(BLOCK.sub(lambda m: m.group(1) + text + m.group(2), readme))
+    if args.doc:
+        with open(args.doc) as f:
+            doc = f.read()
+        try:
+            doc = replace_block(doc, "delay-sweep", text)
+        except ValueError as exc:
+            raise SystemExit(f"error: {args.doc}: {exc}") from None
+        with open(args.doc, "w") as f:
+            f.write(doc)
     return 0
 
 

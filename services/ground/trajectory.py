@@ -26,10 +26,10 @@ class Step:
     """1.5 m longitudinal move at 0.1 m/s after `start` s of hover, then hover (paper §5.2)."""
 
     name = "step"
-    distance: float = 1.5
-    speed: float = 0.1
-    start: float = 5.0
-    duration: float = 150.0
+    distance: float = 1.5  # m north
+    speed: float = 0.1  # m/s along the ramp
+    start: float = 5.0  # s of hover before the ramp
+    duration: float = 150.0  # s, the run's default length
 
     def __post_init__(self):
         _check(self, non_negative=("start",))
@@ -51,9 +51,9 @@ class Circle:
     """1.5 m diameter circle, one lap in 400 s, starting at the origin (on the circle) heading north."""
 
     name = "circle"
-    diameter: float = 1.5
-    period: float = 400.0
-    duration: float = 400.0
+    diameter: float = 1.5  # m
+    period: float = 400.0  # s per lap
+    duration: float = 400.0  # s, the run's default length
 
     def __post_init__(self):
         _check(self)
@@ -72,9 +72,9 @@ class FigureEight:
     east extent is half of it."""
 
     name = "figure8"
-    length: float = 1.5
-    period: float = 400.0
-    duration: float = 400.0
+    length: float = 1.5  # m north; half of it east
+    period: float = 400.0  # s per figure
+    duration: float = 400.0  # s, the run's default length
 
     def __post_init__(self):
         _check(self)
@@ -96,8 +96,8 @@ class Waypoints:
     defaults to the last waypoint's time."""
 
     name = "waypoints"
-    file: str = ""
-    duration: float | None = None
+    file: str = ""  # CSV with a header t,x,y[,z] (s, m north, m east, m down)
+    duration: float | None = None  # s; none = the last waypoint's time
 
     def __post_init__(self):
         if not isinstance(self.file, str) or not self.file:

@@ -144,8 +144,8 @@ class LinkPair:
 
     up: LinkConfig = field(default_factory=LinkConfig)
     down: LinkConfig = field(default_factory=LinkConfig)
-    clock_offset: float = 0.0
-    clock_drift_ppm: float = 0.0
+    clock_offset: float = 0.0  # s, the ground's clock minus the helicopter's at t = 0
+    clock_drift_ppm: float = 0.0  # how fast the ground's clock runs against the helicopter's, in parts per million
 
     def __post_init__(self):
         from .clock_model import ClockModel

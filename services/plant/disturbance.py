@@ -10,7 +10,7 @@ moves the helicopter by decimetres must be slow. The default is the slow part al
 with ramp(t) a smooth 0 -> 1 over `ramp_s` seconds (a disturbance switched on at full amplitude at t = 0 leaves a
 PD-sized transient), phases drawn from the run's seed, and `noise` an optional band-limited (first-order
 Gauss-Markov) random force, off by default. Frequency matters: the RCT acts like adaptive integral action and its
-residual grows with disturbance frequency (docs/model.md §7); `--dist-freq` lets a user see that.
+residual grows with disturbance frequency (docs/model.md §7); `--set disturbance.freq=0.1` lets a user see that.
 """
 from __future__ import annotations
 

@@ -1,0 +1,53 @@
+site_name: rotorlink
+site_description: Control of a small helicopter over an emulated wireless link
+docs_dir: docs
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      check_paths: true
+validation:
+  nav:
+    omitted_files: info
+  links:
+    not_found: warn
+    anchors: warn
+    absolute_links: warn
+    unrecognized_links: warn
+# docs/results/*.md are generated tables included into pages, not pages of their own.
+exclude_docs: |
+  results/*.md
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Results: results.md
+  - Using it:
+      - Options: options.md
+      - The wireless link: link.md
+      - Plug-in parts: plugins.md
+      - Studies: studies.md
+      - Logger, replay and analysis: logging.md
+      - Live view: live-view.md
+      # Python API (docs/api.md) and the viewer (docs/viewer.md) go here.
+  - How it works:
+      - The model: model.md
+      - Control: control.md
+      - Delay-aware compensation: rct-da.md
+      - Delay compensation methods: delay-compensation.md
+      - The mesh: mesh.md
+      - Faults and failsafes: faults.md
+      - Security: security.md
+      - Performance: performance.md
+      # Reliability (docs/reliability.md) and errors (docs/errors.md) go here.
+  - Developers:
+      - Conventions: conventions.md
+      - Layout: layout.md
+      - Tests: testing.md
