@@ -10,11 +10,13 @@ the class docstring that names the field; so documenting an option means comment
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import inspect
 import io
 import re
 import sys
+import textwrap
 import tokenize
 from pathlib import Path
 
@@ -68,18 +70,17 @@ def _from_docstring(name: str, entries: list[tuple[str, str]]) -> str:
 
 def field_notes(cls) -> dict[str, str]:
     """Each dataclass field's meaning, from the comments and docstring of its declaration."""
-    source, first = inspect.getsourcelines(cls)
-    inline, alone = _comments("".join(source))
-    names = [f.name for f in dataclasses.fields(cls)]
-    notes, group = {}, ""
-    for i, line in enumerate(source, 1):
-        if i in alone:
-            group = alone[i]
-        m = re.match(r"\s+(\w+)\s*:", line)
-        if m and m.group(1) in names and m.group(1) not in notes:
-            notes[m.group(1)] = inline.get(i, "") or group
+    source = textwrap.dedent(inspect.getsource(cls))
+    inline, alone = _comments(source)
+    rows = {node.target.id: node.lineno for node in ast.parse(source).body[0].body
+            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)}
     entries = _docstring_entries(cls)
-    return {name: notes.get(name) or _from_docstring(name, entries) for name in names}
+    notes = {}
+    for f in dataclasses.fields(cls):
+        row = rows.get(f.name, 0)  # 0: declared in a base class, so only the docstring can say
+        group = next((alone[r] for r in sorted(alone, reverse=True) if r < row), "")  # a comment over a group
+        notes[f.name] = inline.get(row) or group or _from_docstring(f.name, entries)
+    return notes
 
 
 def _fmt(value) -> str:
