@@ -161,7 +161,8 @@ def key_table() -> str:
         rows.append(f"| `{t.suffix}` | `{messages.KINDS[t.kind].__name__}` | {t.owner} | {readers} | "
                     f"{_cell(note)} |")
     rows.append(f"| `{graph.CTL}/<service>` | `{messages.KINDS['status'].__name__}` | that service | launcher | "
-                "ready, start, running (progress), done, error |")
+                "a service's state: ready, running (progress), done, error; `ctl/launcher`, read by the services: "
+                "start, stop, received |")
     return "\n".join(rows) + "\n"
 
 
