@@ -2,7 +2,8 @@
 time. Beside `rct` (services/ground/rct.py), which stays the paper's reproduction.
 
 Why: the paper's on-line update is adaptive integral action on the training signal; inside a round trip T an
-integrator of gain K is stable only for K T < pi/2, so the delay bounds the learning rate (docs/delay-compensation.md §1).
+integrator of gain K is stable only for K T < pi/2, so the delay bounds the learning rate
+(docs/delay-compensation.md §1).
 
 What it does at each ground sample (10 Hz), t_g on the ground's clock:
 1. Time. A Kalman filter (delay_estimator.py) estimates the clocks' offset and drift and each direction's delay

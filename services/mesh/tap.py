@@ -1,8 +1,8 @@
 """Taps: in sim clock the logger's (and the live view's) copy of the data keys (graph.TAPPED).
 
 A second subscriber on another core doubles the cost of every put on the lockstep's critical path
-(docs/performance.md). So the owner of each tapped key sends the observers every message it put there, payload bytes and
-attachment time, in put order, in Tap batches on tap/<service>; `untap` turns a batch back into the messages as
+(docs/performance.md). So the owner of each tapped key sends the observers every message it put there, payload bytes
+and attachment time, in put order, in Tap batches on tap/<service>; `untap` turns a batch back into the messages as
 if received on their own keys, checking that the service owns each key and that each payload is a valid message.
 """
 from __future__ import annotations
