@@ -3,9 +3,12 @@ import math
 import numpy as np
 import pytest
 
+from services import messages, reports
+from services.plant.core import PlantCore
 from services.plant.disturbance import Disturbance, DisturbanceConfig
 from services.plant.model import Helicopter
 from services.plant.params import XCellParams
+from services.state import State, state_of
 
 
 @pytest.fixture(scope="module")
@@ -99,3 +102,15 @@ def test_noise_part_is_band_limited_and_seeded():
     x = np.array([d.sample(i * 0.01)[0] for i in range(100_000)])
     assert np.std(x) == pytest.approx(0.2, rel=0.25)
     assert abs(np.corrcoef(x[:-100], x[100:])[0, 1] - math.exp(-1 / 5)) < 0.1  # 1 s lag, tau 5 s
+
+
+
+def test_the_state_is_one_typed_definition_the_pose_and_the_report_carry(heli):
+    plant = PlantCore(heli, DisturbanceConfig(), seed=1, dt=0.02)
+    for _ in range(25):  # half a second of vibration: every state moves off trim
+        plant.advance(plant.hold_command())
+    s = plant.state
+    assert isinstance(s, State) and s.theta == s[7] and s.r == s[11]
+    pose = messages.decode("pose", messages.encode(plant.pose()))
+    assert state_of(pose) == tuple(s)  # the message carries the state field by field, in its order
+    assert reports.PLANT_COLUMNS[1:13] == State._fields

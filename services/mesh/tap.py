@@ -39,7 +39,7 @@ class TapSender:
             return
         t_last = self._t[-1]
         self.pub.put(messages.Tap(stamp_ns=t_last, seq=self.seq, service=self.service, keys=self._keys,
-                                   t_ns=self._t, data=self._data), t_last)
+                                  t_ns=self._t, data=self._data), t_last)
         self.seq += 1
         self._keys, self._t, self._data, self._bytes = [], [], [], 0
 

@@ -117,7 +117,6 @@ def _clip(value, limit):
     return -limit if value < -limit else limit if value > limit else value
 
 
-
 def lqr_pd(config: ControllerConfig, ctx) -> OnboardController:
     """The built-in onboard controller part (services.parts.OnboardController), built with the run's
     services.parts.Context."""
