@@ -197,6 +197,7 @@ def test_ctrl_c_stops_every_service_at_once(tmp_path, clock):
     assert not os.path.exists(os.path.join(out, "sock"))  # sockets and their lock files removed
 
 
+@pytest.mark.wall
 def test_wall_mode_flies_a_short_step_at_1x_as_the_sim_clock_does(tmp_path):
     out = tmp_path / "wall"
     proc = launch("step", "--clock", "wall", "--duration", "8", "--out", str(out), "--quiet")

@@ -174,6 +174,7 @@ def live_wall_run(tmp_path_factory):
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.wall
 def test_a_live_1x_run_serves_every_channel_at_its_rate(live_wall_run):
     out, got, summary = live_wall_run
     assert {c["topic"] for c in got.channels.values()} == set(core.CHANNELS)
@@ -197,6 +198,7 @@ def test_a_live_1x_run_serves_every_channel_at_its_rate(live_wall_run):
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.wall
 def test_a_replay_with_live_serves_the_recorded_messages_in_order(live_wall_run):
     out, _, _ = live_wall_run
     log = str(out / "run.mcap")

@@ -18,6 +18,8 @@ from services.options import build
 
 from test_mesh import processes_mentioning
 
+pytestmark = pytest.mark.wall
+
 PD_BAND_CM = (20.0, 15.0)
 
 
