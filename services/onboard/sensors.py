@@ -10,11 +10,11 @@ and per fix, so the in-process loop and the mesh draw the same numbers.
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, fields
 
 from services.plant.model import world_velocity
+from services.plant.params import check_numbers
 from services.seeding import rng
 from services.state import state_of
 
@@ -34,10 +34,7 @@ class SensorConfig:
     pos_walk: float = 0.5
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{f.name} must be a finite number >= 0, got {v!r}")
+        check_numbers(self, nonnegative=True)
         if self.gps_dropout > 100:
             raise ValueError(f"gps_dropout must be a percentage in 0..100, got {self.gps_dropout!r}")
         if self.gps_latency > 2.0:

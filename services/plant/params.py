@@ -56,12 +56,7 @@ class XCellParams:
     ped_max: float = 0.38
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-                raise ValueError(f"plant parameter {f.name} must be a finite number, got {value!r}")
-            if value <= 0:
-                raise ValueError(f"plant parameter {f.name} must be positive, got {value!r}")
+        check_numbers(self, "plant parameter ", positive=True)
 
     # Derived quantities -------------------------------------------------------------------------------
     @property
@@ -96,3 +91,17 @@ class XCellParams:
         if unknown:
             raise ValueError(f"unknown plant parameter(s): {', '.join(sorted(unknown))}")
         return XCellParams(**{**asdict(self), **changes})
+
+
+def check_numbers(config, prefix: str = "", positive: bool = False, nonnegative: bool = False) -> None:
+    """Every field of the dataclass `config` a finite number, and > 0 (`positive`) or >= 0 (`nonnegative`), in
+    field order; the ValueError names the first that is not (after `prefix`)."""
+    for f in fields(config):
+        v = getattr(config, f.name)
+        finite = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        if nonnegative and not (finite and v >= 0):
+            raise ValueError(f"{prefix}{f.name} must be a finite number >= 0, got {v!r}")
+        if not finite:
+            raise ValueError(f"{prefix}{f.name} must be a finite number, got {v!r}")
+        if positive and v <= 0:
+            raise ValueError(f"{prefix}{f.name} must be positive, got {v!r}")
