@@ -56,9 +56,12 @@ def _float_getter(cls):
     return operator.itemgetter(*idx, *idx[:1]) if idx else (lambda t: ())  # at least two items: always a tuple
 
 
-# The true plant state at stamp: the fields of services.state.State, in its order and units.
+# The true plant state at stamp: the fields of services.state.State, in its order and units. They may be given by
+# position, Pose(*state, stamp_ns=.., seq=..): the plant builds one every tick.
 Pose = msgspec.defstruct("Pose", [(name, float) for name in state.STATE_NAMES], bases=(_Msg,), tag="pose",
-                         module=__name__, namespace={"__doc__": "True plant state at stamp: " + state.State.__doc__})
+                         kw_only=False, module=__name__,
+                         namespace={"__doc__": "True plant state at stamp (services.state.State): "
+                                    + ", ".join(f"{n} [{u}]" for n, u, _ in state.STATE_FIELDS) + "."})
 
 
 class Cmd(_Msg, tag="cmd"):

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 from services.clock import to_ns
 from services.messages import Cmd, Pose
-from services.state import STATE_NAMES
 
 from .disturbance import Disturbance, DisturbanceConfig
 from .model import Helicopter
@@ -23,7 +22,7 @@ class PlantCore:
         self._seq = 0
 
     def pose(self) -> Pose:
-        msg = Pose(stamp_ns=to_ns(self.k * self.dt), seq=self._seq, **dict(zip(STATE_NAMES, self.state)))
+        msg = Pose(*self.state, stamp_ns=to_ns(self.k * self.dt), seq=self._seq)
         self._seq += 1
         return msg
 
