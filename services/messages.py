@@ -249,7 +249,18 @@ def json_schema(kind: str) -> dict:
         schema = defs[schema["$ref"].split("/")[-1]]
     schema = dict(schema)
     schema["title"] = f"rotorlink.{cls.__name__}"
+    # msgspec writes the tag field as a bare enum; viewers (Foxglove, Lichtblick) read each property's `type`.
+    schema["properties"] = {name: _typed(prop) for name, prop in schema["properties"].items()}
     return schema
+
+
+def _typed(prop: dict) -> dict:
+    if "type" in prop or "enum" not in prop:
+        return prop
+    kinds = {type(v) for v in prop["enum"]}
+    if kinds != {str}:
+        raise TypeError(f"enum of {kinds} has no single JSON type")
+    return {"type": "string", **prop}
 
 
 # Key suffix (after rotorlink/<run>/) -> message kind, from the run's graph.

@@ -15,13 +15,14 @@ import pytest
 
 from services import graph
 from services import messages as m
-from services.ground.trajectory import Circle, Step
+from services.ground.trajectory import Circle, FigureEight, Step
 from services.logger.reader import iter_records
 from services.mesh.topology import free_tcp_ports
-from services.viewer import core
+from services.viewer import core, layout
 from services.viewer.layout import layout_json
 from services.viewer.server import AddressError, parse_address
 from tests.helpers.fox_client import collect_sync
+from tests.helpers.launch import launch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LAYOUT = os.path.join(ROOT, "docs", "foxglove-layout.json")
@@ -44,7 +45,7 @@ def test_pose_gives_transform_pose_track_and_periodic_scene():
     first = view.feed(graph.POSE, pose(0, 0.0, x=0.01, psi=math.pi / 2), 0)
     check_schemas(first)
     topics = [t for t, _ in first]
-    assert topics.count(core.SCENE) == 1 and topics.count(core.TF) == 2  # world->heli and map->world
+    assert topics.count(core.SCENE) == topics.count(core.TF) == topics.count(core.TF_STATIC) == 1
     track = json.loads(dict(first)[core.TRACK])
     assert track["x_d"] == 0.0 and track["ex_cm"] == pytest.approx(-1.0)  # desired - actual, cm
     q = json.loads(dict(first)[core.POSE])["pose"]["orientation"]
@@ -120,6 +121,30 @@ def test_layout_file_is_generated_and_names_only_view_topics_and_fields():
         assert field in core.CHANNELS[topic]["properties"], path
     three_d = next(c for k, c in configs.items() if k.startswith("3D!"))
     assert set(three_d["topics"]) <= set(core.CHANNELS) and three_d["followTf"] == core.MAP
+    for config in configs.values():  # each app reads its own key
+        assert config["foxglovePanelTitle"] == config["lichtblickPanelTitle"] != ""
+
+
+def test_the_camera_sees_every_built_in_path_from_any_side():
+    cam = json.loads(layout_json())["configById"]["3D!3d"]["cameraState"]
+    target = np.array(cam["targetOffset"])
+    half = math.atan(math.tan(math.radians(cam["fovy"] / 2)) * layout.MIN_ASPECT)  # the narrower, horizontal
+    phi = math.radians(cam["phi"])
+    pts = np.array([p.sample(p.duration * i / 50)[0] for p in (Step(), Circle(), FigureEight())
+                    for i in range(51)]) * [1, -1, -1]  # NED -> map
+    for theta in np.radians([0, 45, 90, 135, 180, 225, 270, 315]):
+        eye = target + cam["distance"] * np.array([math.sin(phi) * math.cos(theta), math.sin(phi) *
+                                                   math.sin(theta), math.cos(phi)])
+        axis = (target - eye) / np.linalg.norm(target - eye)
+        rays = (pts - eye) / np.linalg.norm(pts - eye, axis=1)[:, None]
+        assert np.arccos(np.clip(rays @ axis, -1, 1)).max() < half, math.degrees(theta)
+
+
+def test_frame_labels_do_not_pile_up_at_the_origin():
+    three_d = json.loads(layout_json())["configById"]["3D!3d"]
+    hidden = {k for k, v in three_d["transforms"].items() if v.get("visible") is False}
+    assert len({f"frame:{core.MAP}", f"frame:{core.WORLD}"} - hidden) == 1  # the two share the origin
+    assert three_d["scene"]["transforms"]["labelSize"] < 0.2  # the app's default, for a scene of a few metres
 
 
 def test_live_needs_the_mesh(tmp_path):
@@ -142,35 +167,10 @@ def test_a_busy_port_fails_at_start_naming_live(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text())["status"] == "aborted"  # written in every case
 
 
-def launch(out, *args):
-    return subprocess.Popen([sys.executable, "-m", "services.launch", *args, "--out", str(out), "--quiet"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
 def rate_hz(items) -> float:
     """Messages per second over the receive-time span."""
     t = [x[2] for x in items]
     return (len(t) - 1) / (t[-1] - t[0])
-
-
-@pytest.fixture(scope="module")
-def live_wall_run(tmp_path_factory):
-    """An 8 s step at 1x with --live; one client reads everything, a second subscribes, never reads and
-    disconnects mid-flight."""
-    out = tmp_path_factory.mktemp("live-wall")
-    port = free_tcp_ports(1)[0]
-    proc = launch(out, "step", "--clock", "wall", "--duration", "8", "--live", f"127.0.0.1:{port}")
-    url = f"ws://127.0.0.1:{port}"
-    stalled = threading.Thread(target=collect_sync, args=(url, 5.0), kwargs={"read": False}, daemon=True)
-    try:
-        got = collect_sync(url, 40.0, on_connect=stalled.start)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    assert proc.returncode == 0, err
-    with open(out / "summary.json") as f:
-        summary = json.load(f)
-    return out, got, summary
 
 
 @pytest.mark.timeout(120)
@@ -185,7 +185,7 @@ def test_a_live_1x_run_serves_every_channel_at_its_rate(live_wall_run):
         assert rate_hz(by[topic]) >= 40.0, topic
     for topic in (core.CN, core.CN_APPLIED, core.LINK["up"], core.LINK["down"]):  # 10 Hz GPS and path messages
         assert 8.0 <= rate_hz(by[topic]) <= 12.0, topic
-    assert len(by[core.SCENE]) >= 3  # every 2 s of run time
+    assert len(by[core.SCENE]) >= 3 and len(by[core.TF_STATIC]) >= 3  # every 2 s of run time: late joiners
     stamps = [json.loads(d)["timestamp"] for _, d, _ in poses]
     assert stamps == sorted(stamps, key=lambda s: (s["sec"], s["nsec"]))
     report = summary["services"]["viewer"]
@@ -212,6 +212,30 @@ def test_a_replay_with_live_serves_the_recorded_messages_in_order(live_wall_run)
         proc.kill()
     assert proc.returncode == 0, err
     assert [(t, log_ns, d) for t, log_ns, d, _ in got.messages] == recorded
+
+
+def after_seeks(log, topics, times_ns):
+    """What a viewer has after a seek to each time: the latest message of every topic at or before it."""
+    latest, out, times = {}, [], list(times_ns)
+    for topic, log_ns, _p, _s, data in iter_records(log, topics):
+        while times and log_ns > times[0]:
+            out.append(dict(latest))
+            times.pop(0)
+        latest[topic] = data
+    return out + [dict(latest) for _ in times]
+
+
+def test_a_seek_anywhere_in_a_recording_restores_the_whole_scene(live_wall_run):
+    out, _, _ = live_wall_run
+    log = str(out / "run.mcap")
+    transforms = [t for t, s in core.CHANNELS.items() if s is core.CHANNELS[core.TF]]
+    first_scene = next(log_ns for _topic, log_ns, *_ in iter_records(log, [core.SCENE]))
+    seeks = range(first_scene, 8 * 10**9, 10**8)  # every 0.1 s from the first scene on
+    for seen in after_seeks(log, transforms + [core.SCENE], seeks):
+        frames = {(tf["parent_frame_id"], tf["child_frame_id"]) for tf in map(json.loads, (
+            seen[topic] for topic in transforms if topic in seen))}
+        assert {(core.MAP, core.WORLD), (core.WORLD, core.HELI)} <= frames
+        assert {e["id"] for e in json.loads(seen[core.SCENE])["entities"]} == {"desired path", "helicopter"}
 
 
 def run_sim(out, live: bool):

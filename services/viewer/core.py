@@ -6,6 +6,8 @@ messages (stamp = sender's run time, attachment t_ns = when the message appeared
 
 Frames: "world" is the plant's NED frame (positions as-is, m); "heli" the body frame (from the pose's ZYX Euler
 angles); "map" is world turned upside down (180 deg about north), so the 3-D view shows altitude up.
+`map -> world` never changes and has a topic of its own (/view/tf_static): a viewer that seeks in a recording gets
+the latest message of each topic, so the static transform must not be buried under the per-tick ones.
 """
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ from services.logger.foxglove import FRAME_ID as WORLD, euler_zyx_to_quaternion
 from services.viewer import schemas as S
 
 PREFIX = "/view/"
-SCENE, TF, POSE, TRACK = "/view/scene", "/view/tf", "/view/pose", "/view/track"
+SCENE, TF, TF_STATIC = "/view/scene", "/view/tf", "/view/tf_static"
+POSE, TRACK = "/view/pose", "/view/track"
 CMD, CN, CN_APPLIED, FAULT, LOG = "/view/cmd", "/view/cn", "/view/cn_applied", "/view/fault", "/view/log"
 LINK = {d: f"/view/link/{d}" for d in graph.LINKS}  # per delivered or lost message: delay and loss so far
 LINK_STATS = {d: f"/view/link/{d}/stats" for d in graph.LINKS}  # the link's own cumulative statistics
@@ -30,6 +33,7 @@ _stats = S.flat("rotorlink.view.LinkStats", "t", "sent", "delivered", "dropped",
 CHANNELS: dict[str, dict] = {  # topic -> JSON schema (its title is the schema name)
     SCENE: S.SCENE_UPDATE,
     TF: S.FRAME_TRANSFORM,
+    TF_STATIC: S.FRAME_TRANSFORM,
     POSE: S.POSE_IN_FRAME_SCHEMA,
     TRACK: S.flat("rotorlink.view.Track", "t", "x", "y", "z", "x_d", "y_d", "z_d", "ex_cm", "ey_cm", "ez_cm",
                   "exy_cm"),  # position (NED, m), desired position, tracking error desired - actual (cm)
@@ -42,7 +46,7 @@ CHANNELS: dict[str, dict] = {  # topic -> JSON schema (its title is the schema n
     LOG: S.LOG,
 }
 
-SCENE_PERIOD_S = 2.0  # run seconds between scene updates (late joiners and MCAP seeks get the scene this soon)
+SCENE_PERIOD_S = 2.0  # run seconds between scene and static transform updates (a live late joiner waits this long)
 PATH_POINTS = 200
 WARNING = 3  # foxglove.Log level
 
@@ -152,7 +156,7 @@ class ViewCore:
             _entity(ns, WORLD, "desired path", lines=[path]),
             _entity(ns, HELI, "helicopter", cubes=[body, rotor], arrows=[nose], locked=True),
         ]}
-        return [(TF, _enc.encode(flip)), (SCENE, _enc.encode(scene))]
+        return [(TF_STATIC, _enc.encode(flip)), (SCENE, _enc.encode(scene))]
 
     def _cmd(self, c, t_ns):
         if c.seq % self.tick_every:

@@ -6,11 +6,30 @@ Regenerate: `python -m services.viewer.layout docs/foxglove-layout.json`.
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 import foxglove.layouts as fl
 
+from services.ground.trajectory import Circle, FigureEight, Step
 from services.viewer import core
+
+FOVY_DEG = 45.0  # the 3-D panel's default field of view
+MIN_ASPECT = 0.75  # the narrowest the 3-D panel gets in this layout (width / height), for the horizontal view
+LABEL_SIZE = 0.08  # m; the default 0.2 m labels of world, map and heli run into each other near the origin
+
+
+def path_camera() -> fl.ThreeDeeCameraState:
+    """A camera on the centre of the built-in paths (default options) in the `map` frame, far enough back that a
+    sphere around all of them fits the view from any angle."""
+    pts = [p.sample(p.duration * i / 100)[0] for p in (Step(), Circle(), FigureEight()) for i in range(101)]
+    pts = [(x, -y, -z) for x, y, z in pts]  # world (NED) -> map: 180 deg about north
+    centre = tuple(0.5 * (min(c) + max(c)) for c in zip(*pts))
+    radius = max(math.dist(centre, p) for p in pts) + 0.3  # + the helicopter's size and some tracking error
+    half = math.atan(math.tan(math.radians(FOVY_DEG / 2)) * min(1.0, MIN_ASPECT))
+    return fl.ThreeDeeCameraState(distance=round(radius / math.sin(half), 2), perspective=True, phi=50.0,
+                                  theta_offset=45.0, fovy=FOVY_DEG, target=(0.0, 0.0, 0.0),
+                                  target_offset=tuple(round(c, 3) + 0.0 for c in centre))  # no -0.0
 
 
 def _plot(title: str, *series: tuple[str, str], y_label: str = "") -> fl.PlotPanel:
@@ -25,11 +44,14 @@ def panels() -> dict[str, fl.BasePanel]:
     up, down = core.LINK["up"], core.LINK["down"]
     return {
         "3d": fl.ThreeDeePanel(title="helicopter and desired path", config=fl.ThreeDeeConfig(
-            follow_tf=core.MAP,
+            follow_tf=core.MAP, follow_mode="follow-pose",
+            # Preloading: the transforms of the whole recording, so a seek finds every frame at once.
+            scene=fl.BaseRendererSceneSettings(transforms=fl.BaseRendererTransforms(
+                show_label=True, label_size=LABEL_SIZE, enable_preloading=True)),
+            transforms={f"frame:{core.MAP}": fl.BaseRendererLayerSettingsTransform(visible=False)},  # = world
             topics={core.SCENE: fl.BaseRendererSceneUpdateTopicSettings(visible=True),
                     core.POSE: fl.BaseRendererPoseTopicSettings(visible=True)},
-            camera_state=fl.ThreeDeeCameraState(distance=4.0, perspective=True, phi=60.0, theta_offset=45.0,
-                                                target=(0.0, 0.0, 0.0)))),
+            camera_state=path_camera())),
         "position": _plot("position (m)", (f"{tr}.x", "x"), (f"{tr}.x_d", "x desired"), (f"{tr}.y", "y"),
                           (f"{tr}.y_d", "y desired"), y_label="m"),
         "error": _plot("tracking error (cm)", (f"{tr}.ex_cm", "x"), (f"{tr}.ey_cm", "y"),
@@ -49,7 +71,7 @@ CLASSIC_TYPE = {"ThreeDee": "3D", "Plot": "Plot", "Log": "RosOut"}  # panel type
 
 def _config(panel: fl.BasePanel) -> dict:
     d = json.loads(panel.to_json())
-    return {**d["config"], "foxglovePanelTitle": d["title"]}
+    return {**d["config"], "foxglovePanelTitle": d["title"], "lichtblickPanelTitle": d["title"]}  # each app's key
 
 
 def layout() -> dict:
