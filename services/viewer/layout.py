@@ -16,7 +16,7 @@ from services.viewer import core
 
 FOVY_DEG = 45.0  # the 3-D panel's default field of view
 MIN_ASPECT = 0.75  # the narrowest the 3-D panel gets in this layout (width / height), for the horizontal view
-LABEL_SIZE = 0.08  # m; the default 0.2 m labels of world, map and heli run into each other near the origin
+LABEL_SIZE = 0.12  # m; the default 0.2 m labels of world, map and heli run into each other near the origin
 
 
 def path_camera() -> fl.ThreeDeeCameraState:
