@@ -61,6 +61,7 @@ def test_every_message_kind_types_its_tag(kind):
     assert all("type" in p for p in schema["properties"].values()), kind
 
 
+@pytest.mark.wall  # the 1x flight it reads
 def test_every_channel_of_a_recorded_run(live_wall_run):
     out, _, _ = live_wall_run
     path = str(out / "run.mcap")
@@ -80,6 +81,7 @@ def test_every_channel_of_a_recorded_run(live_wall_run):
         check(schema, messages[topic], topic)
 
 
+@pytest.mark.wall
 def test_every_channel_of_live(live_wall_run):
     _, got, _ = live_wall_run
     advertised = {c["topic"]: c for c in got.channels.values()}

@@ -227,6 +227,7 @@ def after_seeks(log, topics, times_ns):
     return out + [dict(latest) for _ in times]
 
 
+@pytest.mark.wall
 def test_a_seek_anywhere_in_a_recording_restores_the_whole_scene(live_wall_run):
     out, _, _ = live_wall_run
     log = str(out / "run.mcap")
