@@ -14,7 +14,7 @@ from services.viewer import core
 from services.viewer.replay import file_channels
 
 SCALARS = {"boolean", "string", "number", "integer"}
-PER_CHANNEL = 40  # messages validated per channel (the first ones): every field of every kind, in little time
+PER_CHANNEL = 40  # messages validated per channel (its first ones): enough to meet every field, and quick
 
 
 def unreadable(schema: dict, where: str = "") -> list[str]:
