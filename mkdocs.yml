@@ -36,7 +36,8 @@ nav:
       - Studies: studies.md
       - Logger, replay and analysis: logging.md
       - Live view: live-view.md
-      # Python API (docs/api.md) and the viewer (docs/viewer.md) go here.
+      - Foxglove and Lichtblick: viewer.md
+      # Python API (docs/api.md) goes here.
   - How it works:
       - The model: model.md
       - Control: control.md
