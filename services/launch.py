@@ -48,6 +48,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def options_from_args(args):
+    return build(tree_from_args(args))
+
+
+def tree_from_args(args) -> dict:
+    """The options tree the flags describe, before the checks (services/api.py builds its keywords' tree here)."""
     tree = {}
     if args.config:
         tree = merge(tree, load_toml(args.config))
@@ -75,7 +80,7 @@ def options_from_args(args):
             raise OptionError(f"--set {item!r}: expected KEY=VALUE")
         k, v = item.split("=", 1)
         set_path(tree, k.strip(), parse_value(v.strip()))
-    return build(tree)
+    return tree
 
 
 def default_out(opts) -> str:

@@ -57,15 +57,20 @@ def resolve(path: str) -> str:
     return path
 
 
-def load(path: str) -> Run:
-    path = resolve(path)
+def run_options(path: str) -> tuple[dict[str, str], RunOptions]:
+    """A log's "run" metadata record and the options it was flown with."""
     meta = read_metadata(path).get("run")
     if meta is None or "options_json" not in meta:
         raise LogFileError(f"{path}: no 'run' metadata with options_json (not a rotorlink run log?)")
     try:
-        opts = build(json.loads(meta["options_json"]))
+        return meta, build(json.loads(meta["options_json"]))
     except (ValueError, OptionError) as exc:
         raise LogFileError(f"{path}: bad options_json in the run metadata: {exc}") from None
+
+
+def load(path: str) -> Run:
+    path = resolve(path)
+    meta, opts = run_options(path)
     run_id = meta.get("run", "")
     key = lambda suffix: messages.key(run_id, suffix)  # noqa: E731
     want = {key(graph.POSE): True}
