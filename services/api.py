@@ -89,7 +89,7 @@ class Flight:
         return fig
 
 
-def options(scenario, mesh: bool = False, out: str | None = None, set: dict | None = None, **keywords):
+def build_options(scenario, mesh: bool = False, out: str | None = None, set: dict | None = None, **keywords):
     """The RunOptions that `fly` flies: the launcher's tree from the flags among `keywords`, then the other
     keywords as options of the tree (tables as dicts, merged), then `set` ({dotted name: value}, like --set).
     OptionError names a bad field."""
@@ -121,10 +121,10 @@ def options(scenario, mesh: bool = False, out: str | None = None, set: dict | No
 
 
 def fly(scenario: str, *, mesh: bool = False, out: str | None = None, quiet: bool = True, **keywords) -> Flight:
-    """Fly `scenario` with the launcher's options given as keywords (see `options`): in process, or on the mesh
+    """Fly `scenario` with the launcher's options given as keywords (see `build_options`): in process, or on the mesh
     (mesh=True: every service its own process, into `out` or a new temporary directory, kept as `run_dir`).
     In process, `out` is written only when given."""
-    return _fly(options(scenario, mesh=mesh, out=out, **keywords), out, quiet)
+    return _fly(build_options(scenario, mesh=mesh, out=out, **keywords), out, quiet)
 
 
 def simulate(path, compensator=None, *, disturbance=None, onboard=None, mesh: bool = False, out: str | None = None,
@@ -143,6 +143,8 @@ def simulate(path, compensator=None, *, disturbance=None, onboard=None, mesh: bo
     try:
         for arg, value in given.items():
             kind, option = PART_ARGS[arg]
+            if value is not None and option in keywords:
+                raise OptionError(f"{arg}: given twice, also as {option}={keywords[option]!r}")
             if value is None or isinstance(value, str):
                 if value is not None:
                     keywords[option] = value
@@ -155,7 +157,7 @@ def simulate(path, compensator=None, *, disturbance=None, onboard=None, mesh: bo
             keywords[option] = _adopt(kind, arg, value)
             added.append((kind, keywords[option]))
         scenario = keywords.pop("scenario")
-        return _fly(options(scenario, mesh=mesh, out=out, **keywords), out, quiet)
+        return _fly(build_options(scenario, mesh=mesh, out=out, **keywords), out, quiet)
     finally:
         for kind, name in added:
             parts.REGISTRY[kind].pop(name, None)

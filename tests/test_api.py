@@ -87,6 +87,8 @@ def test_an_unknown_keyword_or_a_bad_object_is_named():
         services.simulate("circle", object())
     with pytest.raises(OptionError, match="compensator: an object flies in process only"):
         services.simulate("circle", Offset(0.0), mesh=True)
+    with pytest.raises(OptionError, match="compensator: given twice"):
+        services.simulate("circle", Offset(0.0), controller="rct")
 
 
 class Offset:
