@@ -37,7 +37,7 @@ nav:
       - Logger, replay and analysis: logging.md
       - Live view: live-view.md
       - Foxglove and Lichtblick: viewer.md
-      # Python API (docs/api.md) goes here.
+      - Python API: api.md
   - How it works:
       - The model: model.md
       - Control: control.md
