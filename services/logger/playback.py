@@ -1,5 +1,5 @@
 """Playing a recorded run back: what the two replays share (onto the mesh, services/logger/replay.py; to Foxglove
-clients, services/viewer/replay.py). The file's summary, channels and topics, the replay's time window, and its
+clients, services/viewer/replay.py): the file's summary and topics, the replay's time window, and its
 records released at their recorded pace. No zenoh, no server.
 """
 from __future__ import annotations
