@@ -10,12 +10,13 @@ and per fix, so the in-process loop and the mesh draw the same numbers.
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, fields
 
 from services.plant.model import world_velocity
+from services.plant.params import check_numbers
 from services.seeding import rng
+from services.state import state_of
 
 
 @dataclass(frozen=True)
@@ -33,10 +34,7 @@ class SensorConfig:
     pos_walk: float = 0.5
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{f.name} must be a finite number >= 0, got {v!r}")
+        check_numbers(self, nonnegative=True)
         if self.gps_dropout > 100:
             raise ValueError(f"gps_dropout must be a percentage in 0..100, got {self.gps_dropout!r}")
         if self.gps_latency > 2.0:
@@ -72,8 +70,7 @@ class Sensors:
 
     def record(self, pose) -> None:
         """Every tick: the truth the receiver will report `latency` later."""
-        s = (pose.x, pose.y, pose.z, pose.u, pose.v, pose.w, pose.phi, pose.theta, pose.psi)
-        self._past.append((pose.stamp_ns, (pose.x, pose.y, pose.z), world_velocity(s)))
+        self._past.append((pose.stamp_ns, (pose.x, pose.y, pose.z), world_velocity(state_of(pose))))
 
     def gps(self) -> tuple[int, tuple, tuple, bool]:
         """The fix the receiver gives now: (its time ns, position, velocity, fresh). A dropout repeats the
