@@ -7,14 +7,10 @@ Without --in-process the services run as separate processes on a Zenoh peer mesh
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
-import numpy as np
-
-from services.clock import wall_stamp
-from services.options import OptionError, build, load_toml, merge, parse_value, set_path
+from services import usage  # the rest is imported in main: a Ctrl-C during the imports is one line, exit 130
 
 LINK_FLAGS = {  # flag -> link parameter applied to both directions
     "delay": float, "jitter": float, "loss": float, "duplicate": float, "reorder": float,
@@ -48,16 +44,20 @@ def parser() -> argparse.ArgumentParser:
 
 
 def options_from_args(args):
+    from services.options import build
+
     return build(tree_from_args(args))
 
 
 def tree_from_args(args) -> dict:
     """The options tree the flags describe, before the checks (services/api.py builds its keywords' tree here)."""
+    from services.options import OptionError, load_toml, merge, parse_value, set_path
+
     tree = {}
     if args.config:
-        tree = merge(tree, load_toml(args.config))
+        tree = merge(tree, load_toml(args.config, "--config"))
     if args.link_config:
-        tree = merge(tree, {"link": load_toml(args.link_config)})
+        tree = merge(tree, {"link": load_toml(args.link_config, "--link-config")})
     tree["scenario"] = args.scenario
     for name in ("controller", "seed", "duration", "out", "clock"):
         value = getattr(args, name)
@@ -84,6 +84,8 @@ def tree_from_args(args) -> dict:
 
 
 def default_out(opts) -> str:
+    from services.clock import wall_stamp
+
     stamp = wall_stamp()
     return os.path.join("runs", f"{opts.scenario}-{opts.controller}-{stamp}")
 
@@ -91,20 +93,9 @@ def default_out(opts) -> str:
 # Exit codes (docs/faults.md).
 EXIT_OK = 0  # the flight completed (faults, if any, recovered: summary.json lists them)
 EXIT_ABORTED = 1  # the flight did not complete: an aircraft service was lost, or any service in sim clock
-EXIT_USAGE = 2  # a bad option or config
-EXIT_SERVICE_LOST = 3  # the flight completed, but the ground or the logger stayed down after its respawns
-EXIT_INTERRUPTED = 130  # Ctrl-C
-
-
-def write_summary(out: str, summary: dict) -> None:
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=2)
-
-
-def write_run(out: str, summary: dict, series: dict) -> None:
-    write_summary(out, summary)
-    np.savez(os.path.join(out, "timeseries.npz"), **series)
+EXIT_USAGE = usage.EXIT_USAGE  # a bad option, config or path
+EXIT_SERVICE_LOST = 3  # the flight completed, but the ground or the logger stayed down, or the disk was full
+EXIT_INTERRUPTED = usage.EXIT_INTERRUPTED  # Ctrl-C
 
 
 def print_summary(summary: dict, out: str) -> None:
@@ -120,43 +111,97 @@ def print_summary(summary: dict, out: str) -> None:
         print(f"  fault at {f['t']:7.2f} s  {f['source']}: {f['what']}")
     if summary.get("status", "completed") != "completed":
         print(f"  status: {summary['status']}")
-    print(f"  wrote {out}/summary.json, {out}/timeseries.npz")
+    if summary.get("problems"):
+        print(f"  not written: {'; '.join(summary['problems'])}")
+    print(f"  wrote {out}/summary.json" + ("" if "timeseries.npz: not written" in str(summary.get("problems"))
+                                          else f", {out}/timeseries.npz"))
+
+
+def check_live(live: str, opts) -> None:
+    """--live: the mesh only, a valid address, and a port free now (the viewer would fail after the start)."""
+    import socket
+
+    from services.viewer.server import AddressError, parse_address
+
+    try:
+        if opts.mode != "mesh":
+            raise AddressError("--live: the live view needs the mesh (drop --in-process)")
+        host, port = parse_address(live)
+    except AddressError as exc:
+        raise usage.UsageError(str(exc)) from None
+    if port == 0:
+        return
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server does: TIME_WAIT is not in use
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise usage.UsageError(f"--live {host}:{port}: cannot serve there ({exc.strerror or exc})") from None
+
+
+def prepare_out(out: str, mesh: bool) -> None:
+    """The run directory, writable, with summary.json's space claimed: every later failure can be told there.
+    Not a live run's (its summary is its own)."""
+    from services import outputs
+
+    usage.out_dir(out, "--out")
+    if mesh:
+        from services.mesh.security import RunDirLock, SecurityError
+
+        try:
+            with RunDirLock(out):
+                pass
+        except SecurityError as exc:
+            raise usage.UsageError(str(exc)) from None
+    try:
+        outputs.reserve(out)
+    except OSError as exc:
+        raise usage.UsageError(f"--out {out!r}: cannot write there ({outputs.describe(exc)})") from None
+
+
+def fly(args) -> int:
+    from services import outputs
+
+    opts = options_from_args(args)
+    if args.live is not None:
+        check_live(args.live, opts)
+    out = opts.out or default_out(opts)
+    prepare_out(out, opts.mode == "mesh")
+    try:
+        if opts.mode == "in-process":
+            from services.inprocess import run
+
+            summary, series = run(opts)
+        else:
+            from services.mesh_run import MeshError, run_mesh
+
+            try:
+                summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live)
+            except MeshError as exc:
+                problems = outputs.write_run(out, exc.summary)
+                print(f"error: {exc}", file=sys.stderr)
+                _say_disk_full(problems, out)
+                return EXIT_INTERRUPTED if exc.summary.get("status") == "interrupted" else EXIT_ABORTED
+    except KeyboardInterrupt:  # before the mesh took over its Ctrl-C (in-process, or importing it)
+        outputs.write_run(out, {"status": "interrupted", "mode": opts.mode, "scenario": opts.scenario,
+                                "controller": opts.controller})
+        raise
+    problems = outputs.write_run(out, summary, series)
+    print_summary(summary, out)
+    _say_disk_full(problems, out)
+    if problems or summary.get("status", "completed") != "completed":
+        return EXIT_SERVICE_LOST
+    return EXIT_OK
+
+
+def _say_disk_full(problems: list[str], out: str) -> None:
+    full = [p for p in problems if "disk full" in p]
+    if full:
+        print(f"error: disk full in {out}: {'; '.join(full)}", file=sys.stderr)
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
-    try:
-        opts = options_from_args(args)
-    except OptionError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    if args.live is not None:
-        from services.viewer.server import AddressError, parse_address
-
-        try:
-            if opts.mode != "mesh":
-                raise AddressError("--live: the live view needs the mesh (drop --in-process)")
-            parse_address(args.live)
-        except AddressError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
-    out = opts.out or default_out(opts)
-    if opts.mode == "in-process":
-        from services.inprocess import run
-
-        summary, series = run(opts)
-    else:
-        from services.mesh_run import MeshError, run_mesh
-
-        try:
-            summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live)
-        except MeshError as exc:
-            write_summary(out, exc.summary)
-            print(f"error: {exc}", file=sys.stderr)
-            return EXIT_INTERRUPTED if exc.summary.get("status") == "interrupted" else EXIT_ABORTED
-    write_run(out, summary, series)
-    print_summary(summary, out)
-    return EXIT_SERVICE_LOST if summary.get("status", "completed") != "completed" else EXIT_OK
+    return usage.run(lambda a: fly(parser().parse_args(a)), argv)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from services.onboard.controller import ControllerConfig
 from services.onboard.sensors import SensorConfig
 from services.plant.disturbance import DisturbanceConfig
 from services.plant.params import XCellParams
+from services.usage import UsageError, read_text
 
 MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
@@ -30,7 +31,7 @@ TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": Con
           "rct_da": RCTDAConfig, "sensors": SensorConfig}
 
 
-class OptionError(ValueError):
+class OptionError(UsageError, ValueError):
     """A bad option; the message names it."""
 
 
@@ -154,14 +155,13 @@ def _positive(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
 
 
-def load_toml(path: str) -> dict:
+def load_toml(path: str, option: str = "config file") -> dict:
     try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise OptionError(f"config file {path!r} does not exist") from None
+        return tomllib.loads(read_text(path, option))
+    except UsageError as exc:
+        raise OptionError(str(exc)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise OptionError(f"config file {path!r} is not valid TOML: {exc}") from None
+        raise OptionError(f"{option} {path!r} is not valid TOML: {exc}") from None
 
 
 def merge(base: dict, over: dict) -> dict:

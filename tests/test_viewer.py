@@ -163,8 +163,8 @@ def test_a_busy_port_fails_at_start_naming_live(tmp_path):
         r = subprocess.run([sys.executable, "-m", "services.launch", "step", "--duration", "2", "--quiet",
                             "--out", str(tmp_path), "--live", str(port)], capture_output=True, text=True, cwd=ROOT,
                            timeout=60)
-    assert r.returncode == 1 and f"--live 127.0.0.1:{port}" in r.stderr and "in use" in r.stderr
-    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "aborted"  # written in every case
+    assert r.returncode == 2 and f"--live 127.0.0.1:{port}" in r.stderr and "in use" in r.stderr
+    assert not (tmp_path / "summary.json").exists()  # refused before the run (tests/test_bad_input.py)
 
 
 def rate_hz(items) -> float:

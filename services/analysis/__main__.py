@@ -7,9 +7,9 @@ import json
 import os
 import sys
 
+from services import usage
 from services.analysis.load import load
 from services.analysis.metrics import metrics
-from services.logger.reader import LogFileError
 
 
 def report(path: str, out_dir: str, figures: bool = True) -> dict:
@@ -57,6 +57,10 @@ def compare(paths: list[str], out_dir: str, figures: bool = True) -> str:
 
 
 def main(argv=None) -> int:
+    return usage.run(analyse, argv)
+
+
+def analyse(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.analysis", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("report", help="metrics.json and figures of one run log")
@@ -81,31 +85,29 @@ def main(argv=None) -> int:
         from services.analysis.sweep import analyse
 
         if not os.path.isdir(args.dir):
-            print(f"error: {args.dir!r} is not a directory", file=sys.stderr)
-            return 2
+            raise usage.UsageError(f"{args.dir!r} is not a directory")
+        if not any(os.path.isfile(os.path.join(args.dir, f)) for f in ("results.jsonl", "results.csv")):
+            raise usage.UsageError(f"{args.dir!r} has no results.jsonl or results.csv (not a sweep's output)")
         for line in analyse(args.dir):
             print(line)
         return 0
-    try:
-        if args.command == "report":
-            m = report(args.file, args.out, not args.no_figures)
-            e = m["error_cm"]
-            print(f"{m['scenario']} / {m['controller']} / delay {_delay(m['delay_s'])} s: x rms {e['x']['rms']:.2f} "
-                  f"max {e['x']['max']:.2f} cm, y rms {e['y']['rms']:.2f} max {e['y']['max']:.2f} cm; "
-                  f"wrote {args.out}/metrics.json")
-        elif args.command == "faults":
-            from services.analysis.faults import faults_figure
+    usage.out_dir(args.out, "-o")  # before the work, which may be a whole flight
+    if args.command == "report":
+        m = report(args.file, args.out, not args.no_figures)
+        e = m["error_cm"]
+        print(f"{m['scenario']} / {m['controller']} / delay {_delay(m['delay_s'])} s: x rms {e['x']['rms']:.2f} "
+              f"max {e['x']['max']:.2f} cm, y rms {e['y']['rms']:.2f} max {e['y']['max']:.2f} cm; "
+              f"wrote {args.out}/metrics.json")
+    elif args.command == "faults":
+        from services.analysis.faults import faults_figure
 
-            print(f"wrote {faults_figure(args.file, args.out)}")
-        elif args.command == "paper":
-            from services.analysis.paper import paper
+        print(f"wrote {faults_figure(args.file, args.out)}")
+    elif args.command == "paper":
+        from services.analysis.paper import paper
 
-            paper(args.out, args.readme, args.reuse)
-        else:
-            print(compare(args.files, args.out, not args.no_figures), end="")
-    except LogFileError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        paper(args.out, args.readme, args.reuse)
+    else:
+        print(compare(args.files, args.out, not args.no_figures), end="")
     return 0
 
 

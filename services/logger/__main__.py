@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from services import usage
 from services.logger import replay, service, tools
-from services.logger.reader import LogFileError
 
 COMMAND_MODULES = [
     tools,  # info, recover
@@ -25,12 +25,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return usage.run(command, argv)
+
+
+def command(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except LogFileError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     except OSError as exc:
         print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2

@@ -13,9 +13,10 @@ from mcap.reader import make_reader
 
 from services import messages
 from services.logger.scan import MAGIC
+from services.usage import UsageError
 
 
-class LogFileError(Exception):
+class LogFileError(UsageError):
     """A log file that cannot be read; str() names the file and the problem."""
 
 

@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from services.clock import WallClock, to_ns
 from services.logger.reader import LogFileError, _corrupt, check_file, iter_records
 from services.logger.recorder import DERIVED_SUFFIX
+from services.usage import UsageError, finite
 from services.viewer.core import PREFIX as VIEW_PREFIX
 
 YIELD_EVERY = 256  # --fast: let the event loop breathe this often
@@ -85,8 +86,6 @@ async def replay(args) -> int:
     start_ns = None if args.start is None else to_ns(args.start)
     end_ns = None if args.end is None else to_ns(args.end)
     rate = None if args.fast else args.rate
-    if rate is not None and not rate > 0:
-        raise SystemExit("error: --rate must be > 0")
     async with Node(config_from_args(args), name="replay") as node:
         pubs = {t: node.publisher(retopic(t, args.prefix)) for t in topics}
         try:
@@ -114,6 +113,10 @@ async def _one_pass(path, topics, pubs, start_ns, end_ns, rate) -> int:
 def _cmd_replay(args) -> int:
     from services.mesh import run_service
 
+    for option in ("start", "end", "rate"):
+        finite(getattr(args, option), f"--{option}")
+    if not args.rate > 0:
+        raise UsageError(f"--rate: must be > 0, got {args.rate!r}")
     check_file(args.file)  # a bad file fails before any zenoh session opens
     if args.live is not None:
         from services.viewer.replay import serve_file

@@ -35,6 +35,7 @@ import numpy as np
 
 from services import parts
 from services.options import OptionError, RunOptions, build, load_toml, merge, set_path
+from services.usage import UsageError
 
 SPEC_KEYS = ("scenario", "seeds", "base", "grid", "random")
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "randint", "choice")
@@ -42,7 +43,7 @@ METRICS = ("error_x_rms", "error_x_max", "error_y_rms", "error_y_max")  # cm, fr
 FIXED = ("point", "seed", *METRICS, "wall_s", "status", "error", "summary")
 
 
-class SpecError(ValueError):
+class SpecError(UsageError, ValueError):
     """A bad study spec; the message names the key."""
 
 
@@ -79,7 +80,7 @@ class Spec:
 
 def load_spec(path: str) -> Spec:
     try:
-        return parse_spec(load_toml(path))
+        return parse_spec(load_toml(path, "spec"))
     except OptionError as exc:
         raise SpecError(str(exc)) from None
 
@@ -238,8 +239,8 @@ def run_point(tree: dict, out_dir: str | None = None) -> dict:
     try:
         opts = build(tree)
         if opts.mode == "mesh":
-            from services.launch import write_run
             from services.mesh_run import run_mesh
+            from services.outputs import write_run
 
             summary, series = run_mesh(opts, out_dir, quiet=True)
             write_run(out_dir, summary, series)

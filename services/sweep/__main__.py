@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 
+from services import usage
 from services.sweep import FIXED, Point, SpecError, load_spec, points, row_of, run_point
 
 JSONL, CSV, PARQUET = "results.jsonl", "results.csv", "results.parquet"
@@ -137,17 +138,19 @@ def write_tables(out: str, rows: list[dict], varied: list[str]) -> None:
 
 
 def main(argv=None) -> int:
+    return usage.run(sweep, argv)
+
+
+def sweep(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
         spec = load_spec(args.spec)
         pts = points(spec, mesh=args.mesh)
-    except SpecError as exc:
-        print(f"error: {args.spec}: {exc}", file=sys.stderr)
-        return 2
+    except SpecError as exc:  # named once: a file that cannot be read names itself
+        raise usage.UsageError(str(exc) if repr(args.spec) in str(exc) else f"{args.spec}: {exc}") from None
     if args.workers is not None and args.workers < 1:
-        print("error: --workers must be >= 1", file=sys.stderr)
-        return 2
-    os.makedirs(args.out, exist_ok=True)
+        raise usage.UsageError("--workers must be >= 1")
+    usage.out_dir(args.out, "-o")
     jsonl = os.path.join(args.out, JSONL)
     done = done_points(args.out) if args.resume else {}
     if not args.resume and os.path.exists(jsonl):

@@ -1,0 +1,88 @@
+"""Every command's entry point: a bad path or value is one line on stderr and exit 2, Ctrl-C is exit 130.
+
+A command raises UsageError naming the option (OptionError, SpecError and LogFileError are kinds of it), and
+`run` prints it. The path checks run before any work, so a bad --out fails before the flight, not after it.
+See docs/errors.md.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import sys
+import tempfile
+import threading
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(Exception):
+    """A bad path or value given to a command; the message names the option."""
+
+
+def run(main, argv=None) -> int:
+    """`main(argv)`'s exit code; UsageError and Ctrl-C (also during the imports `main` does) end in one line."""
+    try:
+        return main(argv)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted (Ctrl-C)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def read_text(path: str, option: str) -> str:
+    """The text of a config file; a directory, a missing, unreadable or binary file is a UsageError."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        raise UsageError(f"{option} {path!r} does not exist") from None
+    except IsADirectoryError:
+        raise UsageError(f"{option} {path!r} is a directory, not a file") from None
+    except OSError as exc:
+        raise UsageError(f"{option} {path!r}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{option} {path!r} is not a text file (not UTF-8 at byte {exc.start})") from None
+
+
+def out_dir(path: str, option: str) -> str:
+    """Make `path` a directory this process can write into, or raise a UsageError saying why not."""
+    if os.path.lexists(path) and not os.path.isdir(path):
+        raise UsageError(f"{option} {path!r} exists and is not a directory")
+    try:
+        os.makedirs(path, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".probe-", dir=path)  # write access as it is, root or read-only fs
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{option} {path!r}: cannot write there ({exc.strerror or exc})") from None
+    return path
+
+
+def finite(value, option: str):
+    """`value` if it is a finite number (None passes)."""
+    if value is not None and not math.isfinite(value):
+        raise UsageError(f"{option}: must be a finite number, got {value!r}")
+    return value
+
+
+@contextlib.contextmanager
+def deferred_sigint():
+    """Hold Ctrl-C while the block runs (a cleanup that a second Ctrl-C must not cut short); raise it after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
