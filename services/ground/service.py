@@ -11,7 +11,7 @@ import math
 from services import graph, parts
 from services.clock import to_ns
 from services.compose import make_ground
-from services.ground.checkpoint import CHECKPOINT_S, restore, save, supported
+from services.ground.checkpoint import Saver, restore, supported
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv
 
@@ -30,9 +30,8 @@ async def body(shell):
     if shell.args.rejoin:
         k0 = every * math.ceil(max(0.0, shell.clock.now()) / (every * dt) + 1e-9)
         ground.start_at(k0, every)
-        restored = restore(shell.args.out, ground)
-        shell.put_faults(fault_pub, [_rejoined(k0 * dt, restored)])
-    next_checkpoint = k0 * dt + CHECKPOINT_S
+        shell.put_faults(fault_pub, [_fault(k0 * dt, _rejoined(restore(shell.args.out, ground, shell.run)))])
+    saver = Saver(shell.args.out, shell.run, k0 * dt)
     for k in range(k0, opts.n_ticks, every):  # the ground samples at the GPS rate
         t = k * dt
         if shell.lockstep:
@@ -50,9 +49,10 @@ async def body(shell):
             est_pub.put(ground.estimate, t_ns)
         if ground.faults:
             shell.put_faults(fault_pub, ground.take_faults())
-        if not shell.lockstep and supported(ground) and t >= next_checkpoint:
-            save(shell.args.out, ground)
-            next_checkpoint = t + CHECKPOINT_S
+        if not shell.lockstep and supported(ground):
+            problem = saver.due(t, ground)
+            if problem:
+                shell.put_faults(fault_pub, [_fault(t, problem)])
     await up.finish(opts.n_samples, recv)
     extra = {"fixes_used": ground.fixes_used, "link_up": up.receiver.link.stats_dict()}
     if hasattr(ground, "estimator"):
@@ -62,10 +62,17 @@ async def body(shell):
     shell.done(extra)
 
 
-def _rejoined(t: float, restored: bool):
+def _rejoined(restored: str) -> str:
+    if restored == "restored":
+        return "respawned: network restored from its checkpoint"
+    if restored == "none":
+        return "respawned: no checkpoint, network new"
+    return f"respawned: checkpoint {restored}; network new"  # "checkpoint rejected: <why>"
+
+
+def _fault(t: float, what: str):
     from services.messages import Fault
 
-    what = "respawned: network restored from its checkpoint" if restored else "respawned: no checkpoint, network new"
     return Fault(stamp_ns=to_ns(t), seq=0, source="ground", what=what)
 
 
