@@ -120,7 +120,7 @@ class Run:
                 self._start_cpus, loop_cpus = self._placement()
                 for n, cpus in loop_cpus.items():
                     self._endpoints[n] += ["--cpus", placement.format_set(cpus)]
-                progress = Progress(opts, self.quiet, t0)
+                progress = self.progress = Progress(opts, self.quiet, t0)
 
                 def start(names):
                     for name in names:
@@ -257,13 +257,33 @@ class Run:
             await asyncio.sleep(POLL_S)
 
     def _fault(self, source: str, what: str) -> None:
-        t = self.clock.now() if self.epoch is not None else 0.0
+        t = self._now()
         f = messages.Fault(stamp_ns=max(0, to_ns(t)), seq=len(self.faults), source=source, what=what)
         self.faults.append(f)
         if not self.quiet:
             print(f"  fault at t = {t:.2f} s: {source}: {what}", file=sys.stderr)
         if self._fault_pub is not None:
             self._fault_pub.put(f, f.stamp_ns)
+
+    def _now(self) -> float:
+        """The run's time: the wall clock's from its epoch; in sim clock the plant's last reported (0 before)."""
+        if self.epoch is not None:
+            return self.clock.now()
+        progress = getattr(self, "progress", None)
+        return progress.t if progress is not None else 0.0
+
+    def _problems(self) -> dict:
+        """A logger whose recording stopped early (a full disk): a fault at that time, and a problem of the run."""
+        report = self.reports.get("logger", {})
+        stopped = report.get("stopped")
+        if not (isinstance(stopped, dict) and isinstance(stopped.get("t"), (int, float))
+                and math.isfinite(stopped["t"]) and isinstance(stopped.get("why"), str)):
+            return {}
+        t, why = stopped["t"], stopped["why"]
+        self.faults.append(messages.Fault(stamp_ns=max(0, to_ns(t)), seq=len(self.faults), source="logger",
+                                          what=f"recording stopped: {why}"))
+        name = os.path.basename(str(report.get("file", "run.mcap")))
+        return {"problems": [f"{name}: recording stopped at t = {t:.2f} s ({why})"], "disk_full": why == "disk full"}
 
     # --- the result -----------------------------------------------------------------------------------------
     def _summary(self, wall: float):
@@ -283,6 +303,7 @@ class Run:
             self._node.rejected)}}
         summary["link"] = {"up": self.reports.get("ground", {}).get("link_up"),
                            "down": self.reports.get("onboard", {}).get("link_down")}
+        summary.update(self._problems())
         summary.update(self._fault_part())
         summary["timeline"] = self._timeline()
         summary["status"] = "completed" if not self.dropped else "completed, service lost"
@@ -341,8 +362,10 @@ class Progress:
         self.opts, self.quiet, self.t0 = opts, quiet, t0
         self._next = t0 + 2.0
         self._path = opts.path
+        self.t = 0.0  # the plant's time last reported
 
     def update(self, t: float, pos: dict) -> None:
+        self.t = t
         now = wall_seconds()
         if self.quiet or now < self._next:
             return

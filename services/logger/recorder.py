@@ -4,6 +4,8 @@ No zenoh here: the subscriber shell calls `record()` for every sample and `flush
 Layout: message encoding `json`, schema encoding `jsonschema`, one schema record per message kind (shared by the
 channels of that kind), zstd chunks. `heli/pose` keys also get a derived `<key>/foxglove` channel
 (`foxglove.PoseInFrame`, see foxglove.py). Keys with no known kind get a permissive schema instead of being lost.
+A write that fails (a full disk) stops the recording, never the caller: `error` says why, `stopped_at_ns` when;
+what was written before stays readable with `python -m services.logger recover`.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from mcap.writer import CompressionType, Writer
 
 from services import messages
 from services.logger import foxglove
+from services.outputs import describe
 
 FLUSH_PERIOD_S = 1.0
 UNKNOWN_SCHEMA_NAME = "rotorlink.unknown"
@@ -26,7 +29,7 @@ def _schema_bytes(schema: dict) -> bytes:
 
 
 class Recorder:
-    """Writes one MCAP file. Not thread-safe: call from one thread (the shell's writer loop)."""
+    """Writes one MCAP file. Not thread-safe: call from one thread (the shell's writer loop). Never raises OSError."""
 
     def __init__(
         self,
@@ -37,9 +40,10 @@ class Recorder:
         flush_period_s: float = FLUSH_PERIOD_S,
     ):
         self.path = Path(path)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
-        self._writer.start(profile="", library="rotorlink")
+        self.error: str | None = None  # why the recording stopped early (a write failed)
+        self.stopped_at_ns: int | None = None  # the latest log time given when a write failed
+        self._file = None
+        self._closed = False
         self._schemas: dict[str | None, int] = {}  # kind (None = unknown) -> schema id
         self._channels: dict[str, tuple[int, int]] = {}  # key -> (channel id, derived channel id or 0)
         self._extra: dict[str, int] = {}  # topic -> channel id (record_extra)
@@ -47,13 +51,40 @@ class Recorder:
         self.derive_errors = 0  # pose payloads that could not be turned into a PoseInFrame
         self._flush_period = flush_period_s
         self._last_flush: float | None = None
-        self._closed = False
-        for name, data in (metadata or {}).items():
-            self.add_metadata(name, data)
-        self._writer.flush()  # header and metadata reach the file at once
+        self._last_ns = 0  # the latest log time given (a failed flush loses what came since the last one)
+        try:
+            self._file = open(self.path, "wb")
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
+            self._writer.start(profile="", library="rotorlink")
+            for name, data in (metadata or {}).items():
+                self.add_metadata(name, data)
+            self._writer.flush()  # header and metadata reach the file at once
+        except OSError as exc:
+            self._stop(exc, 0)
+
+    def _stop(self, exc: OSError, log_time_ns: int) -> None:
+        """A write failed: keep what is on disk, write nothing more."""
+        self.error = describe(exc)
+        self.stopped_at_ns = log_time_ns
+        self._closed = True
+        if self._file is not None:
+            try:
+                self._file.close()
+            except OSError:  # its buffer could not be written either
+                pass
 
     # --- hot path -------------------------------------------------------------------------------------------
     def record(self, key: str, data: bytes, log_time_ns: int, publish_time_ns: int, sequence: int) -> None:
+        if self._closed:
+            return
+        if log_time_ns > self._last_ns:  # statuses come stamped 0
+            self._last_ns = log_time_ns
+        try:
+            self._record(key, data, log_time_ns, publish_time_ns, sequence)
+        except OSError as exc:
+            self._stop(exc, self._last_ns)
+
+    def _record(self, key: str, data: bytes, log_time_ns: int, publish_time_ns: int, sequence: int) -> None:
         ids = self._channels.get(key)
         if ids is None:
             ids = self._register(key)
@@ -73,6 +104,14 @@ class Recorder:
     def record_extra(self, topic: str, schema: dict, data: bytes, log_time_ns: int) -> None:
         """A message of a channel not on the mesh (the live view's /view/* channels); `schema["title"]` names the
         schema. Registered on first use; publish_time = log_time, no sequence."""
+        if self._closed:
+            return
+        try:
+            self._record_extra(topic, schema, data, log_time_ns)
+        except OSError as exc:
+            self._stop(exc, log_time_ns)
+
+    def _record_extra(self, topic: str, schema: dict, data: bytes, log_time_ns: int) -> None:
         cid = self._extra.get(topic)
         if cid is None:
             name = schema["title"]
@@ -91,10 +130,14 @@ class Recorder:
         if self._last_flush is None:
             self._last_flush = wall_now
             return False
-        if wall_now - self._last_flush < self._flush_period:
+        if wall_now - self._last_flush < self._flush_period or self._closed:
             return False
         self._last_flush = wall_now
-        self._writer.flush()
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            self._stop(exc, self._last_ns)
+            return False
         return True
 
     # --- registration, metadata, end -----------------------------------------------------------------------
@@ -137,8 +180,10 @@ class Recorder:
         self._closed = True
         try:
             self._writer.finish()
-        finally:
             self._file.close()
+        except OSError as exc:
+            self._closed = False
+            self._stop(exc, self._last_ns)
 
     def __enter__(self) -> "Recorder":
         return self

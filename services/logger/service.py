@@ -177,6 +177,8 @@ async def record(args, tree: dict) -> int:
             phases["done"] = wall_seconds()
             short = drain.short(counts)
             bad = sum(node.bad_counts.values())
+            if rec.error:  # the flight went on; what was written before stays recoverable
+                reason = f"{reason}; recording stopped at t = {rec.stopped_at_ns * 1e-9:.2f} s: {rec.error}"
             if short:
                 print(f"logger: {reason}; short keys [received, announced]: {short}", file=sys.stderr)
             if bad:
@@ -186,6 +188,7 @@ async def record(args, tree: dict) -> int:
                 return 143
             use = resource.getrusage(resource.RUSAGE_SELF)
             report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
+                      "stopped": rec.error and {"why": rec.error, "t": rec.stopped_at_ns * 1e-9},
                       "rejected": drain.rejected.merge(node.rejected),
                       "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": phases,
                       "cpus": placement.current()}

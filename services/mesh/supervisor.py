@@ -1,7 +1,7 @@
 """Start service processes, watch them with asyncio, and never leave one behind.
 
-Each child runs `[sys.executable, "-m", module, *args]` in its own session (process group), with stdout and
-stderr to `<run_dir>/<name>.out.log` / `<name>.err.log`. On Linux the child gets PR_SET_PDEATHSIG=SIGKILL so it
+Each child runs `[sys.executable, "-m", module, *args]` in its own session (process group), with stdout to
+`<run_dir>/<name>.out.log` and stderr through the launcher to `<name>.err.log` (services/mesh/errlog.py). On Linux the child gets PR_SET_PDEATHSIG=SIGKILL so it
 dies if the launcher is SIGKILLed (the signal follows the launcher's *thread* that spawned it: start children
 from the main/event-loop thread). `await sup.wait()` returns when all exit 0; the first non-zero exit or death by
 signal stops the others (SIGTERM to the group, SIGKILL after `grace` s) and raises ChildFailed with the service
@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from services.clock import wall_seconds
+from services.mesh.errlog import ErrLog
 
 TAIL_LINES = 20
 
@@ -71,6 +72,7 @@ class Child:
     err_log: str
     started: float = 0.0  # wall time of the spawn
     exited: float | None = None  # wall time the exit was seen
+    err: ErrLog | None = None
 
     @property
     def pid(self) -> int:
@@ -95,11 +97,13 @@ class Supervisor:
         err_log = os.path.join(self.run_dir, f"{name}.err.log")
         mode = "ab" if restart else "wb"
         started = wall_seconds()
-        with open(out_log, mode) as out, open(err_log, mode) as err:
+        err = ErrLog(name, err_log, mode)  # stderr through the launcher: it reaches the user if the log cannot
+        with open(out_log, mode) as out:
             proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
-                                    stdout=out, stderr=err, start_new_session=True, env=env, cwd=cwd,
+                                    stdout=out, stderr=subprocess.PIPE, start_new_session=True, env=env, cwd=cwd,
                                     preexec_fn=_preexec(os.getpid(), cpus))
-        child = self.children[name] = Child(name, proc, err_log, started)
+        err.follow(proc)
+        child = self.children[name] = Child(name, proc, err_log, started, err=err)
         return child
 
     async def wait(self, on_failure=None) -> None:
@@ -125,6 +129,8 @@ class Supervisor:
                     if verdict == "restarted":
                         pending[child.name] = watch(self.children[child.name])
                     elif verdict != "dropped":
+                        if child.err is not None:
+                            child.err.join()  # its last lines, copied
                         raise ChildFailed(child.name, child.proc.returncode, tail(child.err_log), child.err_log)
         finally:
             for task in pending.values():
@@ -172,6 +178,9 @@ class Supervisor:
                 self.forced.append(c.name)
             _killpg(c.proc.pid, signal.SIGKILL)  # also any grandchildren left in the group
             c.proc.wait()
+        for c in self.children.values():
+            if c.err is not None:
+                c.err.join()  # its last lines are in the log (or on stderr) before the launcher reads them
 
     def status(self) -> dict[str, str]:
         return {n: ("running" if c.proc.poll() is None else describe(c.proc.returncode))
