@@ -145,15 +145,15 @@ def prepare_out(out: str, mesh: bool) -> None:
     from services import outputs
 
     usage.out_dir(out, "--out")
-    if mesh:
-        from services.mesh.security import RunDirLock, SecurityError
-
-        try:
-            with RunDirLock(out):
-                pass
-        except SecurityError as exc:
-            raise usage.UsageError(str(exc)) from None
     try:
+        if mesh:
+            from services.mesh.security import RunDirLock, SecurityError
+
+            try:
+                with RunDirLock(out):
+                    pass
+            except SecurityError as exc:
+                raise usage.UsageError(str(exc)) from None
         outputs.reserve(out)
     except OSError as exc:
         raise usage.UsageError(f"--out {out!r}: cannot write there ({outputs.describe(exc)})") from None
@@ -205,4 +205,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    usage.exit_with(main())

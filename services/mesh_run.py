@@ -32,6 +32,7 @@ from services.mesh.supervisor import ChildFailed, Supervisor, describe
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
 from services.options import RunOptions
+from services.usage import deferred_sigint
 from services.viewer import hook as viewer_hook
 
 MAX_RESPAWNS = 3
@@ -158,8 +159,9 @@ class Run:
                     waiting.cancel()
                     watchdog.cancel()
         finally:
-            sup.stop_all()
-            topo.cleanup()
+            with deferred_sigint():  # a second Ctrl-C must not leave the sockets behind
+                sup.stop_all()
+                topo.cleanup()
         return self._summary(wall_seconds() - t0)
 
     # --- services -------------------------------------------------------------------------------------------

@@ -22,16 +22,29 @@ class UsageError(Exception):
     """A bad path or value given to a command; the message names the option."""
 
 
+_held: list[int] = []  # Ctrl-Cs that came during a deferred_sigint block
+
+
 def run(main, argv=None) -> int:
     """`main(argv)`'s exit code; UsageError and Ctrl-C (also during the imports `main` does) end in one line."""
+    _held.clear()
     try:
-        return main(argv)
+        code = main(argv)
     except UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
+        code = None
+    if code is None or (_held and code != EXIT_INTERRUPTED):
         print("interrupted (Ctrl-C)", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        code = EXIT_INTERRUPTED
+    return code
+
+
+def exit_with(code: int) -> None:
+    """A command's `__main__`: exit with `code`; a Ctrl-C from here on changes nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise SystemExit(code)
 
 
 def read_text(path: str, option: str) -> str:
@@ -74,15 +87,13 @@ def finite(value, option: str):
 
 @contextlib.contextmanager
 def deferred_sigint():
-    """Hold Ctrl-C while the block runs (a cleanup that a second Ctrl-C must not cut short); raise it after."""
+    """Hold Ctrl-C while the block runs (a cleanup that a second Ctrl-C must not cut short); `run` then ends the
+    command with exit 130. Not raised after the block: it may run inside an event loop that is stopping."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    caught = []
-    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    previous = signal.signal(signal.SIGINT, lambda *_: _held.append(1))
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
-    if caught:
-        raise KeyboardInterrupt

@@ -1,12 +1,16 @@
-"""Every bad path or value a command is given ends in one line on stderr and exit 2, before any work (docs/errors.md).
+"""Every bad path or value a command is given ends in one line on stderr and exit 2, before any work; Ctrl-C at any
+moment in exit 130 with no sockets or locks left (docs/errors.md).
 
 A new case joins by adding a row to CASES: an id, the command line ({names} are filled from the fixture's paths)
 and a piece of the expected line. The commands run as subprocesses, all at once (none flies).
 """
+import json
 import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -76,3 +80,56 @@ def test_a_bad_path_or_value_is_one_line_and_exit_2(case, argv, needle, results)
     assert code == 2, err
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], err
     assert out == ""  # nothing was flown or written first
+
+
+# --- Ctrl-C: exit 130 and one line at any moment, no sockets or locks left behind ---------------------------------
+
+def launcher(out, *args, python=()):
+    return subprocess.Popen([sys.executable, *python, *LAUNCH, "--out", str(out), *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def leftovers(out) -> list[str]:
+    """Sockets, lock files and the sockets' directory under the run dir."""
+    found = []
+    for root, dirs, files in os.walk(out):
+        found += [os.path.join(root, d) for d in dirs if d == "sock"]
+        found += [os.path.join(root, f) for f in files if f.endswith((".sock", ".lock"))]
+    return found
+
+
+@pytest.mark.parametrize("after_s", [0.0, 0.15])
+def test_ctrl_c_during_the_imports_is_exit_130_and_one_line(after_s, tmp_path):
+    """Sent once the launcher's own imports have begun (-X importtime tells when; the interpreter's start-up is
+    not the project's), then `after_s` later: the imports of the options take about 0.4 s."""
+    proc = launcher(tmp_path / "run", python=["-X", "importtime"])
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if "services.usage" in line:
+            break
+    time.sleep(after_s)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    said = [ln for ln in "".join(lines).splitlines() + err.splitlines() if not ln.startswith("import time:")]
+    assert proc.returncode == 130, said
+    assert said == ["interrupted (Ctrl-C)"]
+    assert leftovers(tmp_path) == []
+    summary = tmp_path / "run" / "summary.json"
+    assert not summary.exists() or json.loads(summary.read_text())["status"] == "interrupted"
+
+
+def test_a_double_ctrl_c_on_the_mesh_is_exit_130_a_summary_and_no_sockets(tmp_path):
+    out = tmp_path / "run"
+    proc = launcher(out, "--duration", "60")
+    deadline = time.monotonic() + 60
+    while not list((out / "sock").glob("plant.sock")) and time.monotonic() < deadline:  # the mesh is up
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)  # while the first stops the services
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err, err
+    assert leftovers(tmp_path) == []
+    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"

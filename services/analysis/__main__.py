@@ -112,4 +112,4 @@ def analyse(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    usage.exit_with(main())

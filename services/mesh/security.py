@@ -252,7 +252,7 @@ class RunSecurity:
 
 class RunDirLock:
     """An exclusive lock on `<out>/.lock` for the run's lifetime: a second launcher on the same --out stops with
-    one line and touches nothing of the live run. Released by the kernel if the launcher dies."""
+    one line and touches nothing of the live run. Released by the kernel if the launcher dies; removed at the end."""
 
     def __init__(self, out: str):
         self.path = os.path.join(out, ".lock")
@@ -261,14 +261,21 @@ class RunDirLock:
     def __enter__(self) -> "RunDirLock":
         import fcntl
 
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
-            os.close(fd)
-            raise SecurityError(f"run directory {os.path.dirname(self.path)!r} is in use by a live run "
-                                f"(launcher pid {holder}); choose another --out") from None
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise SecurityError(f"run directory {os.path.dirname(self.path)!r} is in use by a live run "
+                                    f"(launcher pid {holder}); choose another --out") from None
+            try:
+                if os.stat(self.path).st_ino == os.fstat(fd).st_ino:
+                    break
+            except FileNotFoundError:
+                pass
+            os.close(fd)  # locked a file its holder had just removed at its end: lock the new one
         os.ftruncate(fd, 0)
         os.write(fd, str(os.getpid()).encode())
         self._fd = fd
@@ -276,5 +283,9 @@ class RunDirLock:
 
     def __exit__(self, *exc) -> None:
         if self._fd is not None:
+            try:
+                os.unlink(self.path)  # still held: a launcher that opened it meanwhile sees it gone (__enter__)
+            except OSError:
+                pass
             os.close(self._fd)
             self._fd = None

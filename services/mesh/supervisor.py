@@ -22,6 +22,7 @@ from typing import Sequence
 
 from services.clock import wall_seconds
 from services.mesh.errlog import ErrLog
+from services.usage import deferred_sigint
 
 TAIL_LINES = 20
 
@@ -163,7 +164,10 @@ class Supervisor:
 
     def stop_all(self, grace: float | None = None) -> None:
         """SIGTERM every live child's process group, SIGKILL what is left after `grace` s, reap all. Idempotent."""
-        grace = self.grace if grace is None else grace
+        with deferred_sigint():  # a second Ctrl-C must not leave a child behind
+            self._stop_all(self.grace if grace is None else grace)
+
+    def _stop_all(self, grace: float) -> None:
         live = [c for c in self.children.values() if c.proc.poll() is None]
         for c in live:
             _killpg(c.proc.pid, signal.SIGTERM)

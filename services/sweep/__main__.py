@@ -191,4 +191,4 @@ def sweep(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    usage.exit_with(main())
