@@ -31,6 +31,9 @@ def _schema_bytes(schema: dict) -> bytes:
 class Recorder:
     """Writes one MCAP file. Not thread-safe: call from one thread (the shell's writer loop). Never raises OSError."""
 
+    _closed = False  # finished, or stopped by a failed write
+    _last_ns = 0  # the latest log time given (a failed flush loses what came since the last one)
+
     def __init__(
         self,
         path: str | Path,
@@ -43,7 +46,6 @@ class Recorder:
         self.error: str | None = None  # why the recording stopped early (a write failed)
         self.stopped_at_ns: int | None = None  # the latest log time given when a write failed
         self._file = None
-        self._closed = False
         self._schemas: dict[str | None, int] = {}  # kind (None = unknown) -> schema id
         self._channels: dict[str, tuple[int, int]] = {}  # key -> (channel id, derived channel id or 0)
         self._extra: dict[str, int] = {}  # topic -> channel id (record_extra)
@@ -51,7 +53,6 @@ class Recorder:
         self.derive_errors = 0  # pose payloads that could not be turned into a PoseInFrame
         self._flush_period = flush_period_s
         self._last_flush: float | None = None
-        self._last_ns = 0  # the latest log time given (a failed flush loses what came since the last one)
         try:
             self._file = open(self.path, "wb")
             self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
