@@ -99,6 +99,8 @@ EXIT_INTERRUPTED = usage.EXIT_INTERRUPTED  # Ctrl-C
 
 
 def print_summary(summary: dict, out: str) -> None:
+    from services import outputs
+
     e = summary["error_cm"]
     print(f"{summary['scenario']} / {summary['controller']} / delay {summary['delay_s']} s / seed {summary['seed']}"
           f" / {summary['mode']} ({summary['clock']} clock)")
@@ -111,10 +113,11 @@ def print_summary(summary: dict, out: str) -> None:
         print(f"  fault at {f['t']:7.2f} s  {f['source']}: {f['what']}")
     if summary.get("status", "completed") != "completed":
         print(f"  status: {summary['status']}")
-    if summary.get("problems"):
-        print(f"  not written: {'; '.join(summary['problems'])}")
-    print(f"  wrote {out}/summary.json" + ("" if "timeseries.npz: not written" in str(summary.get("problems"))
-                                          else f", {out}/timeseries.npz"))
+    problems = summary.get("problems", [])
+    if problems:
+        print(f"  not written: {'; '.join(problems)}")
+    files = [f for f in (outputs.SUMMARY, outputs.SERIES) if not any(p.startswith(f + ":") for p in problems)]
+    print(f"  wrote {', '.join(f'{out}/{f}' for f in files)}")
 
 
 def check_live(live: str, opts) -> None:

@@ -1,7 +1,11 @@
 """The ground's checkpoint is checked before it is flown: a bad one is rejected, named, and the ground keeps a new
 network; a save that cannot happen is a fault text, never an exception (services/ground/checkpoint.py)."""
+import json
 import os
+import signal
 import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -10,6 +14,10 @@ from services.compose import make_ground
 from services.ground import checkpoint
 from services.options import build
 
+from test_mesh import processes_mentioning
+from test_wall import PD_BAND_CM, _is
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = "rtest"
 
 
@@ -108,3 +116,32 @@ def test_a_save_on_a_full_disk_is_a_fault_naming_it(trained, tmp_path):
         assert os.listdir(full) == ["filler"]  # the partial file is gone
     finally:
         subprocess.run(["umount", str(full)], check=True)
+
+
+@pytest.mark.wall
+def test_on_the_mesh_a_nan_checkpoint_is_rejected_and_the_flight_goes_on(tmp_path):
+    """Wall clock, RCT: once the ground's first checkpoint is on disk, its cn is made NaN (a valid torch file) and
+    the ground is killed; the respawned one names the rejection, flies a new network, and the run completes."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--clock", "wall", "--controller",
+                             "rct", "--duration", "9", "--quiet", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ckpt = out / checkpoint.FILE
+        deadline = time.monotonic() + 60
+        while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        state = torch.load(ckpt, weights_only=True)
+        torch.save({**state, "cn": (float("nan"), float("nan"))}, ckpt)
+        ground_pid = next(p for p in processes_mentioning(str(out)) if _is(p, "services.ground"))
+        os.kill(ground_pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["respawns"] == {"ground": 1}
+    assert any(f["source"] == "ground" and "checkpoint rejected: cn = (nan, nan)" in f["what"] and
+               "network new" in f["what"] for f in summary["faults"]), summary["faults"]
+    assert all(summary["error_cm"][a]["max"] <= band for a, band in zip("xy", PD_BAND_CM))  # the failsafe's band
+
