@@ -57,10 +57,10 @@ def compare(paths: list[str], out_dir: str, figures: bool = True) -> str:
 
 
 def main(argv=None) -> int:
-    return usage.run(analyse, argv)
+    return usage.run(command, argv)
 
 
-def analyse(argv=None) -> int:
+def command(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.analysis", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("report", help="metrics.json and figures of one run log")

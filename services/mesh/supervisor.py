@@ -1,11 +1,11 @@
 """Start service processes, watch them with asyncio, and never leave one behind.
 
 Each child runs `[sys.executable, "-m", module, *args]` in its own session (process group), with stdout to
-`<run_dir>/<name>.out.log` and stderr through the launcher to `<name>.err.log` (services/mesh/errlog.py). On Linux the child gets PR_SET_PDEATHSIG=SIGKILL so it
-dies if the launcher is SIGKILLed (the signal follows the launcher's *thread* that spawned it: start children
-from the main/event-loop thread). `await sup.wait()` returns when all exit 0; the first non-zero exit or death by
-signal stops the others (SIGTERM to the group, SIGKILL after `grace` s) and raises ChildFailed with the service
-name, status and last stderr lines. Cancellation (Ctrl-C in asyncio.run) stops everything too; `stop_all()` is
+`<run_dir>/<name>.out.log` and stderr through the launcher to `<name>.err.log` (services/mesh/errlog.py). On
+Linux the child gets PR_SET_PDEATHSIG=SIGKILL so it dies if the launcher is SIGKILLed (the signal follows the
+launcher's *thread* that spawned it: start children from the main/event-loop thread). `await sup.wait()` returns
+when all exit 0; the first non-zero exit or death by signal stops the others (SIGTERM to the group, SIGKILL after
+`grace` s) and raises ChildFailed with the service name, status and last stderr lines. Cancellation (Ctrl-C in asyncio.run) stops everything too; `stop_all()` is
 synchronous and idempotent for finally blocks.
 """
 from __future__ import annotations
@@ -98,7 +98,7 @@ class Supervisor:
         err_log = os.path.join(self.run_dir, f"{name}.err.log")
         mode = "ab" if restart else "wb"
         started = wall_seconds()
-        err = ErrLog(name, err_log, mode)  # stderr through the launcher: it reaches the user if the log cannot
+        err = ErrLog(name, err_log, mode)  # through the launcher: read even when the log cannot be written
         with open(out_log, mode) as out:
             proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
                                     stdout=out, stderr=subprocess.PIPE, start_new_session=True, env=env, cwd=cwd,
