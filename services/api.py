@@ -53,9 +53,11 @@ class Flight:
 
     def save(self, out: str) -> str:
         """Write summary.json and timeseries.npz into `out` (what load reads back); returns `out`."""
-        from services.launch import write_run
+        from services.outputs import write_run
 
-        write_run(out, self.summary, self.arrays)
+        problems = write_run(out, self.summary, self.arrays)
+        if problems:
+            raise OSError(f"{out}: {'; '.join(problems)}")
         return out
 
     def plot(self, *others: "Flight", labels=None):
@@ -181,7 +183,7 @@ def _adopt(kind: str, arg: str, obj) -> str:
 
 
 def _fly(opts, out: str | None, quiet: bool) -> Flight:
-    from services.launch import write_run, write_summary
+    from services.outputs import write_run
 
     if opts.mode == "in-process":
         from services.inprocess import run
@@ -194,7 +196,7 @@ def _fly(opts, out: str | None, quiet: bool) -> Flight:
         try:
             summary, arrays = run_mesh(opts, out, quiet=quiet)
         except MeshError as exc:
-            write_summary(out, exc.summary)
+            write_run(out, exc.summary)
             raise
     if out is not None:
         write_run(out, summary, arrays)

@@ -48,6 +48,7 @@ def write_run(out: str, summary: dict, series: dict | None = None) -> list[str]:
     """summary.json (the headline first, the whole last) and timeseries.npz. Returns what could not be written,
     also named in the summary. Never raises OSError."""
     problems = list(summary.get("problems", []))
+    _guard(problems, out, lambda: os.makedirs(out, exist_ok=True))
 
     def noted() -> None:  # the problems so far into the summary, and into the headline on disk
         if problems:
