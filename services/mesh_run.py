@@ -32,6 +32,7 @@ from services.mesh.supervisor import ChildFailed, Supervisor, describe
 from services.mesh.topology import unix_mesh
 from services.mesh.zconfig import build_config
 from services.options import RunOptions
+from services.usage import deferred_sigint
 from services.viewer import hook as viewer_hook
 
 MAX_RESPAWNS = 3
@@ -120,7 +121,7 @@ class Run:
                 self._start_cpus, loop_cpus = self._placement()
                 for n, cpus in loop_cpus.items():
                     self._endpoints[n] += ["--cpus", placement.format_set(cpus)]
-                progress = Progress(opts, self.quiet, t0)
+                progress = self.progress = Progress(opts, self.quiet, t0)
 
                 def start(names):
                     for name in names:
@@ -158,8 +159,9 @@ class Run:
                     waiting.cancel()
                     watchdog.cancel()
         finally:
-            sup.stop_all()
-            topo.cleanup()
+            with deferred_sigint():  # a second Ctrl-C must not leave the sockets behind
+                sup.stop_all()
+                topo.cleanup()
         return self._summary(wall_seconds() - t0)
 
     # --- services -------------------------------------------------------------------------------------------
@@ -257,13 +259,33 @@ class Run:
             await asyncio.sleep(POLL_S)
 
     def _fault(self, source: str, what: str) -> None:
-        t = self.clock.now() if self.epoch is not None else 0.0
+        t = self._now()
         f = messages.Fault(stamp_ns=max(0, to_ns(t)), seq=len(self.faults), source=source, what=what)
         self.faults.append(f)
         if not self.quiet:
             print(f"  fault at t = {t:.2f} s: {source}: {what}", file=sys.stderr)
         if self._fault_pub is not None:
             self._fault_pub.put(f, f.stamp_ns)
+
+    def _now(self) -> float:
+        """The run's time: the wall clock's from its epoch; in sim clock the plant's last reported (0 before)."""
+        if self.epoch is not None:
+            return self.clock.now()
+        progress = getattr(self, "progress", None)
+        return progress.t if progress is not None else 0.0
+
+    def _problems(self) -> dict:
+        """A logger whose recording stopped early (a full disk): a fault at that time, and a problem of the run."""
+        report = self.reports.get("logger", {})
+        stopped = report.get("stopped")
+        if not (isinstance(stopped, dict) and isinstance(stopped.get("t"), (int, float))
+                and math.isfinite(stopped["t"]) and isinstance(stopped.get("why"), str)):
+            return {}
+        t, why = stopped["t"], stopped["why"]
+        self.faults.append(messages.Fault(stamp_ns=max(0, to_ns(t)), seq=len(self.faults), source="logger",
+                                          what=f"recording stopped: {why}"))
+        name = os.path.basename(str(report.get("file", "run.mcap")))
+        return {"problems": [f"{name}: recording stopped at t = {t:.2f} s ({why})"], "disk_full": why == "disk full"}
 
     # --- the result -----------------------------------------------------------------------------------------
     def _summary(self, wall: float):
@@ -283,6 +305,7 @@ class Run:
             self._node.rejected)}}
         summary["link"] = {"up": self.reports.get("ground", {}).get("link_up"),
                            "down": self.reports.get("onboard", {}).get("link_down")}
+        summary.update(self._problems())
         summary.update(self._fault_part())
         summary["timeline"] = self._timeline()
         summary["status"] = "completed" if not self.dropped else "completed, service lost"
@@ -341,8 +364,10 @@ class Progress:
         self.opts, self.quiet, self.t0 = opts, quiet, t0
         self._next = t0 + 2.0
         self._path = opts.path
+        self.t = 0.0  # the plant's time last reported
 
     def update(self, t: float, pos: dict) -> None:
+        self.t = t
         now = wall_seconds()
         if self.quiet or now < self._next:
             return

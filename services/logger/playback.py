@@ -10,6 +10,7 @@ from mcap.reader import make_reader
 
 from services.clock import WallClock, to_ns
 from services.logger.reader import LogFileError, _corrupt, check_file, iter_records
+from services.usage import UsageError
 
 YIELD_EVERY = 256  # --fast: let the event loop breathe this often
 
@@ -38,7 +39,7 @@ def window(args) -> tuple[int | None, int | None, float | None]:
     end_ns = None if args.end is None else to_ns(args.end)
     rate = None if args.fast else args.rate
     if rate is not None and not rate > 0:
-        raise SystemExit("error: --rate must be > 0")
+        raise UsageError(f"--rate: must be > 0, got {args.rate!r}")
     return start_ns, end_ns, rate
 
 

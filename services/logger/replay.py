@@ -15,6 +15,7 @@ import sys
 from services.logger.playback import file_topics, paced, window
 from services.logger.reader import LogFileError, check_file
 from services.logger.recorder import DERIVED_SUFFIX
+from services.usage import finite
 from services.viewer.core import PREFIX as VIEW_PREFIX
 
 
@@ -70,6 +71,9 @@ async def _one_pass(path, topics, pubs, start_ns, end_ns, rate) -> int:
 def _cmd_replay(args) -> int:
     from services.mesh import run_service
 
+    for option in ("start", "end", "rate"):
+        finite(getattr(args, option), f"--{option}")
+    window(args)  # a bad --rate fails before any zenoh session opens
     check_file(args.file)  # a bad file fails before any zenoh session opens
     if args.live is not None:
         from services.viewer.replay import serve_file
