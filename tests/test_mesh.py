@@ -103,8 +103,9 @@ GARBAGE = [b"\x00\xff\x10garbage", b'{"type":"pose","x":1.0,', b'{"type":"cmd","
 
 def test_garbage_on_every_key_is_dropped_and_counted(tmp_path):
     out = str(tmp_path)
-    # 60 s: long enough (a couple of seconds of wall time) that the garbage arrives while the services fly
-    tree = {"scenario": "step", "duration": 60.0, "mode": "mesh", "out": out, "controller": "rct"}
+    # 60 s: long enough (a couple of seconds of wall time) that the garbage arrives while the services fly.
+    # PD: the garbage is aimed at the services' inputs, not at the compensator; PD's ground starts without torch.
+    tree = {"scenario": "step", "duration": 60.0, "mode": "mesh", "out": out, "controller": "pd"}
     ref_summary, ref = run_inprocess(build({**tree, "mode": "in-process"}))
     result = {}
     runner = threading.Thread(target=lambda: result.update(r=run_mesh(build(tree), out, True, run_id="junk",
@@ -137,9 +138,10 @@ def test_garbage_on_every_key_is_dropped_and_counted(tmp_path):
     assert np.max(np.abs(series["x"] - ref["x"])) <= 1e-9  # the run itself was not disturbed
 
 
-def interrupt_a_run(out: str, module: str | None, after_s: float, clock: str = "sim"):
-    """Start a 400 s circle on the mesh, wait until `module`'s process (or every process) is up, let it run
-    `after_s`, then SIGKILL that service (or SIGINT the launcher); returns (exit code, stderr)."""
+def interrupt_a_run(out: str, module: str | None, clock: str = "sim", flushes: int = 1):
+    """Start a long circle on the mesh, wait until `module`'s process (or every process) is up and the logger
+    has flushed `flushes` times (it flies), then at once SIGKILL that service (or SIGINT the launcher); returns
+    (exit code, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--out", out, "--quiet",
                              "--clock", clock, "--duration", "1200"],  # in sim clock ~15 s: still flying when hit
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -155,9 +157,11 @@ def interrupt_a_run(out: str, module: str | None, after_s: float, clock: str = "
                 victims = pids
             time.sleep(0.2)
         log = os.path.join(out, "run.mcap")
-        while time.monotonic() < deadline and (not os.path.exists(log) or os.path.getsize(log) < 20_000):
-            time.sleep(0.1)  # flying: the logger has flushed a few chunks (start-up is slow on a loaded machine)
-        time.sleep(after_s)
+        size = 20_000  # past the header: the first chunk (start-up is slow on a loaded machine)
+        for _ in range(flushes):  # the logger flushes once a second of wall time
+            while time.monotonic() < deadline and (not os.path.exists(log) or os.path.getsize(log) < size):
+                time.sleep(0.05)
+            size = os.path.getsize(log) + 1 if os.path.exists(log) else size
         if module:
             os.kill(victims[0], signal.SIGKILL)
         else:
@@ -179,7 +183,7 @@ def _is_service(pid: int, module: str) -> bool:
 
 def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):
     out = str(tmp_path / "killed")
-    code, err = interrupt_a_run(out, "services.onboard", 3.0)
+    code, err = interrupt_a_run(out, "services.onboard")
     assert code != 0
     assert "onboard" in err and "SIGKILL" in err and "Traceback" not in err.split("last stderr")[0]
     assert not processes_mentioning(out)
@@ -188,7 +192,7 @@ def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):
 @pytest.mark.parametrize("clock", ["sim", "wall"])
 def test_ctrl_c_stops_every_service_at_once(tmp_path, clock):
     out = str(tmp_path / "interrupted")
-    code, err = interrupt_a_run(out, None, 2.0, clock)
+    code, err = interrupt_a_run(out, None, clock)
     assert code == 130 and "interrupted" in err
     assert not processes_mentioning(out)
     summary = json.load(open(os.path.join(out, "summary.json")))
@@ -251,7 +255,7 @@ def test_a_logger_killed_mid_run_leaves_a_recoverable_file(tmp_path):
     from services.logger.tools import recover
 
     out = str(tmp_path / "kill9")
-    code, err = interrupt_a_run(out, "services.logger", 3.0)  # a few seconds in: several flushes
+    code, err = interrupt_a_run(out, "services.logger", flushes=2)  # two chunks: recovery crosses one
     assert code != 0 and "logger" in err
     fixed = str(tmp_path / "fixed.mcap")
     report = recover(os.path.join(out, "run.mcap"), fixed, out=open(os.devnull, "w"))
