@@ -94,14 +94,18 @@ def test_without_the_echo_the_network_winds_up(outage_run, monkeypatch):
 
 
 def test_outages_are_deterministic_and_the_mesh_flies_them_the_same(outage_run, tmp_path):
+    # Both outages, every fault and 30 s of recovery after the last: a run cut there is the full run's start.
     summary, series = outage_run
-    again, series2 = _run({"link": OUTAGES})
-    assert again["faults"] == summary["faults"] and np.array_equal(series["x"], series2["x"])
+    cut = {"link": OUTAGES, "duration": 330.0}
+    again, series2 = _run(cut)
+    n = len(series2["x"])
+    assert series["t"][n - 1] < 330.0 <= series["t"][n] and summary["faults"][-1]["t"] < 330.0 - 29.0
+    assert again["faults"] == summary["faults"] and np.array_equal(series["x"][:n], series2["x"])
     mesh_summary, mesh_series = run_mesh(build({"scenario": "circle", "controller": "rct", "mode": "mesh",
-                                                "link": OUTAGES, "logger": False}), str(tmp_path), quiet=True)
+                                                **cut, "logger": False}), str(tmp_path), quiet=True)
     assert mesh_summary["faults"] == summary["faults"]
     for name in ("x", "y", "cn_x", "cn_y"):
-        assert np.max(np.abs(mesh_series[name] - series[name])) <= 1e-9
+        assert np.max(np.abs(mesh_series[name] - series[name][:n])) <= 1e-9
 
 
 def test_the_fault_figure_comes_from_the_log_alone(tmp_path):

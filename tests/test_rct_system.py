@@ -40,8 +40,9 @@ def test_step_without_delay_settles_within_1cm_5s_after_the_ramp():
         assert np.max(np.abs(s[f"{axis}_d"][after] - s[axis][after])) < 0.01
 
 
-def test_training_signal_shrinks_and_compensation_is_applied():
-    summary, s = fly("circle", "rct", duration=200.0)
+def test_training_signal_shrinks_and_compensation_is_applied(circle):
+    summary, full = circle["rct"]  # its first 200 s are the 200 s run's, bit for bit (nothing reads the duration)
+    s = {k: v[full["t"] < 200.0] for k, v in full.items()}
     path = build({"scenario": "circle"}).path
     vd = np.array([path.sample(t)[1][:2] for t in s["t"]])
     kp = 1.0  # onboard.kp; v = kp e + kd e_dot with kd = 1 (eq. 17)
@@ -50,7 +51,7 @@ def test_training_signal_shrinks_and_compensation_is_applied():
     early, late = v[s["t"] < 20], v[s["t"] > 100]
     assert np.sqrt(np.mean(late**2)) < 0.6 * np.sqrt(np.mean(early**2))
     assert np.max(np.abs(s["cn_x"])) > 0.01  # the onboard really flies the compensated reference
-    assert summary["rct"]["fixes_used"] > 1990 and not summary["rct"]["diverged"]  # 10 Hz for 200 s
+    assert summary["rct"]["fixes_used"] > 3990 and not summary["rct"]["diverged"]  # 10 Hz for the 400 s
 
 
 def test_same_seed_same_weights_and_trajectory():
