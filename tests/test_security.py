@@ -16,7 +16,9 @@ from services.mesh import security
 from services.mesh_run import MeshError, run_mesh
 from services.options import build
 
-OPTS = {"scenario": "circle", "controller": "rct", "duration": 200.0, "mode": "mesh",  # ~3 s: the attacks land
+# 200 s: a few seconds of wall time, so the attacks land while the run is live. PD: what is attacked is the mesh,
+# not the compensator, and PD's ground starts without torch.
+OPTS = {"scenario": "circle", "controller": "pd", "duration": 200.0, "mode": "mesh",
         "link": {"delay": 0.1, "loss": 2.0}}
 LISTENERS = ["launcher", *graph.SERVICES]
 
@@ -134,7 +136,7 @@ def test_hostile_payloads_on_an_open_mesh_change_nothing(tmp_path, clean):
         try:
             ep = outsider.wait_for_endpoints(out, [name])[name]["listen"][0]
             found.setdefault("forgers", []).append(
-                outsider.Forger(outsider.outsider_config(ep), run, make=outsider.hostile, period=0.005))
+                outsider.Forger(outsider.outsider_config(ep), run, make=outsider.hostile))
         except Exception as exc:
             found.setdefault("error", []).append((name, repr(exc)))
 
@@ -194,7 +196,7 @@ def test_a_second_launcher_on_a_live_run_dir_stops_with_one_line(tmp_path):
 
 def test_hash_and_question_mark_in_the_out_path(tmp_path):
     out = str(tmp_path / "a#b?c")
-    summary, _ = run_mesh(build({**OPTS, "controller": "pd", "duration": 1.0}), out, quiet=True)
+    summary, _ = run_mesh(build({**OPTS, "duration": 1.0}), out, quiet=True)
     assert summary["sim_s"] == pytest.approx(1.0)
 
 

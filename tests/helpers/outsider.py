@@ -1,6 +1,6 @@
 """An outsider zenoh peer attacking a live run: joins through one endpoint (with no credentials, a wrong password or
 a real identity's credentials) and forges what it can: full-cyclic commands, paths with a huge compensation,
-poses, GPS fixes and statuses with stale, far-future and non-JSON contents, as fast as it can, until stopped."""
+poses, GPS fixes and statuses with stale, far-future and non-JSON contents, thousands a second, until stopped."""
 from __future__ import annotations
 
 import json
@@ -73,9 +73,10 @@ class Forger:
     """A session on one endpoint putting forgeries in a loop on its own thread until `stop()`."""
 
     def __init__(self, config: zenoh.Config, run: str, identity: str | None = None, make=None,
-                 period: float = 0.0005):
-        """`period` (s) between rounds: an open mesh has no defence against a flood filling a service's lockstep
-        queue (that is denial of service, which only authentication prevents), so keep it below that there."""
+                 period: float = 0.005):
+        """`period` (s) between rounds (each a few puts): 5 ms is well over a thousand forgeries a second, while a
+        flood would only measure zenoh's throughput (and the forger's CPU). An open mesh has no defence against a
+        flood filling a service's lockstep queue (denial of service, which only authentication prevents)."""
         """`identity`: whose credentials it uses; it forges only keys that identity does not own."""
         self.session = zenoh.open(config)  # raises if the handshake is refused (exit_on_failure)
         self.run = run
