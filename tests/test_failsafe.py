@@ -89,7 +89,8 @@ def test_without_the_echo_the_network_winds_up(outage_run, monkeypatch):
         return cmd, (msgspec.structs.replace(gps, comp=1.0) if gps is not None else None)
 
     monkeypatch.setattr(OnboardCore, "tick", tick_hiding_the_failsafe)
-    _, series = _run({"link": OUTAGES})
+    _, series = _run({"link": OUTAGES, "duration": 250.0})  # flown up to the end of the window judged
+    assert series["t"][-1] >= 250.0 - 0.03
     assert max(_max_cm(series, 160.0, 250.0)) > 2 * max(_max_cm(outage_run[1], 160.0, 250.0))
 
 
