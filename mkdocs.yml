@@ -47,7 +47,8 @@ nav:
       - Faults and failsafes: faults.md
       - Security: security.md
       - Performance: performance.md
-      # Reliability (docs/reliability.md) and errors (docs/errors.md) go here.
+      - Errors and exit codes: errors.md
+      # Reliability (docs/reliability.md) goes here.
   - Developers:
       - Conventions: conventions.md
       - Layout: layout.md
