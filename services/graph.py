@@ -22,7 +22,8 @@ REF_LOST = "air/ref/lost"  # the down link dropped that path message
 UP_STATS = "link/up/stats"  # sent, delivered, dropped, duplicated, reordered, delay histogram
 DOWN_STATS = "link/down/stats"  # the same for the down link
 DELAY = "ground/delay"  # rct-da: the ground's estimate of the link's delays and the clocks' offset
-FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes
+FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes (and its watchdog)
+FAULTS_PLANT = "heli/fault"  # the plant's watchdog: its deadlines, the flight envelope (services/watchdog.py)
 FAULTS_GROUND = "ground/fault"  # the ground's view of the up link
 FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher saw them
 REPORT_PLANT = "report/plant"  # the plant's per-tick rows, at the end (report/<service>)
@@ -34,6 +35,10 @@ CTL = "ctl"  # ctl/<service>: each service's Status
 # tap/<owner>; the logger records them under their own keys. A link's deliveries and losses share one owner, so
 # their order (which the live view's link panel depends on) is kept.
 TAPPED = frozenset({POSE, CMD, GPS_SENT, GPS, REF_SENT, REF, GPS_LOST, REF_LOST})
+
+# Keys whose seq counts every put of their owner from 0 to the end of the flight (the aircraft never restarts): a
+# gap in what a reader got is a loss on its link (services/logger/losses.py).
+SEQUENCED = frozenset({POSE, CMD, GPS_SENT})
 
 AIRCRAFT = ("plant", "onboard")  # losing one of these ends the flight
 SERVICES = ("logger", "ground", "onboard", "plant")  # launch order: the recorder first, the pace-maker last
@@ -65,6 +70,7 @@ TOPICS: dict[str, Topic] = {t.suffix: t for t in (
     Topic(UP_STATS, "link_stats", "ground", ()),
     Topic(DOWN_STATS, "link_stats", "onboard", ()),
     Topic(FAULTS_AIR, "fault", "onboard", ("launcher",)),
+    Topic(FAULTS_PLANT, "fault", "plant", ("launcher",)),
     Topic(FAULTS_GROUND, "fault", "ground", ("launcher",)),
     Topic(DELAY, "delay", "ground", ()),
     Topic(FAULTS_RUN, "fault", "launcher", ()),

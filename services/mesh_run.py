@@ -22,11 +22,11 @@ import sys
 import threading
 import uuid
 
-from services import graph, messages, reports
+from services import graph, messages, reports, watchdog
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
 from services.mesh import placement, security
-from services.mesh.node import Node
+from services.mesh.node import BLOCK, DROP, Node
 from services.mesh.statuses import StatusReader, max_announced
 from services.mesh.supervisor import ChildFailed, Supervisor, describe
 from services.mesh.topology import unix_mesh
@@ -39,6 +39,7 @@ BACKOFF_S = (0.2, 1.0, 3.0)  # before respawn 1, 2, 3
 REPORT_WAIT_S = 3.0  # after the services exit, how long to wait for reports still in flight
 POLL_S = 0.01  # the launcher's look at what has arrived
 LOGGER_GRACE_S = 3.0  # the logger's drain after every other service is done, before it is told to stop
+OUT_OF_LIMITS = "out of limits"  # status of a flight whose watchdog tripped (deadlines, envelope)
 log = logging.getLogger("launcher")
 
 
@@ -107,16 +108,19 @@ class Run:
         t0 = self.t0 = wall_seconds()
         try:
             sec = security.RunSecurity(out, self.run_id, topo, self.secure)
+            wall = opts.clock == "wall"  # the queued transport, where DROP works (docs/reliability.md)
             cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect,
-                               extra=sec.settings("launcher"))
+                               extra=sec.settings("launcher"), lowlatency=not wall)
             async with Node(cfg, name="launcher") as node:
                 ctl = node.subscribe(self.key(graph.ctl("*")))
                 inputs = [node.subscribe(self.key(s)) for s in graph.read_by("launcher")]
                 self._node = node
-                self._fault_pub = node.publisher(self.key(graph.FAULTS_RUN))
+                self._fault_pub = node.publisher(self.key(graph.FAULTS_RUN),
+                                                 congestion_control=DROP if wall else BLOCK)
                 self._common = ["--run", self.run_id, "--options", options_path, "--out", out,
                                 "--expect", ",".join(self.names)]
-                self._endpoints = {n: [*topo[n].args(), *sec.args()] for n in topo.services if n != "launcher"}
+                self._endpoints = {n: [*topo[n].args(), *sec.args(), *(["--no-lowlatency"] if wall else [])]
+                                   for n in topo.services if n != "launcher"}
                 self._start_cpus, loop_cpus = self._placement()
                 for n, cpus in loop_cpus.items():
                     self._endpoints[n] += ["--cpus", placement.format_set(cpus)]
@@ -158,6 +162,7 @@ class Run:
                     waiting.cancel()
                     watchdog.cancel()
         finally:
+            self._fault_pub = None  # the session is closed: later faults are the summary's only
             sup.stop_all()
             topo.cleanup()
         return self._summary(wall_seconds() - t0)
@@ -178,8 +183,9 @@ class Run:
                 extra += ["--file", self.segments[-1], "--drain-timeout", "1"]
             return "services.logger", [*extra, *args]
         args.append("--ack-reports")
-        if rejoin:
-            args += ["--rejoin", "--epoch", repr(self.epoch)]
+        if rejoin:  # it waits only for the flight, not for the observers (the logger may be down for good)
+            flight = [n for n in self.names if n not in graph.OBSERVERS]
+            args += ["--rejoin", "--epoch", repr(self.epoch), "--expect", ",".join(flight)]
         return f"services.{name}", args
 
     async def _on_failure(self, child) -> str:
@@ -241,6 +247,8 @@ class Run:
                 msg = item.msg
                 if isinstance(msg, messages.Fault):
                     self.faults.append(msg)
+                    if not self.quiet and msg.what.startswith(watchdog.PREFIX):
+                        print(f"  fault at t = {msg.stamp_ns * 1e-9:.2f} s: {msg.source}: {msg.what}", file=sys.stderr)
                 elif isinstance(msg, messages.Series) and item.key == self.key(graph.report(msg.service)):
                     parts = self.series.setdefault(msg.service, reports.Parts())
                     if not parts.add(msg):
@@ -283,10 +291,25 @@ class Run:
             self._node.rejected)}}
         summary["link"] = {"up": self.reports.get("ground", {}).get("link_up"),
                            "down": self.reports.get("onboard", {}).get("link_down")}
+        self._logger_losses()
         summary.update(self._fault_part())
         summary["timeline"] = self._timeline()
-        summary["status"] = "completed" if not self.dropped else "completed, service lost"
+        trips = watchdog.tripped(self.faults)
+        if trips:  # the aircraft flew, but not as it must: not "completed" (docs/reliability.md)
+            summary["status"] = OUT_OF_LIMITS
+            summary["watchdog"] = trips
+        else:
+            summary["status"] = "completed" if not self.dropped else "completed, service lost"
         return summary, series
+
+    def _logger_losses(self) -> None:
+        """A segment the logger could not record whole is a fault that says what it lacks."""
+        report = self.reports.get("logger", {})
+        lost = report.get("lost")
+        if isinstance(lost, dict) and lost:
+            n = sum(v for v in lost.values() if isinstance(v, int))
+            name = os.path.basename(str(report.get("file", self.segments[-1] if self.segments else "")))
+            self._fault("logger", f"segment {name} incomplete: lost {n} messages (it fell behind)")
 
     def _timeline(self) -> dict:
         """Per service, when each phase began (wall s from the launcher's start): spawned, main (imports done),

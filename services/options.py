@@ -23,11 +23,12 @@ from services.onboard.controller import ControllerConfig
 from services.onboard.sensors import SensorConfig
 from services.plant.disturbance import DisturbanceConfig
 from services.plant.params import XCellParams
+from services.watchdog import WatchdogConfig
 
 MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
 TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig,
-          "rct_da": RCTDAConfig, "sensors": SensorConfig}
+          "rct_da": RCTDAConfig, "sensors": SensorConfig, "watchdog": WatchdogConfig}
 
 
 class OptionError(ValueError):
@@ -57,6 +58,7 @@ class RunOptions:
     rct: RCTConfig = field(default_factory=RCTConfig)
     rct_da: RCTDAConfig = field(default_factory=RCTDAConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)  # wall clock (services/watchdog.py)
     link: LinkPair = field(default_factory=LinkPair)
     tables: dict = field(default_factory=dict)  # the parts' own option tables: dotted name -> config (build)
 

@@ -14,7 +14,13 @@ End of run (drain protocol):
     counts (summed over services) or `--drain-timeout` passes (then the short keys are reported);
   - Status(service="launcher", state="stop"), SIGTERM or Ctrl-C: write what has arrived and finish;
   - then it closes the file and publishes Status(service="logger", state="done",
-    message='{"recorded": {...}, "bad": n, "short": {key: [got, announced]}, "reason": ..., "file": ...}').
+    message='{"recorded": {...}, "bad": n, "short": {key: [got, announced]}, "reason": ..., "file": ...,
+    "lost": {key: n}, "complete": bool}').
+
+Losses (wall clock: the mesh drops what a reader that falls behind cannot take, docs/reliability.md): seq gaps on
+the keys that count every put (services/logger/losses.py) and what fell short of the announced counts. A segment
+with losses gets a "segment" metadata record {"complete": "false", "lost": JSON}, and once it has seen a gap the
+drain ends when every service is done and nothing new came for QUIET_S (the missing messages will not come).
 """
 from __future__ import annotations
 
@@ -28,6 +34,7 @@ import sys
 from services import graph
 from services import messages
 from services.clock import wall_seconds
+from services.logger.losses import Gaps, lost as segment_losses
 from services.logger.recorder import Recorder, run_metadata
 from services.mesh.tap import untap
 from services.viewer.core import CHANNELS as VIEW_CHANNELS, ViewCore
@@ -38,6 +45,7 @@ POLL_S = 0.002  # how often the FIFO is looked at
 FLUSH_PERIOD_S = 1.0
 ACK_S = 3.0  # --ack-reports: the longest wait for the launcher to confirm the done report
 ME = "logger"
+QUIET_S = 0.5  # a lossy segment's drain: every service done and nothing new for this long
 VIEW_HZ = 10.0
 
 
@@ -115,6 +123,7 @@ async def record(args, tree: dict) -> int:
     ctl = prefix + graph.ctl("")
     counts: dict[str, int] = {}
     drain = Drain((s for s in args.expect.split(",") if s), args.run, max_announced(tree))
+    gaps = Gaps(prefix, drain.max_count, drain.rejected)
     reason = "drained"
     rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
     opts = build(tree)
@@ -144,6 +153,7 @@ async def record(args, tree: dict) -> int:
                         continue
                     write(key, item.raw, item.t_ns, msg.stamp_ns, msg.seq)
                     counts[key] = counts.get(key, 0) + 1
+                    gaps.see(key, msg.seq)
                     for topic, data in feed_view(key[skip:], msg, item.t_ns):
                         write_view(topic, VIEW_CHANNELS[topic], data, item.t_ns)
                     if key.startswith(ctl):
@@ -154,8 +164,12 @@ async def record(args, tree: dict) -> int:
                 phases["ready"] = wall_seconds()
                 placement.pin(cpus)
                 deadline = None
+                last_item = wall_seconds()
                 while True:
-                    consume(await _poll(sub, IDLE_S))
+                    items = await _poll(sub, IDLE_S)
+                    consume(items)
+                    if items:
+                        last_item = wall_seconds()
                     flush(wall_seconds())
                     if drain.stop:
                         await _settle(sub, consume)
@@ -165,6 +179,9 @@ async def record(args, tree: dict) -> int:
                         if not drain.short(counts):
                             break
                         now = wall_seconds()
+                        if gaps.any and now - last_item >= QUIET_S:
+                            reason = "drained, with losses"
+                            break
                         deadline = deadline or now + args.drain_timeout
                         if now >= deadline:
                             reason = "drain timeout"
@@ -173,12 +190,18 @@ async def record(args, tree: dict) -> int:
                 consume(sub.drain())
                 reason = "cancelled (SIGTERM/Ctrl-C)"
             finally:
+                missing = segment_losses(gaps.lost, drain.short(counts))
+                if missing:
+                    _mark_incomplete(rec, missing)
                 rec.close()
             phases["done"] = wall_seconds()
             short = drain.short(counts)
             bad = sum(node.bad_counts.values())
             if short:
                 print(f"logger: {reason}; short keys [received, announced]: {short}", file=sys.stderr)
+            if missing:
+                print(f"logger: {path} is incomplete: lost {sum(missing.values())} messages: {missing}",
+                      file=sys.stderr)
             if bad:
                 print(f"logger: dropped {bad} invalid payloads: {node.bad_counts}", file=sys.stderr)
             print(f"logger: wrote {path}: {sum(counts.values())} messages ({reason})", file=sys.stderr)
@@ -186,6 +209,7 @@ async def record(args, tree: dict) -> int:
                 return 143
             use = resource.getrusage(resource.RUSAGE_SELF)
             report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
+                      "lost": missing, "complete": not missing,
                       "rejected": drain.rejected.merge(node.rejected),
                       "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": phases,
                       "cpus": placement.current()}
@@ -194,6 +218,14 @@ async def record(args, tree: dict) -> int:
             return 0
     finally:
         rec.close()
+
+
+def _mark_incomplete(rec, missing: dict[str, int]) -> None:
+    """The segment says itself that it is incomplete, and what it lacks (read with `logger info`)."""
+    try:
+        rec.add_metadata("segment", {"complete": "false", "lost": json.dumps(missing, sort_keys=True)})
+    except Exception as exc:  # a file that cannot take it (closed, disk full) must not hide the recording
+        print(f"logger: could not mark {rec.path} incomplete: {exc}", file=sys.stderr)
 
 
 def _inputs(node, prefix: str, lockstep: bool):

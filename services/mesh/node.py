@@ -9,6 +9,8 @@
 - Bad payloads (garbage, truncated, wrong schema, unknown key, bad attachment) are counted per key in
   `node.bad_counts`, logged (first time per key, then at most every `BAD_LOG_PERIOD_S`) and dropped.
 - `barrier()` is the start-up handshake that beats the discovery race.
+- Congestion: BLOCK by default (lockstep: order, no deadline). A wall-clock flight's puts use DROP on the queued
+  transport (zconfig, lowlatency off), so a hung reader loses messages on its own link only (docs/reliability.md).
 """
 from __future__ import annotations
 
@@ -35,6 +37,7 @@ BAD_LOG_PERIOD_S = 10.0
 KIND_CACHE = 1024  # keys whose kind is remembered (a run has a few dozen; a flood of new keys is not cached)
 _UNSEEN = object()
 _open_sessions: "weakref.WeakSet[Node]" = weakref.WeakSet()
+DROP, BLOCK = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
 
 
 @atexit.register
@@ -223,7 +226,7 @@ class Node:
         self.callback_errors = 0
         self._bad_logged: dict[str, float] = {}
         self._tasks: set[asyncio.Task] = set()
-        self._ctl_pubs: dict[str, Pub] = {}
+        self._ctl_pubs: dict[tuple[str, bool], Pub] = {}
         self._kinds: dict[str, str | None] = {}  # full key -> message kind, the keys seen so far
         self._ctl_seq: dict[str, int] = {}
 
@@ -261,7 +264,7 @@ class Node:
 
     # --- pub/sub ------------------------------------------------------------------------------------------
     def publisher(self, key: str, *, express: bool = True,
-                  congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK) -> Pub:
+                  congestion_control: zenoh.CongestionControl = BLOCK) -> Pub:
         z = self.session.declare_publisher(key, congestion_control=congestion_control, express=express)
         return Pub(z, key)
 
@@ -292,12 +295,14 @@ class Node:
             delay = min(delay * 2, 0.02)
 
     # --- control plane ------------------------------------------------------------------------------------
-    def status(self, run: str, me: str, state: str, message: str = "", t: float = 0.0, stamp_ns: int = 0) -> None:
-        """Publish a Status on rotorlink/<run>/ctl/<me> (one seq counter per node and key)."""
+    def status(self, run: str, me: str, state: str, message: str = "", t: float = 0.0, stamp_ns: int = 0,
+               drop: bool = False) -> None:
+        """Publish a Status on rotorlink/<run>/ctl/<me> (one seq counter per node and key); `drop`: never wait on a
+        congested link (progress during a wall-clock flight)."""
         key = messages.key(run, graph.ctl(me))
-        pub = self._ctl_pubs.get(key)
+        pub = self._ctl_pubs.get((key, drop))
         if pub is None:
-            pub = self._ctl_pubs[key] = self.publisher(key)
+            pub = self._ctl_pubs[(key, drop)] = self.publisher(key, congestion_control=DROP if drop else BLOCK)
         seq = self._ctl_seq.get(key, 0)
         self._ctl_seq[key] = seq + 1
         pub.put(messages.Status(stamp_ns=stamp_ns, seq=seq, service=me, state=state, message=message, t=t),

@@ -26,7 +26,7 @@ import numpy as np
 from services import graph, messages, reports
 from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
 from services.mesh import placement
-from services.mesh.node import Node, Pub, Subscription, run_service
+from services.mesh.node import BLOCK, DROP, Node, Pub, Subscription, run_service
 from services.mesh.tap import Tap
 from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
@@ -124,6 +124,9 @@ class Shell:
         self._required: list[Pub] = []  # publishers the barrier waits to see matched
         self._tap: Tap | None = None
         self.expected = [s for s in args.expect.split(",") if s]
+        if not self.lockstep and getattr(args, "lowlatency", False):
+            logging.getLogger(name).warning("wall clock on the low-latency transport: a reader that stops reading "
+                                            "can hold this service's puts (start it with --no-lowlatency)")
         # Wall times of the start-up phases and the end, for the run's timeline (bench_mesh prints it).
         self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}
         # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
@@ -134,15 +137,17 @@ class Shell:
     def key(self, suffix: str) -> str:
         return messages.key(self.run, suffix)
 
-    def publisher(self, suffix: str, required: bool = True) -> CountingPub:
-        """`required`: the start-up barrier waits until some subscriber matches it (not for optional outputs)."""
+    def publisher(self, suffix: str, required: bool = True, block: bool = False) -> CountingPub:
+        """`required`: the start-up barrier waits until some subscriber matches it (not for optional outputs).
+        In wall clock a put never waits on a congested link (DROP) unless `block` (after the flight)."""
         tap = None
         if self.lockstep and suffix in graph.TAPPED and self.opts.logger and "logger" in self.expected:
             if self._tap is None:
                 self._tap = Tap(self.node.publisher(self.key(graph.tap(self.name))), self.name)
                 self._required.append(self._tap._pub)  # the barrier waits until the logger listens
             tap = self._tap
-        pub = CountingPub(self.node.publisher(self.key(suffix)), self.published, tap, suffix)
+        cc = BLOCK if self.lockstep or block else DROP
+        pub = CountingPub(self.node.publisher(self.key(suffix), congestion_control=cc), self.published, tap, suffix)
         if required:
             self._required.append(pub._pub)
         return pub
@@ -212,14 +217,14 @@ class Shell:
         return {k: v for k, v in out.items() if v}
 
     def progress(self, t: float, message: str = "") -> None:
-        self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0)
+        self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0, drop=not self.lockstep)
 
     async def report(self, suffix: str, columns: list[str], rows: np.ndarray) -> None:
         """Send this service's per-tick record to the launcher (a Series message). A session closed right after a
         large put may not have sent it all, so with --ack-reports wait for the launcher's confirmation."""
         self.phases.setdefault("loop_end", wall_seconds())
         self.flush_taps()
-        pub = self.publisher(suffix, required=False)
+        pub = self.publisher(suffix, required=False, block=True)  # the flight is over: order, not deadlines
         t_ns = to_ns(self.clock.now())
         for part in reports.split(self.name, columns, rows, t_ns):
             pub.put(part, t_ns)

@@ -7,6 +7,10 @@ underneath; the keys set here always win, and multicast scouting is forced off w
 `lowlatency=True` sets `transport/unicast/lowlatency: true` together with `transport/unicast/qos/enabled: false`
 (zenoh refuses lowlatency with QoS on). Measured in bench/bench_hop.py: it saves ~10-20 % per hop. With
 QoS off, priorities are not honoured on the wire; nothing in rotorlink relies on them.
+
+The low-latency transport writes to the socket inside the put and ignores congestion control: a reader that stops
+reading holds the writer there. A wall-clock run therefore uses the queued transport (`lowlatency=False`), whose
+per-link queues let a DROP put give up on a congested link after `wait_before_drop` (docs/reliability.md).
 """
 from __future__ import annotations
 
@@ -21,6 +25,10 @@ UNIX_PREFIX = "unixsock-stream/"
 TCP_PREFIX = "tcp/"
 TLS_PREFIX = "tls/"
 MAX_UNIX_PATH = 107  # sun_path is 108 bytes including the terminating NUL
+# The queued transport's settings: room per link for a few ticks of bursts (a busy but healthy reader loses
+# nothing), and the wait before a DROP put gives up on a full one (zenoh's default, stated).
+QUEUED = {"transport/link/tx/queue/size/data": 16,
+          "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 1000}  # us
 
 
 def validate_endpoint(endpoint: str) -> str:
@@ -78,6 +86,7 @@ def build_config(
                           "period_increase_factor": 2},
         "transport/unicast/lowlatency": bool(lowlatency),
         "transport/unicast/qos/enabled": not lowlatency,
+        **({} if lowlatency else QUEUED),
     }
     settings.update(extra or {})
     for path, value in settings.items():

@@ -19,7 +19,13 @@ class OnboardCore:
 
     The mission (`path`) is on board from take-off. When the down link goes silent the failsafe
     (services/onboard/failsafe.py) blends from the ground's messages to the mission on PD alone, and back when they
-    resume; `faults` lists each change as a Fault message for the mesh."""
+    resume; `faults` lists each change as a Fault message for the mesh.
+
+    A stale sample is dropped and counted (`rejected["stale"]`), never flown and never taken as the link being
+    back: one whose age on arrival exceeds the link's usual age (the least seen so far: a steady delay or clock
+    offset is not staleness) by more than HOLD_S, the longest a sample is flown; a preview sample once its own time
+    has passed by more than the playout's hold. A ground resumed after a hang sends such a backlog
+    (docs/reliability.md)."""
 
     HOLD_S = 0.5
 
@@ -47,6 +53,7 @@ class OnboardCore:
         self._gps_seq = 0
         self.playout = Playout()  # rct-da's preview (path messages with at_ns >= 0)
         self._rx = (-1, -1)  # the last path message to arrive: its stamp and arrival time (ns), echoed in fixes
+        self._age_floor: int | None = None  # the least age on arrival (ns) of the paper's path messages so far
 
     def on_ref(self, msg: Ref, k: int, t_rx_ns: int | None = None) -> None:
         """A path message visible at tick k, arrived at t_rx_ns (this clock; default the tick). The freshest by
@@ -57,6 +64,9 @@ class OnboardCore:
             self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             return
         t_rx_ns = round(k * self.dt * 1e9) if t_rx_ns is None else t_rx_ns
+        if self._stale(msg, t_rx_ns):
+            self.rejected["stale"] = self.rejected.get("stale", 0) + 1
+            return
         if t_rx_ns > self._rx[1]:
             self._rx = (msg.stamp_ns, t_rx_ns)
         if msg.at_ns >= 0:
@@ -71,6 +81,19 @@ class OnboardCore:
         r.x_d, r.y_d, r.z_d, r.vx_d, r.vy_d = msg.x_d, msg.y_d, msg.z_d, msg.vx_d, msg.vy_d
         r.cn_x, r.cn_y, r.cn_dot_x, r.cn_dot_y = msg.cn_x, msg.cn_y, msg.cn_dot_x, msg.cn_dot_y
         self.refs_used += 1
+
+    def _stale(self, msg: Ref, t_rx_ns: int) -> bool:
+        if msg.at_ns >= 0:
+            return t_rx_ns - msg.at_ns > to_ns(Playout.HOLD_S)
+        age = t_rx_ns - msg.stamp_ns
+        if self._age_floor is None or age < self._age_floor:
+            self._age_floor = age
+        return age - self._age_floor > to_ns(self.HOLD_S)
+
+    @property
+    def stale(self) -> int:
+        """Path messages dropped as stale."""
+        return self.rejected.get("stale", 0)
 
     def tick(self, k: int, pose: Pose):
         """Command for this tick and, every gps_every ticks, the GPS fix to send down the link (else None)."""

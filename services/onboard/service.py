@@ -4,7 +4,8 @@ failsafe, the LQR-PD command (to the plant), and every gps_every ticks a GPS fix
 The down link is emulated here, at its receiving end (services/mesh/linkend.py). Lockstep: before tick k it waits
 for every path message that could be visible at tick k, i.e. those sent `lookahead` ticks earlier or more. Wall
 clock: it acts on each pose as it comes; a pose handled after its command was due at the plant is a deadline miss.
-Changes of failsafe state go out on air/fault; at the end the compensation applied per tick goes to the launcher.
+Changes of failsafe state go out on air/fault, and so does its watchdog's trip (wall clock: its deadline misses
+over the run's budget, services/watchdog.py); at the end the compensation applied per tick goes to the launcher.
 """
 import numpy as np
 
@@ -14,6 +15,7 @@ from services.reports import ONBOARD_COLUMNS
 from services.mesh.linkend import LinkEnd
 from services.mesh.shell import main_for, recv, recv_valid
 from services.messages import Pose
+from services.watchdog import Watchdog
 
 
 async def body(shell):
@@ -29,6 +31,7 @@ async def body(shell):
     n, dt = opts.n_ticks, opts.dt
     due_after = max(opts.actuation_delay, 0.5) * dt  # when the plant flies this tick's command
     cn = np.empty((n, 2))
+    watch = None if shell.lockstep else Watchdog(opts.watchdog, n, "onboard")
     for k in range(n):
         pose = (await recv_valid(shell, poses, f"pose {k}", Pose, k)).msg  # one per tick, in order, both clocks
         down.drain()
@@ -44,6 +47,8 @@ async def body(shell):
             t_ns = round(now * 1e9)
             if now > k * dt + due_after:
                 shell.deadline_misses += 1
+                watch.misses(now, shell.deadline_misses, k + 1)
+                onboard.faults += watch.take()
         cmd_pub.put(cmd, t_ns)
         if gps is not None:
             gps_pub.put(gps, t_ns)
@@ -52,7 +57,8 @@ async def body(shell):
         cn[k] = (onboard.ref.cn_x, onboard.ref.cn_y)
     await down.finish(opts.n_samples, recv)  # the ground sends one per sample
     await shell.report(graph.REPORT_ONBOARD, ONBOARD_COLUMNS, cn)
-    shell.done({"refs_used": onboard.refs_used, "link_down": down.receiver.link.stats_dict()})
+    shell.done({"refs_used": onboard.refs_used, "stale_refs": onboard.stale,
+                "link_down": down.receiver.link.stats_dict()})
 
 
 def main():

@@ -6,7 +6,9 @@ pace-maker. Wall clock: pose at t_k, then the newest command computed for a tick
 the tick's deadline (t_k; t_k + dt/2 with no actuation delay); commands for later ticks wait for their turn. A tick
 whose own command is not there is a deadline miss: the previous command is held over, and counted. A pose's stamp
 is its tick time; its attachment the time it was actually published. At the end the plant sends its per-tick
-rows (time, state, applied command) to the launcher.
+rows (time, state, applied command) to the launcher. In wall clock its watchdog (services/watchdog.py) judges the
+plant's deadline misses (a command missing, or a tick started a whole period late) and the flight envelope; a trip
+is a fault on heli/fault.
 """
 import json
 import os
@@ -21,6 +23,7 @@ from services.reports import PLANT_COLUMNS
 from services.mesh.shell import main_for, recv_valid
 from services.messages import Cmd
 from services.rejects import Rejected, check_message
+from services.watchdog import Watchdog
 
 PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
 
@@ -59,10 +62,17 @@ async def body(shell):
     queue = CommandQueue()
     delay = opts.actuation_delay
     next_report = loop_start = wall_seconds()
+    watch = None
+    if not shell.lockstep:
+        watch = Watchdog(opts.watchdog, n, "plant")
+        fault_pub = shell.publisher(graph.FAULTS_PLANT, required=False)
+        path = opts.path
     for k in range(n):
         t = k * dt
+        late = False
         if not shell.lockstep:
             await shell.clock.sleep_until(t)
+            late = shell.clock.now() > t + dt  # this tick started after the next one was due
         pose = plant.pose()
         pose_pub.put(pose, to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
         j = k - delay  # the command that takes effect now was computed at tick j
@@ -81,11 +91,18 @@ async def body(shell):
                     shell.rejections.reject(item.key, exc)
             cmd = queue.due(j)
             if cmd is None or cmd.seq != j:
-                shell.deadline_misses += 1
+                late = True
             cmd = cmd or plant.hold_command()
         s = plant.state
         rows[k] = (t, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped)
         plant.advance(cmd)
+        if watch is not None:
+            shell.deadline_misses += late
+            (x_d, y_d, _), _, _ = path.sample(t)
+            watch.misses(t, shell.deadline_misses, k + 1)
+            watch.envelope(t, s[0], s[1], s[6], s[7], x_d, y_d)
+            if watch.faults:
+                shell.put_faults(fault_pub, watch.take())
         if wall_seconds() >= next_report:
             next_report = wall_seconds() + PROGRESS_EVERY_S
             shell.progress(t, json.dumps({"x": s[0], "y": s[1]}))

@@ -1,0 +1,45 @@
+"""What the logger missed (pure): gaps in the per-key seq of keys whose seq counts every put of their owner.
+
+In wall clock a put never waits for a reader that falls behind (docs/reliability.md): what the logger could not
+take in time is lost on its link, and it learns so from the seqs. The aircraft's keys (graph.SEQUENCED) run from 0
+to the end of the flight; a status key's seq starts again at 0 when its service is respawned. A jump further than
+`max_gap` is not believed (a forgery on an open mesh) and is counted as a rejection instead.
+"""
+from __future__ import annotations
+
+from services import graph
+from services.rejects import Rejections
+
+
+class Gaps:
+    def __init__(self, prefix: str, max_gap: int, rejected: Rejections):
+        self._keys = {prefix + k for k in graph.SEQUENCED}
+        self._ctl = prefix + graph.ctl("")
+        self._next: dict[str, int] = {}
+        self.lost: dict[str, int] = {}  # key -> messages missing between those recorded
+        self.max_gap = max_gap
+        self.rejected = rejected
+
+    def see(self, key: str, seq: int) -> None:
+        if key not in self._keys and not key.startswith(self._ctl):
+            return
+        expect = self._next.get(key)
+        if expect is not None and seq > expect:
+            if seq - expect > self.max_gap:
+                self.rejected.add(key, "seq jump", f"{seq}, expected {expect}")
+                return
+            self.lost[key] = self.lost.get(key, 0) + seq - expect
+        if expect is None or seq >= expect or key.startswith(self._ctl):  # a status seq restarts with its service
+            self._next[key] = seq + 1
+
+    @property
+    def any(self) -> bool:
+        return bool(self.lost)
+
+
+def lost(gaps: dict[str, int], short: dict[str, list[int]]) -> dict[str, int]:
+    """Per key, the messages missing from the segment: seq gaps, or fewer than announced, whichever says more."""
+    out = dict(gaps)
+    for key, (got, announced) in short.items():
+        out[key] = max(out.get(key, 0), announced - got)
+    return {k: n for k, n in sorted(out.items()) if n > 0}
