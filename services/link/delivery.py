@@ -103,12 +103,15 @@ class LinkReceiver:
             self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             raise
 
-    def arrive(self, msg, nbytes: int, now_ns: int | None = None) -> list[int]:
-        """Apply the link to a message sent at msg.stamp_ns; returns its delivery times in ns ([] = lost).
-        Raises Rejected (counted) for a message the link must not take (see check)."""
+    def arrive(self, msg, nbytes: int, now_ns: int | None = None, put_ns: int | None = None) -> list[int]:
+        """Apply the link to a message sent at msg.stamp_ns, or at `put_ns` if it was put later than its stamp
+        says (wall clock: a sender catching up after a hang; never later than `now_ns`); returns its delivery
+        times in ns ([] = lost). Raises Rejected (counted) for a message the link must not take (see check)."""
         self.check(msg, nbytes, now_ns)
         self._last_stamp = msg.stamp_ns
         t_s_ns = msg.stamp_ns if self._send_ns is None else self._send_ns(msg.stamp_ns)
+        if put_ns is not None:
+            t_s_ns = max(t_s_ns, put_ns if now_ns is None else min(put_ns, now_ns))
         copies = [to_ns(t) for t in self.link.send(from_ns(t_s_ns), nbytes)]
         for t_d_ns in copies:
             self.deliveries.add(msg, t_d_ns, t_s_ns)

@@ -3,7 +3,9 @@
 Every arriving message goes through the link model in the order it was sent. Each delivered copy is published on
 the delivered-side key (payload byte for byte, attachment = delivery time), a lost one as a Lost notice, and
 LinkStats every STATS_EVERY messages (services/link/delivery.py). Sim clock: published at once, stamped with the
-(possibly future) delivery time. Wall clock: each copy is published when its delivery time comes.
+(possibly future) delivery time. Wall clock: each copy is published when its delivery time comes, counted from
+when the message was put (its attachment) if that is later than its stamp: a sender's backlog after a hang
+arrives late, and the onboard judges it so (services/onboard/core.py).
 """
 from __future__ import annotations
 
@@ -49,7 +51,7 @@ class LinkEnd:
         msg = item.msg
         now_ns = to_ns(self._tick * self.shell.opts.dt) if self.shell.lockstep else to_ns(self.shell.clock.now())
         try:
-            copies = self.receiver.arrive(msg, len(item.raw), now_ns)
+            copies = self.receiver.arrive(msg, len(item.raw), now_ns, None if self.shell.lockstep else item.t_ns)
         except Rejected as exc:  # the message's fault: dropped, counted, the run goes on
             self.shell.rejections.reject(self.src_key, exc)
             return
