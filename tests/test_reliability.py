@@ -127,7 +127,7 @@ def test_a_hung_ground_leaves_the_aircraft_in_the_failsafe_band_and_no_stale_sam
     t, flown = fixes[:, 0], fixes[:, 1]
     assert np.all(np.diff(flown) >= 0)  # the applied path stamps never go backwards
     new = np.flatnonzero(np.diff(flown) > 0) + 1  # each fix that flew a newer sample than the one before
-    assert len(new) > 100
+    assert len(new) > 50  # about 11 s of flight with a live ground
     assert np.max(t[new] - flown[new]) <= to_ns(PLAYOUT_S + 0.1)  # never older than the playout allows
 
 

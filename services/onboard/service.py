@@ -48,7 +48,8 @@ async def body(shell):
             if now > k * dt + due_after:
                 shell.deadline_misses += 1
                 watch.misses(now, shell.deadline_misses, k + 1)
-                onboard.faults += watch.take()
+                if watch.faults:
+                    shell.put_faults(fault_pub, watch.take())
         cmd_pub.put(cmd, t_ns)
         if gps is not None:
             gps_pub.put(gps, t_ns)
