@@ -14,9 +14,7 @@ PREFIX = "watchdog: "
 
 @dataclass(frozen=True)
 class WatchdogConfig:
-    # Deadline misses allowed per 1000 ticks of the run (plant, onboard: each). A hung observer costs none; a
-    # loaded 2-core machine a few (a respawned ground's imports); a storm hundreds.
-    misses_per_1000: float = 10.0
+    misses_per_1000: float = 10.0  # deadline misses allowed per 1000 ticks of the run, plant and onboard each
     max_error_m: float = 3.0  # envelope: horizontal distance from the path, m
     max_tilt_rad: float = 1.0  # envelope: |roll| and |pitch|, rad
 
