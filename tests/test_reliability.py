@@ -13,7 +13,7 @@ import pytest
 from services import graph
 from services.clock import to_ns
 from services.inprocess import run as run_inprocess
-from services.logger.losses import Gaps, lost
+from services.logger.losses import Gaps
 from services.logger.reader import read_metadata
 from services.messages import Ref
 from services.options import OptionError, build
@@ -194,8 +194,15 @@ def test_logger_gaps_count_what_fell_behind_and_refuse_a_forged_jump():
     gaps.see("r/" + graph.REF, 40)  # a link's delivered side: its own losses are the link's, not counted
     assert gaps.lost == {"r/" + graph.POSE: 5, "r/" + graph.ctl("ground"): 3}
     assert rejected.counts["r/" + graph.CMD] == {"seq jump": 1}
-    assert lost(gaps.lost, {"r/" + graph.POSE: [4, 12], "r/x": [1, 2]}) == {"r/" + graph.POSE: 8, "r/x": 1,
-                                                                             "r/" + graph.ctl("ground"): 3}
+    announced = {"r/" + graph.POSE: 14, "r/" + graph.CMD: 5, "r/" + graph.GPS_SENT: 9, "r/x": 2}
+    assert gaps.missing(announced) == {"r/" + graph.POSE: 8, "r/" + graph.CMD: 4, "r/" + graph.ctl("ground"): 3}
+
+
+def test_a_respawned_loggers_segment_lacks_nothing_it_could_have_had():
+    gaps = Gaps("r/", 1000, Rejections("logger"))
+    for seq in range(500, 1000):  # it joined at pose 500; the earlier ones are in the segment before
+        gaps.see("r/" + graph.POSE, seq)
+    assert gaps.missing({"r/" + graph.POSE: 1000}) == {}
 
 
 @pytest.mark.parametrize("name, value", [("misses_per_1000", 0), ("max_error_m", "3"), ("max_tilt_rad", -1.0)])

@@ -37,9 +37,12 @@ class Gaps:
         return bool(self.lost)
 
 
-def lost(gaps: dict[str, int], short: dict[str, list[int]]) -> dict[str, int]:
-    """Per key, the messages missing from the segment: seq gaps, or fewer than announced, whichever says more."""
-    out = dict(gaps)
-    for key, (got, announced) in short.items():
-        out[key] = max(out.get(key, 0), announced - got)
-    return {k: n for k, n in sorted(out.items()) if n > 0}
+    def missing(self, announced: dict[str, int]) -> dict[str, int]:
+        """Per key, the messages missing from the segment since its first: the gaps, and on the aircraft's keys
+        those after the last one recorded that their owner announced. What came before a respawned logger's
+        first message is in an earlier segment, not lost (the drain's `short` still counts it)."""
+        out = dict(self.lost)
+        for key in self._keys:
+            if key in self._next and announced.get(key, 0) > self._next[key]:
+                out[key] = out.get(key, 0) + announced[key] - self._next[key]
+        return {k: n for k, n in sorted(out.items()) if n > 0}

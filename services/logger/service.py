@@ -18,7 +18,8 @@ End of run (drain protocol):
     "lost": {key: n}, "complete": bool}').
 
 Losses (wall clock: the mesh drops what a reader that falls behind cannot take, docs/reliability.md): seq gaps on
-the keys that count every put (services/logger/losses.py) and what fell short of the announced counts. A segment
+the keys that count every put, and the aircraft's messages announced after the last one recorded
+(services/logger/losses.py). A segment
 with losses gets a "segment" metadata record {"complete": "false", "lost": JSON}, and once it has seen a gap the
 drain ends when every service is done and nothing new came for QUIET_S (the missing messages will not come).
 """
@@ -34,7 +35,7 @@ import sys
 from services import graph
 from services import messages
 from services.clock import wall_seconds
-from services.logger.losses import Gaps, lost as segment_losses
+from services.logger.losses import Gaps
 from services.logger.recorder import Recorder, run_metadata
 from services.mesh.tap import untap
 from services.viewer.core import CHANNELS as VIEW_CHANNELS, ViewCore
@@ -190,7 +191,7 @@ async def record(args, tree: dict) -> int:
                 consume(sub.drain())
                 reason = "cancelled (SIGTERM/Ctrl-C)"
             finally:
-                missing = segment_losses(gaps.lost, drain.short(counts))
+                missing = gaps.missing(drain.announced)
                 if missing:
                     _mark_incomplete(rec, missing)
                 rec.close()
