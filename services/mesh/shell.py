@@ -124,6 +124,8 @@ class Shell:
         self._required: list[Pub] = []  # publishers the barrier waits to see matched
         self._tap: Tap | None = None
         self.expected = [s for s in args.expect.split(",") if s]
+        if not self.lockstep and name in graph.AIRCRAFT:
+            _raise_priority()
         if not self.lockstep and getattr(args, "lowlatency", False):
             logging.getLogger(name).warning("wall clock on the low-latency transport: a reader that stops reading "
                                             "can hold this service's puts (start it with --no-lowlatency)")
@@ -254,6 +256,21 @@ class Shell:
         if not self.lockstep:
             body["deadline_misses"] = self.deadline_misses
         self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
+
+
+def _raise_priority() -> None:
+    """At 1x the aircraft's deadlines are real: ask the scheduler to prefer the plant and the onboard over the
+    ground's and the observers' work, a respawn's imports included (needs CAP_SYS_NICE; else as is). Linux keeps a
+    nice value per thread: zenoh's threads, already running, carry the messages the loop waits for."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, -10)
+        except OSError:
+            pass
 
 
 class _Watchdog:

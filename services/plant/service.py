@@ -11,7 +11,6 @@ plant's deadline misses (a command missing, or a tick started a whole period lat
 is a fault on heli/fault.
 """
 import json
-import os
 
 import numpy as np
 
@@ -54,8 +53,6 @@ async def body(shell):
     plant = make_plant(opts)
     pose_pub = shell.publisher(graph.POSE)
     cmds = shell.subscribe(graph.CMD)
-    if not shell.lockstep:
-        _raise_priority()
     await shell.start()
     n, dt = opts.n_ticks, opts.dt
     rows = np.empty((n, PLANT_ROW))
@@ -109,14 +106,6 @@ async def body(shell):
     loop_wall = wall_seconds() - loop_start  # the run itself, start-up excluded (the in-process figure's scope)
     await shell.report(graph.REPORT_PLANT, PLANT_COLUMNS, rows)
     shell.done({"loop_wall_s": round(loop_wall, 4)})
-
-
-def _raise_priority() -> None:
-    """At 1x the plant sets the loop's period: ask the scheduler to prefer it (needs CAP_SYS_NICE; else as is)."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, -10)
-    except OSError:
-        pass
 
 
 def main():
