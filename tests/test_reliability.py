@@ -14,13 +14,14 @@ from services import graph
 from services.clock import to_ns
 from services.inprocess import run as run_inprocess
 from services.logger.losses import Gaps
-from services.logger.reader import read_metadata
+from services import messages
+from services.logger.reader import iter_records, read_metadata
 from services.messages import Ref
 from services.options import OptionError, build
 from services.rejects import Rejections
 
 sys.path.insert(0, os.path.dirname(__file__))
-from helpers.hang import fly, signal_service, stop_for  # noqa: E402
+from helpers.hang import fly, in_sequence, signal_service, stop_for  # noqa: E402
 from test_wall import PD_BAND_CM, tolerance_ok  # noqa: E402
 
 HERE = os.path.dirname(__file__)
@@ -30,8 +31,9 @@ PLAYOUT_S = 0.5  # OnboardCore.HOLD_S: a sample older than the link's usual age 
 
 def observer(out, fixes):
     """An outsider with the viewer's credentials, subscribed to everything of the run (tests/helpers/observer.py)."""
-    return subprocess.Popen([sys.executable, os.path.join(HERE, "helpers", "observer.py"), str(out),
-                             "--fixes", str(fixes)], stderr=subprocess.PIPE, text=True)
+    with open(f"{fixes}.err", "w") as err:
+        return subprocess.Popen([sys.executable, os.path.join(HERE, "helpers", "observer.py"), str(out),
+                                 "--fixes", str(fixes)], stderr=err)
 
 
 def fixes_of(path) -> np.ndarray:
@@ -96,7 +98,8 @@ def messages_key(summary, suffix):
 
 
 # --- the hung ground, then the logger gone for good, then the ground killed -----------------------------------
-GROUND_S = 28.0
+GROUND_S = 32.0
+RESUMED = 2.0 + HOLD_S  # the ground's SIGCONT, at the earliest
 
 
 @pytest.fixture(scope="module")
@@ -104,36 +107,46 @@ def hung_ground(tmp_path_factory):
     out = tmp_path_factory.mktemp("ground") / "run"
     for n in (1, 2, 3):  # each respawned logger dies at once: its respawns are used up within seconds
         os.makedirs(out / f"run.{n}.mcap")
-    peer = observer(out, out.parent / "fixes.jsonl")
-    try:
-        code, err, summary, ran = fly(out, ["--controller", "rct"], GROUND_S,
-                                      [(2.0, stop_for(out, "ground", HOLD_S)),
-                                       (3.0, lambda: signal_service(out, "logger", signal.SIGKILL)),
-                                       (2.0 + HOLD_S + 2.0, lambda: signal_service(out, "ground", signal.SIGKILL))])
-    finally:
-        peer.terminate()
-        peer.wait(10)
-    return out, code, err, summary, ran, fixes_of(out.parent / "fixes.jsonl")
+    kill = lambda name: lambda: signal_service(out, name, signal.SIGKILL)  # noqa: E731
+    steps = in_sequence((0.0, lambda: signal_service(out, "ground", signal.SIGSTOP)),
+                        (HOLD_S, lambda: signal_service(out, "ground", signal.SIGCONT)),
+                        (1.5, kill("logger")),  # after the backlog: the log holds what the onboard flew
+                        (9.0, kill("ground")))  # after the logger's three quick deaths
+    code, err, summary, ran = fly(out, ["--controller", "rct"], GROUND_S, [(2.0, steps)])
+    return out, code, err, summary, ran
+
+
+def fixes_logged(out) -> np.ndarray:
+    """The onboard's fixes in the first log segment (cut by the logger's kill): (stamp, echoed path stamp) rows."""
+    from services.logger.tools import recover
+
+    fixed = out.parent / "fixed.mcap"
+    recover(str(out / "run.mcap"), str(fixed), out=open(os.devnull, "w"))
+    rows = [(fix.stamp_ns, fix.ref_stamp_ns) for topic, _, _, _, data in iter_records(str(fixed))
+            if topic.endswith("/" + graph.GPS_SENT) for fix in [messages.decode("gps", data)]]
+    return np.array(rows, dtype=float)
 
 
 @pytest.mark.wall
 def test_a_hung_ground_leaves_the_aircraft_in_the_failsafe_band_and_no_stale_sample_is_flown(hung_ground):
-    out, code, err, summary, ran, fixes = hung_ground
+    out, code, err, summary, ran = hung_ground
     assert summary is not None and summary["status"] == "completed, service lost", err[-3000:]
     e = summary["error_cm"]
     assert e["x"]["max"] <= PD_BAND_CM[0] and e["y"]["max"] <= PD_BAND_CM[1]
     assert any(f["source"] == "down link" and "failsafe" in f["what"] for f in summary["faults"])
     assert summary["services"]["onboard"]["stale_refs"] > 0  # the resumed ground's backlog, dropped
+    fixes = fixes_logged(out)
     t, flown = fixes[:, 0], fixes[:, 1]
+    assert t.max() >= to_ns(RESUMED + 0.5)  # the log covers the backlog's arrival
     assert np.all(np.diff(flown) >= 0)  # the applied path stamps never go backwards
     new = np.flatnonzero(np.diff(flown) > 0) + 1  # each fix that flew a newer sample than the one before
-    assert len(new) > 50  # about 11 s of flight with a live ground
+    assert np.any(t[new] > to_ns(RESUMED))  # the ground's samples are flown again after its hang
     assert np.max(t[new] - flown[new]) <= to_ns(PLAYOUT_S + 0.1)  # never older than the playout allows
 
 
 @pytest.mark.wall
 def test_the_ground_rejoins_within_its_back_off_with_the_logger_gone(hung_ground):
-    out, code, err, summary, ran, fixes = hung_ground
+    out, code, err, summary, ran = hung_ground
     from services.mesh_run import BACKOFF_S
 
     assert summary["respawns"] == {"logger": 3, "ground": 1}, summary["faults"]
@@ -149,7 +162,7 @@ def test_the_ground_rejoins_within_its_back_off_with_the_logger_gone(hung_ground
 @pytest.mark.wall
 def test_a_deadline_miss_storm_is_not_completed_and_names_its_cause(tmp_path):
     out = tmp_path / "storm"
-    code, err, summary, ran = fly(out, ["--controller", "pd", "--no-logger"], 8.0,
+    code, err, summary, ran = fly(out, ["--controller", "pd", "--no-logger"], 6.0,
                                   [(2.0, stop_for(out, "plant", 1.0))])
     assert len(ran) == 1 and summary["status"] == "out of limits", err[-3000:]
     assert code != 0

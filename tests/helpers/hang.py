@@ -82,3 +82,13 @@ def _cont(pid: int) -> None:
         os.kill(pid, signal.SIGCONT)
     except ProcessLookupError:
         pass
+
+
+def in_sequence(*steps):
+    """An action: run (pause s, callable) steps one after the other on a thread, each pause from the step before,
+    so that their spacing does not depend on when the progress lines come."""
+    def run():
+        for pause, act in steps:
+            time.sleep(pause)
+            act()
+    return lambda: threading.Thread(target=run, daemon=True).start()
