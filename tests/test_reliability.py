@@ -10,11 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-from services import graph
+from services import graph, messages
 from services.clock import to_ns
 from services.inprocess import run as run_inprocess
 from services.logger.losses import Gaps
-from services import messages
 from services.logger.reader import iter_records, read_metadata
 from services.messages import Ref
 from services.options import OptionError, build
@@ -56,10 +55,10 @@ def hung_observers(tmp_path_factory):
     os.makedirs(out)
     peer = observer(out, out.parent / "fixes.jsonl")
     try:
+        stop_peer = in_sequence((0.0, lambda: os.kill(peer.pid, signal.SIGSTOP)),
+                                (HOLD_S, lambda: os.kill(peer.pid, signal.SIGCONT)))
         code, err, summary, ran = fly(out, ["--controller", "rct"], HUNG_S,
-                                      [(2.0, stop_for(out, "logger", HOLD_S)),
-                                       (2.0, lambda: os.kill(peer.pid, signal.SIGSTOP)),
-                                       (2.0 + HOLD_S, lambda: os.kill(peer.pid, signal.SIGCONT))])
+                                      [(2.0, stop_for(out, "logger", HOLD_S)), (2.0, stop_peer)])
     finally:
         os.kill(peer.pid, signal.SIGCONT)
         peer.terminate()
@@ -72,7 +71,7 @@ def hung_observers(tmp_path_factory):
 def test_a_hung_logger_and_observer_do_not_hold_the_aircraft(hung_observers):
     out, code, err, summary, ran, ref, fixes = hung_observers
     assert code == 0 and summary["status"] == "completed", err[-3000:]
-    assert len(ran) == 3  # both were stopped, for 15 s
+    assert len(ran) == 2  # both were stopped, for 15 s
     n = round(HUNG_S / 0.02)
     assert misses(summary, "plant") <= n / 1000 and misses(summary, "onboard") <= n / 1000
     # As an outsider with observer credentials, the stopped peer changed the flight by no more than 1x does.
@@ -85,16 +84,12 @@ def test_a_hung_logger_and_observer_do_not_hold_the_aircraft(hung_observers):
 def test_the_logger_that_fell_behind_counts_its_losses_and_marks_its_segment(hung_observers):
     out, code, err, summary, ran, ref, fixes = hung_observers
     report = summary["services"]["logger"]
-    pose = messages_key(summary, graph.POSE)
+    pose = messages.key(summary["run_id"], graph.POSE)
     assert report["complete"] is False and report["lost"][pose] > 100
     assert report["recorded"][pose] + report["lost"][pose] == round(HUNG_S / 0.02)  # every pose accounted for
     segment = read_metadata(out / "run.mcap")["segment"]
     assert segment["complete"] == "false" and json.loads(segment["lost"]) == report["lost"]
     assert any(f["source"] == "logger" and "segment run.mcap incomplete" in f["what"] for f in summary["faults"])
-
-
-def messages_key(summary, suffix):
-    return f"rotorlink/{summary['run_id']}/{suffix}"
 
 
 # --- the hung ground, then the logger gone for good, then the ground killed -----------------------------------
