@@ -6,10 +6,11 @@ pace-maker. Wall clock: pose at t_k, then the newest command computed for a tick
 the tick's deadline (t_k; t_k + dt/2 with no actuation delay); commands for later ticks wait for their turn. A tick
 whose own command is not there is a deadline miss: the previous command is held over, and counted. A pose's stamp
 is its tick time; its attachment the time it was actually published. At the end the plant sends its per-tick
-rows (time, state, applied command) to the launcher.
+rows (time, state, applied command) to the launcher. In wall clock its watchdog (services/watchdog.py) judges the
+plant's deadline misses (a command missing, or a tick started a whole period late) and the flight envelope; a trip
+is a fault on heli/fault.
 """
 import json
-import os
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from services.reports import PLANT_COLUMNS, PLANT_ROW
 from services.mesh.shell import main_for, recv_valid
 from services.messages import Cmd
 from services.rejects import Rejected, check_message
+from services.watchdog import Watchdog
 
 PROGRESS_EVERY_S = 0.5  # wall seconds between progress reports
 
@@ -50,18 +52,23 @@ async def body(shell):
     plant = make_plant(opts)
     pose_pub = shell.publisher(graph.POSE)
     cmds = shell.subscribe(graph.CMD)
-    if not shell.lockstep:
-        _raise_priority()
     await shell.start()
     n, dt = opts.n_ticks, opts.dt
     rows = np.empty((n, PLANT_ROW))
     queue = CommandQueue()
     delay = opts.actuation_delay
     next_report = loop_start = wall_seconds()
+    watch = None
+    if not shell.lockstep:
+        watch = Watchdog(opts.watchdog, n, "plant")
+        fault_pub = shell.publisher(graph.FAULTS_PLANT, required=False)
+        path = opts.path
     for k in range(n):
         t = k * dt
+        late = False
         if not shell.lockstep:
             await shell.clock.sleep_until(t)
+            late = shell.clock.now() > t + dt  # this tick started after the next one was due
         pose = plant.pose()
         pose_pub.put(pose, to_ns(t) if shell.lockstep else to_ns(shell.clock.now()))
         j = k - delay  # the command that takes effect now was computed at tick j
@@ -80,25 +87,24 @@ async def body(shell):
                     shell.rejections.reject(item.key, exc)
             cmd = queue.due(j)
             if cmd is None or cmd.seq != j:
-                shell.deadline_misses += 1
+                late = True
             cmd = cmd or plant.hold_command()
         s = plant.state
         rows[k] = (t, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped)
         plant.advance(cmd)
+        if watch is not None:
+            shell.deadline_misses += late
+            (x_d, y_d, _), _, _ = path.sample(t)
+            watch.misses(t, shell.deadline_misses, k + 1)
+            watch.envelope(t, s[0], s[1], s[6], s[7], x_d, y_d)
+            if watch.faults:
+                shell.put_faults(fault_pub, watch.take())
         if wall_seconds() >= next_report:
             next_report = wall_seconds() + PROGRESS_EVERY_S
             shell.progress(t, json.dumps({"x": s[0], "y": s[1]}))
     loop_wall = wall_seconds() - loop_start  # the run itself, start-up excluded (the in-process figure's scope)
     await shell.report(graph.REPORT_PLANT, PLANT_COLUMNS, rows)
     shell.done({"loop_wall_s": round(loop_wall, 4)})
-
-
-def _raise_priority() -> None:
-    """At 1x the plant sets the loop's period: ask the scheduler to prefer it (needs CAP_SYS_NICE; else as is)."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, -10)
-    except OSError:
-        pass
 
 
 def main():
