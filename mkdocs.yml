@@ -48,7 +48,7 @@ nav:
       - Security: security.md
       - Performance: performance.md
       - Errors and exit codes: errors.md
-      # Reliability (docs/reliability.md) goes here.
+      - Hung readers, watchdog, stale samples: reliability.md
   - Developers:
       - Conventions: conventions.md
       - Layout: layout.md
