@@ -25,8 +25,9 @@ class OnboardCore:
     A stale sample is dropped and counted (`rejected["stale"]`), never flown and never taken as the link being
     back: one whose age on arrival exceeds the link's usual age (the least seen so far: a steady delay or clock
     offset is not staleness) by more than HOLD_S, the longest a sample is flown; a preview sample once its own time
-    has passed by more than the playout's hold. A ground resumed after a hang sends such a backlog
-    (docs/reliability.md)."""
+    has passed by more than the playout flies its path (PATH_HOLD_S: until then a late preview is still flown, as
+    rct-da's are at delays of seconds while its playout delay converges). A ground resumed after a hang sends such
+    a backlog (docs/reliability.md)."""
 
     HOLD_S = 0.5
 
@@ -85,7 +86,7 @@ class OnboardCore:
 
     def _stale(self, msg: Ref, t_rx_ns: int) -> bool:
         if msg.at_ns >= 0:
-            return t_rx_ns - msg.at_ns > to_ns(Playout.HOLD_S)
+            return t_rx_ns - msg.at_ns > to_ns(Playout.PATH_HOLD_S)  # later than the playout would fly it
         age = t_rx_ns - msg.stamp_ns
         if self._age_floor is None or age < self._age_floor:
             self._age_floor = age
