@@ -16,11 +16,12 @@ from services.inprocess import run as run_inprocess
 from services.logger.losses import Gaps
 from services.logger.reader import iter_records, read_metadata
 from services.messages import Ref
+from services.mesh_run import MAX_RESPAWNS
 from services.options import OptionError, build
 from services.rejects import Rejections
 
 sys.path.insert(0, os.path.dirname(__file__))
-from helpers.hang import fly, in_sequence, signal_service, stop_for  # noqa: E402
+from helpers.hang import fly, in_sequence, kill_every_life, signal_service, stop_for  # noqa: E402
 from test_wall import PD_BAND_CM, tolerance_ok  # noqa: E402
 
 HERE = os.path.dirname(__file__)
@@ -100,13 +101,12 @@ RESUMED = 2.0 + HOLD_S  # the ground's SIGCONT, at the earliest
 @pytest.fixture(scope="module")
 def hung_ground(tmp_path_factory):
     out = tmp_path_factory.mktemp("ground") / "run"
-    for n in (1, 2, 3):  # each respawned logger dies at once: its respawns are used up within seconds
-        os.makedirs(out / f"run.{n}.mcap")
-    kill = lambda name: lambda: signal_service(out, name, signal.SIGKILL)  # noqa: E731
     steps = in_sequence((0.0, lambda: signal_service(out, "ground", signal.SIGSTOP)),
                         (HOLD_S, lambda: signal_service(out, "ground", signal.SIGCONT)),
-                        (1.5, kill("logger")),  # after the backlog: the log holds what the onboard flew
-                        (9.0, kill("ground")))  # after the logger's three quick deaths
+                        # after the backlog (the first segment holds what the onboard flew): the logger and each
+                        # of its respawns killed as it comes, until they are used up
+                        (1.5, kill_every_life(out, "logger", 1 + MAX_RESPAWNS)),
+                        (0.5, lambda: signal_service(out, "ground", signal.SIGKILL)))
     code, err, summary, ran = fly(out, ["--controller", "rct"], GROUND_S, [(2.0, steps)])
     return out, code, err, summary, ran
 

@@ -17,7 +17,9 @@ from services.mesh import Node, build_config, unix_mesh
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 pytestmark = pytest.mark.timeout(60)
 LOG_MS = [0, 10, 60, 61, 200, 350, 351, 500]  # recorded log times, irregular on purpose
-PACE_MS = 15.0  # pacing tolerance: the gaps are 50-150 ms; a loaded 2-core machine adds up to ~10 ms of wake-up
+# Pacing tolerance: the gaps are 50-150 ms; a loaded 2-core machine adds up to ~10 ms of wake-up. These tests run
+# with the CPU-bound ones (all at the same priority), not beside 1x flights, whose aircraft run at nice -10.
+PACE_MS = 15.0
 
 
 def pose(seq, stamp_ns):
@@ -82,7 +84,6 @@ def listen(mesh, key_expr, args, n_expected, timeout=15.0):
     return got
 
 
-@pytest.mark.wall
 def test_replay_at_1x_keeps_order_timing_bytes_and_attachment(log_file, mesh):
     recorded = list(iter_records(log_file))
     recorded = [r for r in recorded if not r[0].endswith("/foxglove")]
@@ -94,7 +95,6 @@ def test_replay_at_1x_keeps_order_timing_bytes_and_attachment(log_file, mesh):
         assert abs((g[3] - t0) * 1e3 - ms) < PACE_MS, [round((x[3] - t0) * 1e3, 2) for x in got]
 
 
-@pytest.mark.wall
 def test_replay_rate_prefix_topics_window(log_file, mesh):
     got = listen(mesh, "**", [log_file, "--rate", "2", "--prefix", "other/run", "--topics", "heli/pose",
                               "--start", "1.05", "--end", "1.4"], 3)

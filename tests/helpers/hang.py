@@ -39,6 +39,22 @@ def signal_service(out: str, name: str, sig: int) -> int:
     return pid
 
 
+def kill_every_life(out: str, name: str, lives: int, wait_s: float = 10.0):
+    """An action: SIGKILL `name`, then each of its respawns as soon as it appears, `lives` kills in all (the
+    launcher's respawns used up)."""
+    def act():
+        killed = None
+        for _ in range(lives):
+            deadline = time.monotonic() + wait_s
+            while (pid := service_pid(out, name)) in (None, killed) and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if pid in (None, killed):
+                return
+            os.kill(pid, signal.SIGKILL)
+            killed = pid
+    return act
+
+
 def fly(out, args: list[str], duration: float, actions=(), timeout: float = 120.0):
     """`python -m services.launch circle --clock wall --duration D --out OUT *args`; `actions`: (run time s,
     callable) pairs, each called once the progress passes its time. Returns (exit code, stderr, summary or None,
