@@ -20,10 +20,12 @@ step: $(STAMP)
 	$(BIN)/python -m services.launch step $(ARGS)
 
 # Two phases: the CPU-bound tests on both cores, then the wall-clock ones (mostly asleep at 1x) side by side,
-# so that no timing test shares the machine with a CPU-bound one. Exit 5 (nothing selected) is not a failure.
+# so that no timing test shares the machine with a CPU-bound one. Module-scoped flights stay on one worker
+# (loadscope; loadgroup with xdist_group marks), else each worker would fly them again. Exit 5 (nothing selected)
+# is not a failure.
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist worksteal -m "not wall" $(ARGS) || [ $$? -eq 5 ]
-	$(BIN)/python -m pytest -n 4 --dist worksteal -m wall $(ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m pytest -n 2 --dist loadscope -m "not wall" $(ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m pytest -n 4 --dist loadgroup -m wall $(ARGS) || [ $$? -eq 5 ]
 
 bench: $(STAMP)
 	for f in bench/*.py; do $(BIN)/python $$f || exit 1; done

@@ -69,6 +69,7 @@ def hung_observers(tmp_path_factory):
 
 
 @pytest.mark.wall
+@pytest.mark.xdist_group("hung_observers")  # one flight: both on one worker
 def test_a_hung_logger_and_observer_do_not_hold_the_aircraft(hung_observers):
     out, code, err, summary, ran, ref, fixes = hung_observers
     assert code == 0 and summary["status"] == "completed", err[-3000:]
@@ -82,6 +83,7 @@ def test_a_hung_logger_and_observer_do_not_hold_the_aircraft(hung_observers):
 
 
 @pytest.mark.wall
+@pytest.mark.xdist_group("hung_observers")  # one flight: both on one worker
 def test_the_logger_that_fell_behind_counts_its_losses_and_marks_its_segment(hung_observers):
     out, code, err, summary, ran, ref, fixes = hung_observers
     report = summary["services"]["logger"]
@@ -123,6 +125,7 @@ def fixes_logged(out) -> np.ndarray:
 
 
 @pytest.mark.wall
+@pytest.mark.xdist_group("hung_ground")  # one flight: both on one worker
 def test_a_hung_ground_leaves_the_aircraft_in_the_failsafe_band_and_no_stale_sample_is_flown(hung_ground):
     out, code, err, summary, ran = hung_ground
     assert summary is not None and summary["status"] == "completed, service lost", err[-3000:]
@@ -140,6 +143,7 @@ def test_a_hung_ground_leaves_the_aircraft_in_the_failsafe_band_and_no_stale_sam
 
 
 @pytest.mark.wall
+@pytest.mark.xdist_group("hung_ground")  # one flight: both on one worker
 def test_the_ground_rejoins_within_its_back_off_with_the_logger_gone(hung_ground):
     out, code, err, summary, ran = hung_ground
     from services.mesh_run import BACKOFF_S
