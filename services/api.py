@@ -234,7 +234,7 @@ def _from_log(path: str) -> Flight:
     summary = make_summary(opts, arrays, 0.0, opts.mode)
     summary["wall_s"] = None  # not in the log
     run_id = meta.get("run", "")
-    keys = [messages.key(run_id, k) for k in (graph.FAULTS_AIR, graph.FAULTS_GROUND, graph.FAULTS_RUN)]
+    keys = [messages.key(run_id, k) for k in graph.FAULTS]
     summary["faults"] = fault_list([m for ms in load_series(path, keys).values() for m in ms])
     summary["run_id"] = run_id
     return Flight(summary, arrays, os.path.dirname(os.path.abspath(path)))

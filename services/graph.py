@@ -26,6 +26,7 @@ FAULTS_AIR = "air/fault"  # the onboard's failsafe state changes (and its watchd
 FAULTS_PLANT = "heli/fault"  # the plant's watchdog: its deadlines, the flight envelope (services/watchdog.py)
 FAULTS_GROUND = "ground/fault"  # the ground's view of the up link
 FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher saw them
+FAULTS = (FAULTS_AIR, FAULTS_PLANT, FAULTS_GROUND, FAULTS_RUN)  # every fault key, for those that read them all
 REPORT_PLANT = "report/plant"  # the plant's per-tick rows, at the end (report/<service>)
 REPORT_ONBOARD = "report/onboard"  # the compensation the onboard applied per tick, at the end
 CTL = "ctl"  # ctl/<service>: each service's Status

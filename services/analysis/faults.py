@@ -19,7 +19,7 @@ from services.analysis.load import resolve  # noqa: E402
 from services.logger.reader import LogFileError, iter_records, read_metadata  # noqa: E402
 from services.options import build  # noqa: E402
 
-FAULT_KEYS = (graph.FAULTS_AIR, graph.FAULTS_PLANT, graph.FAULTS_GROUND, graph.FAULTS_RUN)
+FAULT_KEYS = graph.FAULTS
 COLOURS = {"down": "tab:red", "up": "tab:blue"}
 
 

@@ -102,7 +102,7 @@ class ViewCore:
         stats = {key: d for d, key in graph.STATS.items()}
         self._handlers = {graph.POSE: self._pose, graph.CMD: self._cmd, graph.REF_SENT: self._cn,
                           graph.GPS_SENT: self._cn_applied}
-        for key in (graph.FAULTS_AIR, graph.FAULTS_GROUND, graph.FAULTS_RUN):
+        for key in graph.FAULTS:
             self._handlers[key] = lambda m, t, key=key: self._fault(m, key)
         for key, d in delivered.items():
             self._handlers[key] = lambda m, t, key=key, d=d: self._delivered(d, m, t)
