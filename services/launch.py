@@ -163,9 +163,14 @@ def prepare_out(out: str, mesh: bool) -> None:
 
 
 def fly(args) -> int:
-    from services import outputs
+    with usage.sigint_after():  # the heavy imports, a Ctrl-C among them held until they are done
+        from services import outputs
 
-    opts = options_from_args(args)
+        opts = options_from_args(args)
+        if opts.mode == "in-process":
+            import services.inprocess  # noqa: F401
+        else:
+            import services.mesh_run  # noqa: F401
     if args.live is not None:
         check_live(args.live, opts)
     out = opts.out or default_out(opts)

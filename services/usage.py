@@ -86,6 +86,22 @@ def finite(value, option: str):
 
 
 @contextlib.contextmanager
+def sigint_after():
+    """Hold a Ctrl-C that comes while the block imports the heavy libraries, and raise it as KeyboardInterrupt
+    once the block is done. Inside an import it can be lost (a library's `except:` around an optional import
+    swallowed it: the run then flew on) or end the process by the signal (exit -2, seen 1 run in 6 on a cold
+    start); blocked, it waits as a pending signal and arrives where `run` turns it into exit 130."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+@contextlib.contextmanager
 def deferred_sigint():
     """Hold Ctrl-C while the block runs (a cleanup that a second Ctrl-C must not cut short); `run` then ends the
     command with exit 130. Not raised after the block: it may run inside an event loop that is stopping."""
