@@ -25,7 +25,7 @@ step: $(STAMP)
 # is not a failure.
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadscope -m "not wall" $(ARGS) || [ $$? -eq 5 ]
-	$(BIN)/python -m pytest -n 4 --dist loadgroup -m wall $(ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -m wall $(ARGS) || [ $$? -eq 5 ]
 
 bench: $(STAMP)
 	for f in bench/*.py; do $(BIN)/python $$f || exit 1; done

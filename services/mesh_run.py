@@ -200,6 +200,11 @@ class Run:
         if self.opts.clock != "wall" or name in graph.AIRCRAFT or self.epoch is None:
             return "fail"
         n = self.respawns.get(name, 0)
+        children = self.sup.children
+        # The flight is over: a respawn could only wait at the barrier for an aircraft that is gone.
+        if any(a in children and children[a].proc.poll() is not None for a in graph.AIRCRAFT):
+            self._fault(name, f"lost ({describe(child.proc.returncode)}) after the flight: not respawned")
+            return "dropped"
         if n >= MAX_RESPAWNS:
             self._fault(name, f"lost ({describe(child.proc.returncode)}) after {n} respawns: flying on without it")
             return "dropped"

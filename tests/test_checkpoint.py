@@ -124,7 +124,7 @@ def test_on_the_mesh_a_nan_checkpoint_is_rejected_and_the_flight_goes_on(tmp_pat
     the ground is killed; the respawned one names the rejection, flies a new network, and the run completes."""
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "services.launch", "circle", "--clock", "wall", "--controller",
-                             "rct", "--duration", "9", "--quiet", "--out", str(out)], cwd=ROOT,
+                             "rct", "--duration", "20", "--quiet", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         ckpt = out / checkpoint.FILE
