@@ -168,21 +168,17 @@ def fly(args) -> int:
 
         opts = options_from_args(args)
         if opts.mode == "in-process":
-            import services.inprocess  # noqa: F401
+            from services.inprocess import run
         else:
-            import services.mesh_run  # noqa: F401
+            from services.mesh_run import MeshError, run_mesh
     if args.live is not None:
         check_live(args.live, opts)
     out = opts.out or default_out(opts)
     prepare_out(out, opts.mode == "mesh")
     try:
         if opts.mode == "in-process":
-            from services.inprocess import run
-
             summary, series = run(opts)
         else:
-            from services.mesh_run import MeshError, run_mesh
-
             try:
                 summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live)
             except MeshError as exc:

@@ -93,6 +93,7 @@ class Run:
         self.epoch: float | None = None
         self.clock = WallClock()
         self._fault_pub = None
+        self.progress: Progress | None = None  # from the flight's start
 
     def key(self, suffix: str) -> str:
         return messages.key(self.run_id, suffix)
@@ -254,8 +255,8 @@ class Run:
                 msg = item.msg
                 if isinstance(msg, messages.Fault):
                     self.faults.append(msg)
-                    if not self.quiet and msg.what.startswith(watchdog.PREFIX):
-                        print(f"  fault at t = {msg.stamp_ns * 1e-9:.2f} s: {msg.source}: {msg.what}", file=sys.stderr)
+                    if msg.what.startswith(watchdog.PREFIX):
+                        self._say(msg)
                 elif isinstance(msg, messages.Series) and item.key == self.key(graph.report(msg.service)):
                     parts = self.series.setdefault(msg.service, reports.Parts())
                     if not parts.add(msg):
@@ -271,21 +272,25 @@ class Run:
                 return
             await asyncio.sleep(POLL_S)
 
-    def _fault(self, source: str, what: str) -> None:
-        t = self._now()
-        f = messages.Fault(stamp_ns=max(0, to_ns(t)), seq=len(self.faults), source=source, what=what)
+    def _fault(self, source: str, what: str, t: float | None = None, say: bool = True) -> None:
+        """A fault of the run at `t` (default now): kept, said, and put on the launcher's fault key."""
+        f = messages.Fault(stamp_ns=max(0, to_ns(self._now() if t is None else t)), seq=len(self.faults),
+                           source=source, what=what)
         self.faults.append(f)
-        if not self.quiet:
-            print(f"  fault at t = {t:.2f} s: {source}: {what}", file=sys.stderr)
+        if say:
+            self._say(f)
         if self._fault_pub is not None:
             self._fault_pub.put(f, f.stamp_ns)
+
+    def _say(self, f: messages.Fault) -> None:
+        if not self.quiet:
+            print(f"  fault at t = {f.stamp_ns * 1e-9:.2f} s: {f.source}: {f.what}", file=sys.stderr)
 
     def _now(self) -> float:
         """The run's time: the wall clock's from its epoch; in sim clock the plant's last reported (0 before)."""
         if self.epoch is not None:
             return self.clock.now()
-        progress = getattr(self, "progress", None)
-        return progress.t if progress is not None else 0.0
+        return self.progress.t if self.progress is not None else 0.0
 
     def _problems(self) -> dict:
         """A logger whose recording stopped early (a full disk): a fault at that time, and a problem of the run."""
@@ -295,8 +300,7 @@ class Run:
                 and math.isfinite(stopped["t"]) and isinstance(stopped.get("why"), str)):
             return {}
         t, why = stopped["t"], stopped["why"]
-        self.faults.append(messages.Fault(stamp_ns=max(0, to_ns(t)), seq=len(self.faults), source="logger",
-                                          what=f"recording stopped: {why}"))
+        self._fault("logger", f"recording stopped: {why}", t, say=False)  # the launcher says "disk full" itself
         name = os.path.basename(str(report.get("file", "run.mcap")))
         return {"problems": [f"{name}: recording stopped at t = {t:.2f} s ({why})"], "disk_full": why == "disk full"}
 

@@ -96,12 +96,12 @@ async def body(shell):
             shell.deadline_misses += late
             (x_d, y_d, _), _, _ = path.sample(t)
             watch.misses(t, shell.deadline_misses, k + 1)
-            watch.envelope(t, s[0], s[1], s[6], s[7], x_d, y_d)
+            watch.envelope(t, s.x, s.y, s.phi, s.theta, x_d, y_d)
             if watch.faults:
                 shell.put_faults(fault_pub, watch.take())
         if wall_seconds() >= next_report:
             next_report = wall_seconds() + PROGRESS_EVERY_S
-            shell.progress(t, json.dumps({"x": s[0], "y": s[1]}))
+            shell.progress(t, json.dumps({"x": s.x, "y": s.y}))
     loop_wall = wall_seconds() - loop_start  # the run itself, start-up excluded (the in-process figure's scope)
     await shell.report(graph.REPORT_PLANT, PLANT_COLUMNS, rows)
     shell.done({"loop_wall_s": round(loop_wall, 4)})
