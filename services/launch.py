@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+
+if __name__ == "__main__":  # a Ctrl-C before usage.run takes it (the imports below) waits for it there
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 
 from services import usage  # the rest is imported in main: a Ctrl-C during the imports is one line, exit 130
 

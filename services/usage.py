@@ -29,6 +29,7 @@ def run(main, argv=None) -> int:
     """`main(argv)`'s exit code; UsageError and Ctrl-C (also during the imports `main` does) end in one line."""
     _held.clear()
     try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # one held by the command's start comes here
         code = main(argv)
     except UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)
