@@ -284,7 +284,7 @@ def test_sigkill_then_recover(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(raw)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "flushed"
-        time.sleep(1.7)
+        time.sleep(2.7)  # two flushes after the first: >= 2000 records even when a loaded machine slows the writer
         kill_ns = time.time_ns()
         proc.send_signal(signal.SIGKILL)
     finally:
