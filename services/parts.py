@@ -7,7 +7,7 @@ Four kinds of part, each chosen by one top-level option:
 | `compensator` | `controller`         | `pd` (none), `rct`; `rct-da` (a Ground)     | `[rct]`, `[rct_da]`         |
 | `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
 | `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
-| `disturbance` | `disturbance_model`  | `vibration`                                 | `[disturbance]`             |
+| `disturbance` | `disturbance_model`  | `vibration`, `wind-field`                   | `[disturbance]`, `[wind_field]` |
 
 A part is named by a built-in name or by a dotted path `module:Class` importable on the Python path (on every dask
 worker too). A plug-in's options come from `[plugin.<kind>]` (e.g. `[plugin.compensator]`, or
@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
 from dataclasses import dataclass
 from typing import Any, Optional, Protocol, runtime_checkable
 
@@ -120,11 +121,34 @@ class OnboardController(Protocol):
 
 @runtime_checkable
 class Disturbance(Protocol):
-    """A force on the helicopter, as a world-frame acceleration."""
+    """A force on the helicopter, as a world-frame acceleration. A plug-in written as `sample(t)` still works: it
+    is adapted once, when the part is built (`with_state`)."""
 
-    def sample(self, t: float) -> NED:
-        """Acceleration (north, east, down) in m/s² at t (s); called once per plant step, in time order."""
+    def sample(self, t: float, state: State) -> NED:
+        """Acceleration (north, east, down) in m/s² at t (s) for the helicopter's state at that time (the start of
+        the plant step); called once per plant step, in time order."""
         ...
+
+
+class _TimeOnly:
+    """A disturbance written as `sample(t)`, given the state it does not use."""
+
+    def __init__(self, part):
+        self.part = part
+
+    def sample(self, t, state):
+        return self.part.sample(t)
+
+
+def with_state(part):
+    """`part` if its `sample` takes (t, state), else it wrapped so that it does."""
+    try:
+        inspect.signature(part.sample).bind(0.0, None)
+    except TypeError:
+        return _TimeOnly(part)
+    except ValueError:  # no signature to read (a builtin): take it as written for (t, state)
+        pass
+    return part
 
 
 @runtime_checkable
@@ -188,7 +212,8 @@ class Part:
 
             return error_driven(self.factory)(config, ctx)
         f = _load(self.factory) if isinstance(self.factory, str) else self.factory
-        return f(config, ctx)
+        part = f(config, ctx)
+        return with_state(part) if self.kind == "disturbance" else part
 
     def build(self, opts):
         """The part for the run `opts` (services.options.RunOptions), from its option table."""
@@ -335,3 +360,5 @@ register("onboard", "lqr-pd", "services.onboard.controller:lqr_pd",
          config="services.onboard.controller:ControllerConfig", table="onboard")
 register("disturbance", "vibration", "services.plant.disturbance:vibration",
          config="services.plant.disturbance:DisturbanceConfig", table="disturbance")
+register("disturbance", "wind-field", "services.plant.wind:wind_field", config="services.plant.wind:WindFieldConfig",
+         table="wind_field")

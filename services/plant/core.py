@@ -38,7 +38,7 @@ class PlantCore:
         h = self.heli.dt
         t0 = self.k * self.dt
         for i in range(self._substeps):
-            s = self.heli.step(s, controls, self.disturbance.sample(t0 + i * h))
+            s = self.heli.step(s, controls, self.disturbance.sample(t0 + i * h, s))
         self.state = s
         self.k += 1
 

@@ -40,7 +40,8 @@ class DisturbanceConfig:
 
 
 class Disturbance:
-    """`sample(t)` gives the world-frame acceleration (N, E, D) at the start of each plant step, in order."""
+    """`sample(t)` gives the world-frame acceleration (N, E, D) at the start of each plant step, in order; it does
+    not depend on the helicopter's state (services.parts.Disturbance passes it)."""
 
     def __init__(self, config: DisturbanceConfig, seed: int, dt: float):
         self.config = config
@@ -51,7 +52,7 @@ class Disturbance:
         self._a = math.exp(-dt / config.noise_tau)
         self._b = config.noise_std * math.sqrt(1.0 - self._a * self._a)
 
-    def sample(self, t: float):
+    def sample(self, t: float, state=None):
         c = self.config
         if not c.enabled:
             return (0.0, 0.0, 0.0)
