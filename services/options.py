@@ -41,7 +41,7 @@ class RunOptions:
     scenario: str  # the path: a built-in (services.parts) or module:Class
     controller: str = "pd"  # the ground's compensator: pd (none), rct, or module:Class (flown with PD)
     onboard_controller: str = "lqr-pd"  # the onboard's controller: lqr-pd (the paper's) or module:Class
-    disturbance_model: str = "vibration"  # the force on the helicopter: vibration or module:Class
+    disturbance_model: str = "vibration"  # the force: vibration, wind-field, turbulence, module:Class, or a sum a+b
     seed: int = 0  # seeds every random source: disturbance phases, link, network weights, sensors
     duration: float | None = None  # s; None = the scenario's own length
     out: str | None = None  # the run directory (--out); none = runs/<scenario>-<controller>-<time>
@@ -66,14 +66,15 @@ class RunOptions:
     def __post_init__(self):
         for kind, option in parts.KINDS.items():
             try:
-                part = parts.resolve(kind, getattr(self, option))
+                chosen = parts.resolve(kind, getattr(self, option))
             except parts.PartError as exc:
                 raise OptionError(str(exc)) from None
-            if part.table and part.table not in TABLES and part.table not in self.tables:
-                try:  # a part's defaults when its table was not given
-                    self.tables[part.table] = parts.make_config(part, {})
-                except parts.PartError as exc:
-                    raise OptionError(str(exc)) from None
+            for part in chosen.members:
+                if part.table and part.table not in TABLES and part.table not in self.tables:
+                    try:  # a part's defaults when its table was not given
+                        self.tables[part.table] = parts.make_config(part, {})
+                    except parts.PartError as exc:
+                        raise OptionError(str(exc)) from None
         if self.clock not in CLOCKS:
             raise OptionError(f"clock: unknown {self.clock!r}; choose one of {', '.join(CLOCKS)}")
         if self.mode not in ("in-process", "mesh"):
@@ -258,13 +259,14 @@ def _part_tables(tree: dict) -> dict:
         except parts.PartError as exc:
             raise OptionError(str(exc)) from None
         candidates = dict(parts.tables(kind))
-        candidates[f"plugin.{kind}"] = chosen if chosen.plugin else None
+        candidates[f"plugin.{kind}"] = None
+        used = {p.table: p for p in chosen.members if p.table}
         for table, part in candidates.items():
             values = _get(tree, table)
-            if table == chosen.table:
+            if table in used:
                 if table not in TABLES:
                     try:
-                        out[table] = parts.make_config(chosen, values)
+                        out[table] = parts.make_config(used[table], values)
                     except parts.PartError as exc:
                         raise OptionError(str(exc)) from None
                 continue

@@ -7,7 +7,9 @@ Four kinds of part, each chosen by one top-level option:
 | `compensator` | `controller`         | `pd` (none), `rct`; `rct-da` (a Ground)     | `[rct]`, `[rct_da]`         |
 | `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
 | `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
-| `disturbance` | `disturbance_model`  | `vibration`, `wind-field`                   | `[disturbance]`, `[wind_field]` |
+| `disturbance` | `disturbance_model`  | `vibration`, `wind-field`, `turbulence`     | `[disturbance]`, ...        |
+
+A disturbance may also be a sum, `disturbance_model = "wind-field+turbulence"`: each term reads its own table.
 
 A part is named by a built-in name or by a dotted path `module:Class` importable on the Python path (on every dask
 worker too). A plug-in's options come from `[plugin.<kind>]` (e.g. `[plugin.compensator]`, or
@@ -140,6 +142,20 @@ class _TimeOnly:
         return self.part.sample(t)
 
 
+class Sum:
+    """Disturbances added, in the order named."""
+
+    def __init__(self, terms):
+        self.terms = terms
+
+    def sample(self, t, state):
+        x = y = z = 0.0
+        for term in self.terms:
+            dx, dy, dz = term.sample(t, state)
+            x, y, z = x + dx, y + dy, z + dz
+        return (x, y, z)
+
+
 def with_state(part):
     """`part` if its `sample` takes (t, state), else it wrapped so that it does."""
     try:
@@ -194,6 +210,12 @@ class Part:
     rct_form: bool = False  # a compensator in RCT's own form (services/ground/compensators.py)
     also: tuple = ()  # other tables the part reads (rct-da: [rct], its network)
     ground: bool = False  # a whole Ground, built as factory(config, opts) (rct-da)
+    terms: tuple = ()  # a sum of disturbances ("wind-field+turbulence"): its parts, each with its own table
+
+    @property
+    def members(self) -> tuple:
+        """The parts whose tables the run reads: the terms of a sum, else the part itself."""
+        return self.terms or (self,)
 
     @property
     def config_class(self):
@@ -201,7 +223,7 @@ class Part:
 
     @property
     def plugin(self) -> bool:
-        return ":" in self.name
+        return any(":" in p.name for p in self.members)
 
     def make(self, config, ctx):
         """The part from its config and the run's Context (a Ground: the run's options)."""
@@ -217,6 +239,8 @@ class Part:
 
     def build(self, opts):
         """The part for the run `opts` (services.options.RunOptions), from its option table."""
+        if self.terms:
+            return Sum([p.build(opts) for p in self.terms])
         return self.make(opts.config_of(self), opts if self.ground else context_of(opts))
 
 
@@ -252,6 +276,8 @@ def resolve(kind: str, name) -> Part:
         raise PartError(f"{option}: must be a name, got {name!r}")
     if name in REGISTRY[kind]:
         return REGISTRY[kind][name]
+    if kind == "disturbance" and "+" in name:
+        return _sum(name)
     if ":" not in name:
         raise PartError(f"{option}: unknown {name!r}; choose one of {', '.join(REGISTRY[kind])} "
                         "or a plug-in module:Class")
@@ -269,6 +295,17 @@ def resolve(kind: str, name) -> Part:
     if config is not None and not dataclasses.is_dataclass(config):
         raise PartError(f"{option}: plug-in {name!r}: its Config must be a dataclass")
     return Part(kind, name, cls, config, f"plugin.{kind}")
+
+
+def _sum(name: str) -> Part:
+    """The disturbance `a+b+...`: each term a built-in or one plug-in, each read from its own table."""
+    names = [n.strip() for n in name.split("+")]
+    if not all(names) or len(set(names)) != len(names):
+        raise PartError(f"disturbance_model: {name!r}: name each disturbance once, joined by '+'")
+    terms = tuple(resolve("disturbance", n) for n in names)
+    if sum(p.plugin for p in terms) > 1:
+        raise PartError(f"disturbance_model: {name!r}: at most one plug-in (they would share [plugin.disturbance])")
+    return Part("disturbance", name, None, terms=terms)
 
 
 def make_config(part: Part, values: dict | None):
@@ -360,5 +397,7 @@ register("onboard", "lqr-pd", "services.onboard.controller:lqr_pd",
          config="services.onboard.controller:ControllerConfig", table="onboard")
 register("disturbance", "vibration", "services.plant.disturbance:vibration",
          config="services.plant.disturbance:DisturbanceConfig", table="disturbance")
+register("disturbance", "turbulence", "services.plant.turbulence:turbulence",
+         config="services.plant.turbulence:TurbulenceConfig")
 register("disturbance", "wind-field", "services.plant.wind:wind_field", config="services.plant.wind:WindFieldConfig",
          table="wind_field")

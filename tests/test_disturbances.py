@@ -6,6 +6,7 @@ import services
 from services import parts
 from services.launch import main as launch_main
 from services.options import build
+from services.plant.disturbance import Disturbance, DisturbanceConfig
 from services.plant.wind import WindField, WindFieldConfig
 from services.state import State
 
@@ -65,6 +66,37 @@ def test_the_plant_samples_the_disturbance_with_its_state_each_step():
     assert not np.array_equal(x, services.fly("circle", no_disturbance=True, **SHORT).arrays["x"])
 
 
+def test_the_dryden_force_has_the_models_spectrum():
+    from scipy.signal import welch
+
+    gust = build({"scenario": "circle", "disturbance_model": "turbulence", "seed": 0}).make_part("disturbance")
+    dt, n = 0.01, 2 ** 16  # 11 min of gusts, about 55 of their 12 s correlation times
+    force = np.array([gust.sample(i * dt, None)[:2] for i in range(n)]).T
+    f, measured = welch(force, fs=1 / dt, nperseg=2 ** 13)
+    pu, pv = gust.dryden.psd(2 * np.pi * f)  # per rad/s, one-sided; Welch gives per Hz: times 2 pi
+    model = 2 * np.pi * np.array([pu * gust.drag[0] ** 2, pv * gust.drag[1] ** 2])
+    edges = np.geomspace(0.03, 3.0, 7)  # Hz: from near the gusts' corner (0.013 Hz) to far above it
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        band = (f >= lo) & (f < hi)
+        ratio = measured[:, band].mean(axis=1) / model[:, band].mean(axis=1)
+        assert np.all((ratio > 0.7) & (ratio < 1.43)), (lo, hi, ratio)  # each band within a factor 1.43
+    assert gust.drag[0] > 0.05 and gust.drag[1] > 0.1  # 1/s, from the model's fuselage drag areas
+    other = build({"scenario": "circle", "disturbance_model": "turbulence", "seed": 1}).make_part("disturbance")
+    assert other.sample(0.0, None) != build({"scenario": "circle", "disturbance_model": "turbulence"}) \
+        .make_part("disturbance").sample(0.0, None)  # seeded from the run's seed
+
+
+def test_a_sum_of_disturbances_adds_them_each_from_its_own_table():
+    opts = build({"scenario": "circle", "disturbance_model": "vibration+wind-field", "wind_field": {"wavelength": 2.0},
+                  "disturbance": {"amp_x": 0.1}})
+    both = opts.make_part("disturbance")
+    vib, field = Disturbance(DisturbanceConfig(amp_x=0.1), 0, 0.01), WindField(WindFieldConfig(wavelength=2.0), 0)
+    for t, x, y in ((0.0, 0.0, 0.0), (30.0, 0.4, -0.2), (99.0, 1.0, 2.0)):
+        s = state(x, y, [0] * 10)
+        assert both.sample(t, s) == tuple(a + b for a, b in zip(vib.sample(t), field.sample(t, s)))
+    assert build(opts.to_tree()) == opts  # the mesh services rebuild the same options
+
+
 class TimeOnly:
     def sample(self, t):
         return (0.1, 0.0, 0.0)
@@ -81,6 +113,10 @@ def test_a_disturbance_written_for_sample_t_still_flies():
     (["--set", "disturbance_model='wind-field'", "--set", "wind_field.wavelength=0"], "wind_field: wavelength"),
     (["--set", "disturbance_model='wind-field'", "--set", "wind_field.amplitude=-0.1"], "wind_field: amplitude"),
     (["--set", "wind_field.amplitude=0.1"], "wind_field.amplitude: set, but disturbance_model = 'vibration'"),
+    (["--set", "disturbance_model='wind-field+gale'"], "disturbance_model: unknown 'gale'"),
+    (["--set", "disturbance_model='turbulence+turbulence'"], "disturbance_model: 'turbulence+turbulence': name each"),
+    (["--set", "disturbance_model='turbulence'", "--set", "turbulence.altitude=0.5"], "turbulence: altitude"),
+    (["--set", "disturbance_model='turbulence'", "--set", "turbulence.wind_speed=-1"], "turbulence: wind_speed"),
 ])
 def test_a_bad_disturbance_option_fails_at_start_naming_it(args, needle, capsys):
     assert launch_main(["circle", "--in-process", "--duration", "1", *args]) == 2

@@ -209,7 +209,7 @@ def prune(tree: dict, varied: dict) -> tuple[dict, tuple]:
             chosen = parts.resolve(kind, tree.get(option, _default(option)))
         except parts.PartError:
             continue  # build() reports it
-        others = [t for t in parts.tables(kind) if t != chosen.table]
+        others = [t for t in parts.tables(kind) if t not in {p.table for p in chosen.members}]
         if not chosen.plugin:
             others.append(f"plugin.{kind}")
         for table in others:
