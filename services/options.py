@@ -274,7 +274,8 @@ def _part_tables(tree: dict) -> dict:
                 continue
             if not isinstance(values, dict):
                 raise OptionError(f"{table}: must be a table")
-            ignore = ("kp",) if table in ("rct", "onboard") else ()  # rct.kp follows onboard.kp (_check_kp)
+            # rct.kp follows onboard.kp (_check_kp); the onboard core reads these [onboard] keys whatever flies
+            ignore = {"rct": ("kp",), "onboard": ("kp", "link_timeout", "fallback_tau", "path")}.get(table, ())
             unused = [k for k in (parts.differs_from_default(part, values) if part else sorted(values))
                       if k not in ignore]
             if unused:

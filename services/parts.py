@@ -6,7 +6,7 @@ Four kinds of part, each chosen by one top-level option:
 |---------------|----------------------|---------------------------------------------|-----------------------------|
 | `compensator` | `controller`         | `pd` (none), `rct`; `rct-da` (a Ground)     | `[rct]`, `[rct_da]`         |
 | `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
-| `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
+| `onboard`     | `onboard_controller` | `lqr-pd`, `lqi`, `dob`                      | `[onboard]`, `[lqi]`, `[dob]` |
 | `disturbance` | `disturbance_model`  | `vibration`, `wind-field`, `turbulence`     | `[disturbance]`, ...        |
 
 A disturbance may also be a sum, `disturbance_model = "wind-field+turbulence"`: each term reads its own table.
@@ -66,6 +66,7 @@ class Context:
     kp: float  # 1/s, the onboard's position-loop gain (onboard.kp): u = kp (e + C_N) + kd (ė + Ċ_N), kd = 1
     actuation_delay: int  # control ticks from the onboard's sample to its command taking effect
     plant: Any  # services.plant.params.XCellParams of the flown helicopter
+    onboard: Any = None  # the [onboard] table (ControllerConfig): what the onboard baselines build on
 
     def rng(self, name: str) -> np.random.Generator:
         """A numpy Generator of its own for the stream `name`, from the run's seed (services/seeding.py)."""
@@ -75,7 +76,8 @@ class Context:
 def context_of(opts) -> Context:
     """The Context of a run (services.options.RunOptions)."""
     return Context(seed=opts.seed, dt=opts.dt, plant_dt=opts.plant_dt, sample_dt=opts.dt * opts.gps_every,
-                   kp=opts.onboard.kp, actuation_delay=opts.actuation_delay, plant=opts.plant)
+                   kp=opts.onboard.kp, actuation_delay=opts.actuation_delay, plant=opts.plant,
+                   onboard=opts.onboard)
 
 
 @runtime_checkable
@@ -395,6 +397,8 @@ register("path", "figure8", _path, config="services.ground.trajectory:FigureEigh
 register("path", "waypoints", _path, config="services.ground.trajectory:Waypoints")
 register("onboard", "lqr-pd", "services.onboard.controller:lqr_pd",
          config="services.onboard.controller:ControllerConfig", table="onboard")
+register("onboard", "lqi", "services.onboard.lqi:lqi", config="services.onboard.lqi:LQIConfig", also=("onboard",))
+register("onboard", "dob", "services.onboard.dob:dob", config="services.onboard.dob:DOBConfig", also=("onboard",))
 register("disturbance", "vibration", "services.plant.disturbance:vibration",
          config="services.plant.disturbance:DisturbanceConfig", table="disturbance")
 register("disturbance", "turbulence", "services.plant.turbulence:turbulence",

@@ -27,6 +27,7 @@ class ControllerConfig:
     alt_wn: float = 2.0  # rad/s, altitude hold natural frequency (damping 1)
     yaw_wn: float = 4.0  # rad/s, heading hold natural frequency (damping 1)
     link_timeout: float = 0.5  # s without a new path message (arrival gap, not age) before the failsafe
+    path: str = "link"  # the path flown: "link" (the ground's) or "mission" (the one on board; C_N still added)
     fallback_tau: float = 2.0  # s for the ground's compensation to fade out in the failsafe, and back in after
     # LQR weights (services/onboard/linear.py): Q on [theta phi q p u v] (rad, rad/s, m/s), R on [lat lon] (rad).
     q: tuple = Q_DEFAULT
@@ -37,6 +38,8 @@ class ControllerConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"controller option {name} must be a positive number, got {value!r}")
+        if self.path not in ("link", "mission"):
+            raise ValueError(f"controller option path must be 'link' or 'mission', got {self.path!r}")
         q = self.q
         if not isinstance(q, (list, tuple)) or len(q) != 6 or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in q):

@@ -32,13 +32,15 @@ class OnboardCore:
     HOLD_S = 0.5
 
     def __init__(self, controller: OnboardController, gps_every: int = 1, path=None,
-                 link_timeout: float = 0.5, fallback_tau: float = 2.0, sensing=None):
-        """sensing: real sensors and the state estimate (sensors.Sensing); None = the ideal sensors."""
+                 link_timeout: float = 0.5, fallback_tau: float = 2.0, sensing=None, mission: bool = False):
+        """sensing: real sensors and the state estimate (sensors.Sensing); None = the ideal sensors. mission: fly
+        the path on board (`path`) with the ground's C_N added, instead of the path from the link."""
         self.controller = controller
         self.sensing = sensing
         self.gps_every = gps_every
         self.dt = controller.dt
         self.path = path
+        self.mission = mission
         self.failsafe = Failsafe(self.dt, link_timeout, fallback_tau)
         self.received = Reference()  # hover at the start point until the first path message arrives
         if path is not None:
@@ -109,6 +111,8 @@ class OnboardCore:
         ref_stamp = self._ref_stamp
         if self.playout.fill(pose.stamp_ns, f):  # a preview sample is due: fly it at its own time
             ref_stamp = self.playout.current.stamp_ns
+        if self.mission:  # the link brings only C_N; the path is the one on board, at this tick
+            (f.x_d, f.y_d, f.z_d), (f.vx_d, f.vy_d, _), _ = self.path.sample(k * self.dt)
         w = self.comp = self.failsafe.update(k)
         if w < 1.0:
             self._blend_mission(k * self.dt, w)
@@ -157,4 +161,4 @@ def make_onboard(opts) -> OnboardCore:
         # The state estimator runs on the built-in controller's linear model.
         sensing = Sensing(opts.sensors, opts.seed, controller.design, opts.dt)
     return OnboardCore(controller, opts.gps_every, opts.path, opts.onboard.link_timeout, opts.onboard.fallback_tau,
-                       sensing)
+                       sensing, opts.onboard.path == "mission")
