@@ -43,6 +43,8 @@ nav:
       - Control: control.md
       - Delay-aware compensation: rct-da.md
       - Delay compensation methods: delay-compensation.md
+      - Disturbances: disturbances.md
+      - Onboard baselines: baselines.md
       - The mesh: mesh.md
       - Faults and failsafes: faults.md
       - Security: security.md
