@@ -5,7 +5,7 @@ Int. J. Control 15, 1972; MATLAB's `lqi`): the hover model of services/onboard/l
 is augmented with the position error e = p - p_d (p' = (u, v) at hover) and its integral, all in error
 coordinates (the velocity state is u - v_d), then discretised with the actuation delay and given one discrete LQR:
 
-    z = [theta phi q p (u - v_d,x) (v - v_d,y) e_x e_y int e_x int e_y],  u = -K z,
+    z = [theta phi q p (u - v_d,x) (v - v_d,y) e_x e_y int e_x int e_y],  (lat, lon) = trim - K z,
     Q = diag([onboard] q, q_pos, q_pos, q_int, q_int),  R = [onboard] r I.
 
 The ground's C_N enters as in eq. (16): p_d = x_d + C_N, v_d = v_d + C_N'. Anti-windup by clamping: the integral
