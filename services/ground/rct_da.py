@@ -45,28 +45,23 @@ HOLD_S = OnboardCore.HOLD_S  # how the onboard carries a path message without pr
 ESTIMATE_EVERY = 10  # ground samples between two DelayEstimate messages (1 s at 10 Hz)
 
 
-class RCTDA:
-    """The delay-aware compensator: `observe(fix, ...)` learns from one fix, `output(...)` gives C_N for a time.
+class LoopPredictor:
+    """rct-da's Smith predictor: the loop model flown on what the onboard flew, and the error it predicts for the
+    time the next output will be flown (`predicted`). RCTDA trains its network on it, pi-smith
+    (services/ground/pi_smith.py) integrates it.
 
-    Built from its config and seed; `net_config` is the network's RCTConfig ([rct]: form, hidden, ...), `design`
+    `config` holds the predictor's settings (an RCTDAConfig: echo, model, path_model, predict, rate_*), `design`
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
-    def __init__(self, config: RCTDAConfig, seed: int, net_config, design, kp: float, dt: float):
-        from .rct import RCT
-
-        self.config = c = config
-        self.net = RCT(replace(net_config, lr=c.lr, kp=kp, kd=0.0, max_output=c.max_output,
-                               max_rate=c.max_rate), seed)
+    def __init__(self, config: RCTDAConfig, design, kp: float, dt: float):
+        self.config = config
         self.model = LoopModel(design, kp)
         self.dt = dt
         self._t_model = None  # time (s) the loop model's state is at
         self._c_prev = np.zeros(2)  # applied C_N at _t_model
-        self._s_prev = None  # the path sample flown at _t_model (RCTDA._sample)
+        self._s_prev = None  # the path sample flown at _t_model (LoopPredictor._sample)
         self._rate = np.zeros(2)  # low-passed rate of the rebuilt error d (m/s)
         self._d_prev = None
-        self._out = np.zeros(2)  # low-passed C_N
-        self._net_out = np.zeros(2)  # the network's output at the last sample
-        self._stepped = None  # its output after this sample's update (saves a forward pass)
         self._sent: list = []  # (t_at, C_N, C_N rate) the ground sent: the record when echo is off
         # The path's own response through the loop (no C_N), run ahead to the play time: the lag of the path the
         # loop will show, known in advance; L[tick] = x_d - y_path at that tick.
@@ -110,10 +105,10 @@ class RCTDA:
                 del self._lag[old]
         return self._lag.get(k, np.zeros(4))
 
-    def observe(self, fix: Gps, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
-        """One fix measured at t_fix (helicopter time, s): e = path(t_fix) - fix position, edot likewise for
-        velocity (m, m/s); xd vd ad: the path at t_at, the time the next C_N will be flown. `learn` false: only
-        the loop model follows what was flown (a fix flown in the failsafe)."""
+    def predicted(self, fix: Gps, t_fix: float, e, edot, t_at: float) -> np.ndarray:
+        """The error left at t_at (m) without compensation, from one fix measured at t_fix (helicopter time, s):
+        e = path(t_fix) - fix position, edot likewise for velocity (m, m/s). The loop model follows what was flown;
+        without the model (config.model false) it is e itself."""
         c = self.config
         e, edot = np.asarray(e, float), np.asarray(edot, float)
         ca = self.applied(fix, t_fix)
@@ -149,21 +144,10 @@ class RCTDA:
         elif self._d_prev is not None and t_fix > self._d_prev[0]:
             h = t_fix - self._d_prev[0]
             self._rate += (1.0 - math.exp(-h / tau)) * ((d - self._d_prev[1]) / h - self._rate)
-        d_now, rate = d, self._rate
         self._d_prev = (t_fix, d)
-        if not learn:
-            return
-        if c.model:
-            target = lag_at + d_now + (rate * horizon if c.predict else 0.0)
-            # The error the current weights would leave at t_at (their output at the last sample: the inputs
-            # move by a tenth of a second of path, and this saves a forward pass).
-            e_hat = target - self._net_out
-        else:
-            e_hat = e
-        self._stepped = self.net.step(xd, vd, ad, e_hat, np.zeros(2))[0]  # the output after the update
-        if c.leak > 0 and self.net.active:
-            self.net._theta.mul_(1.0 - c.leak)
-        self.learned += 1
+        if not c.model:
+            return e
+        return lag_at + d + (self._rate * horizon if c.predict else 0.0)
 
     def remember(self, stamp_ns: int, at: float, xd, vd) -> None:
         """A path sample sent (stamp on the ground's clock, at: its play time or -1, position, velocity)."""
@@ -219,6 +203,40 @@ class RCTDA:
                 w += (x, y, vx, vy)
             self.model.advance(w)
         self._t_model, self._c_prev, self._s_prev = t_fix, ca, sample
+
+
+class RCTDA(LoopPredictor):
+    """The delay-aware compensator: `observe(fix, ...)` learns from one fix, `output(...)` gives C_N for a time.
+
+    Built from its config and seed; `net_config` is the network's RCTConfig ([rct]: form, hidden, ...), `design`
+    the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
+
+    def __init__(self, config: RCTDAConfig, seed: int, net_config, design, kp: float, dt: float):
+        from .rct import RCT
+
+        super().__init__(config, design, kp, dt)
+        c = config
+        self.net = RCT(replace(net_config, lr=c.lr, kp=kp, kd=0.0, max_output=c.max_output,
+                               max_rate=c.max_rate), seed)
+        self._out = np.zeros(2)  # low-passed C_N
+        self._net_out = np.zeros(2)  # the network's output at the last sample
+        self._stepped = None  # its output after this sample's update (saves a forward pass)
+
+    def observe(self, fix: Gps, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
+        """One fix measured at t_fix (helicopter time, s): e = path(t_fix) - fix position, edot likewise for
+        velocity (m, m/s); xd vd ad: the path at t_at, the time the next C_N will be flown. `learn` false: only
+        the loop model follows what was flown (a fix flown in the failsafe)."""
+        c = self.config
+        target = self.predicted(fix, t_fix, e, edot, t_at)
+        if not learn:
+            return
+        # With the model: the error the current weights would leave at t_at (their output at the last sample:
+        # the inputs move by a tenth of a second of path, and this saves a forward pass).
+        e_hat = target - self._net_out if c.model else target
+        self._stepped = self.net.step(xd, vd, ad, e_hat, np.zeros(2))[0]  # the output after the update
+        if c.leak > 0 and self.net.active:
+            self.net._theta.mul_(1.0 - c.leak)
+        self.learned += 1
 
     def output(self, t_at: float, xd, vd, ad, period: float) -> tuple[np.ndarray, np.ndarray]:
         """C_N (m) and its rate (m/s) to fly at t_at: the network's, low-passed over `period` s and clamped."""
