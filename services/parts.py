@@ -335,3 +335,6 @@ register("onboard", "lqr-pd", "services.onboard.controller:lqr_pd",
          config="services.onboard.controller:ControllerConfig", table="onboard")
 register("disturbance", "vibration", "services.plant.disturbance:vibration",
          config="services.plant.disturbance:DisturbanceConfig", table="disturbance")
+register("compensator", "pi", "services.ground.pi:PI", config="services.ground.pi:PIConfig")
+register("compensator", "pi-smith", "services.ground.pi_smith:pi_smith_ground", config="services.ground.pi:PIConfig",
+         table="pi_smith", ground=True)

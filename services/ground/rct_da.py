@@ -365,6 +365,9 @@ class GroundCoreDA:
             self.rct.observe(fix, t_fix, (fx - fix.x, fy - fix.y), (fvx - fix.vx, fvy - fix.vy), t_fly,
                              (xd, yd), (vxd, vyd), (axd, ayd), learn)
             self.fixes_used += learn
+        blind = self.watch.silent or (self._fix is not None and self._fix.comp < 1.0)
+        if blind and hasattr(self.rct, "fade"):  # nobody checks the compensation (pi-smith; RCTDA has none)
+            self.rct.fade(self.period)
         self._fresh = False
         cn, rate = self.rct.output(t_at, (xd, yd), (vxd, vyd), (axd, ayd), self.period)
         at_ns = to_ns(t_at) if self.rct.config.preview else -1

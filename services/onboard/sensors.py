@@ -7,6 +7,11 @@ late as the receiver gives it, to the ground; `age_ns` in the fix says how old i
 latency, plus the time since the last fix through a dropout, when the last one is sent again).
 Seeded: services.seeding.rng(seed, "sensors/gps") and (seed, "sensors/imu"), drawn in a fixed order per tick
 and per fix, so the in-process loop and the mesh draw the same numbers.
+
+`ground_track = "rtk"`: the ground gets a precise track instead of the receiver's fix (an RTK solution computed
+at the ground base from the raw observables the aircraft relays with its fix: the same link and delay, and the
+aircraft never has it). The onboard still flies on its own noisy GPS; the fixes sent carry the true position and
+velocity at their stamp with the track's own noise (track_std, track_vel_std; stream "sensors/track"), age 0.
 """
 from __future__ import annotations
 
@@ -23,7 +28,9 @@ from services.state import state_of
 class SensorConfig:
     """gps_std (m, per axis), gps_vel_std (m/s, per axis), gps_latency (s, rounded to control ticks),
     gps_dropout (% of fixes the receiver misses), att_std (rad, per Euler angle), rate_std (rad/s, per rate).
-    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move."""
+    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move.
+    ground_track: what the fixes sent to the ground hold: "gps" (the receiver's fix) or "rtk" (a precise track of
+    the true state, noise track_std m and track_vel_std m/s per axis; needs a non-ideal sensor)."""
 
     gps_std: float = 0.0
     gps_vel_std: float = 0.0
@@ -32,19 +39,32 @@ class SensorConfig:
     att_std: float = 0.0
     rate_std: float = 0.0
     pos_walk: float = 0.5
+    ground_track: str = "gps"
+    track_std: float = 0.005
+    track_vel_std: float = 0.005
 
     def __post_init__(self):
-        check_numbers(self, nonnegative=True)
+        if self.ground_track not in TRACKS:
+            raise ValueError(f"ground_track: unknown {self.ground_track!r}; choose one of {', '.join(TRACKS)}")
+        check_numbers(self, nonnegative=True, skip=("ground_track",))
         if self.gps_dropout > 100:
             raise ValueError(f"gps_dropout must be a percentage in 0..100, got {self.gps_dropout!r}")
         if self.gps_latency > 2.0:
             raise ValueError(f"gps_latency must be <= 2 s, got {self.gps_latency!r}")
         if self.pos_walk <= 0:
             raise ValueError(f"pos_walk must be > 0, got {self.pos_walk!r}")
+        if self.ground_track != "gps" and self.ideal:
+            raise ValueError(f"ground_track: {self.ground_track!r} replaces the GPS fix the ground gets, but the "
+                             "sensors are ideal (the ground already gets the true state); set gps_std")
 
     @property
     def ideal(self) -> bool:
-        return all(getattr(self, f.name) == 0 for f in fields(self) if f.name != "pos_walk")
+        """The onboard's own sensors are perfect (the ground track is not one of them)."""
+        return all(getattr(self, name) == 0 for name in SENSORS)
+
+
+SENSORS = ("gps_std", "gps_vel_std", "gps_latency", "gps_dropout", "att_std", "rate_std")  # the onboard's own
+TRACKS = ("gps", "rtk")  # ground_track: the receiver's fix, or a precise track from the ground's RTK base
 
 
 class Sensors:
@@ -56,6 +76,7 @@ class Sensors:
         self.latency_ticks = int(round(config.gps_latency / dt))
         self._gps_rng = rng(seed, "sensors/gps")
         self._imu_rng = rng(seed, "sensors/imu")
+        self._track_rng = rng(seed, "sensors/track")
         self._past = deque(maxlen=self.latency_ticks + 1)  # (stamp_ns, position, world velocity) per tick
         self._last = None  # the last fix the receiver gave: (stamp_ns of its time, position, velocity)
         self.dropouts = 0
@@ -88,6 +109,16 @@ class Sensors:
         self._last = fix
         return (*fix, True)
 
+    def track(self) -> tuple[tuple, tuple]:
+        """The ground's precise track of this tick (ground_track = "rtk"): true position and velocity plus the
+        track's own noise, from a stream of its own (the GPS's draws stay as they were)."""
+        c = self.config
+        n = self._track_rng.standard_normal(6).tolist()
+        _, p, v = self._past[-1]
+        ps, vs = c.track_std, c.track_vel_std
+        return ((p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
+                (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
+
 
 class Sensing:
     """The onboard's sensing with real sensors: measures, estimates (estimator.py) and reports the fix. Built
@@ -118,5 +149,8 @@ class Sensing:
         t_ns, pos, vel, fresh = self.sensors.gps()
         if fresh:
             self.estimator.gps(int(round(t_ns * 1e-9 / self.dt)), pos, vel)
+        if self.sensors.config.ground_track == "rtk":  # the ground learns from its track of now, not the GPS
+            pos, vel = self.sensors.track()
+            return pos, vel, 0, self._flown[-1][1:]
         cn = next(((cx, cy) for ts, cx, cy in self._flown if ts == t_ns), self._flown[-1][1:])
         return pos, vel, stamp_ns - t_ns, cn

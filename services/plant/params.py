@@ -93,10 +93,13 @@ class XCellParams:
         return XCellParams(**{**asdict(self), **changes})
 
 
-def check_numbers(config, prefix: str = "", positive: bool = False, nonnegative: bool = False) -> None:
-    """Every field of the dataclass `config` a finite number, and > 0 (`positive`) or >= 0 (`nonnegative`), in
-    field order; the ValueError names the first that is not (after `prefix`)."""
+def check_numbers(config, prefix: str = "", positive: bool = False, nonnegative: bool = False,
+                  skip: tuple = ()) -> None:
+    """Every field of the dataclass `config` (but those in `skip`) a finite number, and > 0 (`positive`) or >= 0
+    (`nonnegative`), in field order; the ValueError names the first that is not (after `prefix`)."""
     for f in fields(config):
+        if f.name in skip:
+            continue
         v = getattr(config, f.name)
         finite = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
         if nonnegative and not (finite and v >= 0):
