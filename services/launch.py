@@ -27,7 +27,7 @@ def parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", help="step, circle, figure8, waypoints or module:Class (services/parts.py)")
     p.add_argument("--controller", help="pd (LQR + position P), rct (pd + ground neural compensation), rct-da "
-                   "(delay-aware rct) or module:Class, a compensator of your own flown with pd (services/parts.py)")
+                   "(delay-aware rct), pi, pi-smith (integral baselines) or module:Class, a compensator of your own flown with pd (services/parts.py)")
     p.add_argument("--seed", type=int, help="seed of every random source (default 0)")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's length)")
     p.add_argument("--out", help="run directory (default runs/<scenario>-<controller>-<time>/)")

@@ -4,7 +4,8 @@ Four kinds of part, each chosen by one top-level option:
 
 | kind          | option               | built-ins                                   | option table of a built-in  |
 |---------------|----------------------|---------------------------------------------|-----------------------------|
-| `compensator` | `controller`         | `pd` (none), `rct`; `rct-da` (a Ground)     | `[rct]`, `[rct_da]`         |
+| `compensator` | `controller`         | `pd` (none), `rct`, `pi`; `rct-da`,         | `[rct]`, `[pi]`, `[rct_da]`,|
+|               |                      | `pi-smith` (Grounds)                        | `[pi_smith]`                |
 | `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
 | `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
 | `disturbance` | `disturbance_model`  | `vibration`                                 | `[disturbance]`             |

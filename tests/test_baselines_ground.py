@@ -111,3 +111,32 @@ def test_mesh_equals_in_process_to_1e_9(tmp_path, controller):
     for name in ("x", "y", "z", "lat", "lon", "col", "ped", "cn_x", "cn_y"):
         assert np.max(np.abs(series[name] - ref[name])) <= 1e-9, name
     assert np.max(np.abs(ref["cn_x"])) > 0
+
+
+def test_the_integral_stops_at_its_clamp_and_comes_off_it_at_once():
+    """Anti-windup: 100 s of a 10 m error leaves C_N at max_output (1 m), not 500 m, so a reversed error moves
+    it back at once: 1 s of -0.1 m at ki 0.5 takes 5 cm off."""
+    from services.ground.core import Fix, PathPoint
+    from services.ground.pi import PI, PIConfig
+    from services.options import build as build_opts
+    from services.parts import context_of
+
+    pi = PI(PIConfig(), context_of(build_opts({"scenario": "circle", "controller": "pi"})))
+    here = PathPoint(0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    for k in range(1, 1011):
+        t, e = k * 0.1, (10.0 if k <= 1000 else -0.1)
+        cn, _ = pi.step(here, Fix(t, (-e, 0.0), (0.0, 0.0), here, (0.0, 0.0), 1.0, None))
+        if k == 1000:
+            assert cn[0] == 1.0
+    assert cn[0] == pytest.approx(0.95)
+
+
+@pytest.mark.parametrize("controller", ["pi", "pi-smith"])
+def test_while_the_up_link_is_out_the_compensation_fades(controller):
+    """Blind for 10 s (the up link out from 40 s): C_N decays with forget_tau (20 s) instead of being held."""
+    tree = {"scenario": "circle", "controller": controller, "duration": 50.0,
+            "link": {"delay": 0.5, "up": {"outages": [[40.0, 60.0]]}}}
+    cn = np.abs(run_inprocess(build(tree))[1]["cn_x"])
+    at = {t: cn[int(t / 0.02)] for t in (41.5, 49.5)}  # blind from about 40.5 + link_timeout on
+    assert at[41.5] > 0.02
+    assert at[49.5] == pytest.approx(at[41.5] * np.exp(-8.0 / 20.0), rel=0.02)

@@ -19,14 +19,12 @@ from services.plant.params import check_numbers
 
 @dataclass(frozen=True)
 class PIConfig:
-    """ki (1/s): integral gain, C_N = ki ∫ e dt (0 flies PD exactly). max_output (m): clamp on |C_N| per axis (the
-    anti-windup); max_rate (m/s): clamp on |Ċ_N| per axis. forget_tau (s): while the ground is blind, C_N decays
-    with this time constant."""
+    """The gains and clamps of pi and pi-smith ([pi], [pi_smith])."""
 
-    ki: float = 0.5
-    max_output: float = 1.0
-    max_rate: float = 0.5
-    forget_tau: float = 20.0
+    ki: float = 0.5  # 1/s, integral gain: C_N = ki ∫ e dt (0 sends no compensation)
+    max_output: float = 1.0  # m, clamp on |C_N| per axis: the anti-windup, the integral stops there
+    max_rate: float = 0.5  # m/s, clamp on |Ċ_N| per axis
+    forget_tau: float = 20.0  # s, while the ground is blind (up link silent, or the failsafe) C_N decays this fast
 
     def __post_init__(self):
         check_numbers(self, nonnegative=True)

@@ -28,9 +28,7 @@ from services.state import state_of
 class SensorConfig:
     """gps_std (m, per axis), gps_vel_std (m/s, per axis), gps_latency (s, rounded to control ticks),
     gps_dropout (% of fixes the receiver misses), att_std (rad, per Euler angle), rate_std (rad/s, per rate).
-    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move.
-    ground_track: what the fixes sent to the ground hold: "gps" (the receiver's fix) or "rtk" (a precise track of
-    the true state, noise track_std m and track_vel_std m/s per axis; needs a non-ideal sensor)."""
+    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move."""
 
     gps_std: float = 0.0
     gps_vel_std: float = 0.0
@@ -39,9 +37,9 @@ class SensorConfig:
     att_std: float = 0.0
     rate_std: float = 0.0
     pos_walk: float = 0.5
-    ground_track: str = "gps"
-    track_std: float = 0.005
-    track_vel_std: float = 0.005
+    ground_track: str = "gps"  # the fixes the ground gets: "gps" (the receiver's), "rtk" (a precise track of the truth)
+    track_std: float = 0.005  # m per axis, the track's position noise (ground_track = "rtk")
+    track_vel_std: float = 0.005  # m/s per axis, the track's velocity noise (ground_track = "rtk")
 
     def __post_init__(self):
         if self.ground_track not in TRACKS:
