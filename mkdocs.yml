@@ -43,6 +43,7 @@ nav:
       - Control: control.md
       - Delay-aware compensation: rct-da.md
       - Delay compensation methods: delay-compensation.md
+      - Ground baselines and the ground's track: baselines-ground.md
       - The mesh: mesh.md
       - Faults and failsafes: faults.md
       - Security: security.md
