@@ -67,9 +67,6 @@ class PISmith(LoopPredictor):
             self.undelayed.advance(w)
         return cn, rate
 
-    def report(self) -> dict:
-        return {}
-
 
 def pi_smith_ground(config: PIConfig, opts) -> GroundCoreDA:
     """The pi-smith part: rct-da's ground core (delay estimator, preview) flying PISmith, with the onboard's own

@@ -101,21 +101,22 @@ class Sensors:
             self.dropouts += 1
             return (*self._last, False)
         t_ns, p, v = self._past[0]
-        ps, vs = c.gps_std, c.gps_vel_std
-        fix = (t_ns, (p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
-               (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
+        fix = (t_ns, *_noisy(p, v, c.gps_std, c.gps_vel_std, n))
         self._last = fix
         return (*fix, True)
 
     def track(self) -> tuple[tuple, tuple]:
         """The ground's precise track of this tick (ground_track = "rtk"): true position and velocity plus the
         track's own noise, from a stream of its own (the GPS's draws stay as they were)."""
-        c = self.config
         n = self._track_rng.standard_normal(6).tolist()
         _, p, v = self._past[-1]
-        ps, vs = c.track_std, c.track_vel_std
-        return ((p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
-                (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
+        return _noisy(p, v, self.config.track_std, self.config.track_vel_std, n)
+
+
+def _noisy(p, v, ps: float, vs: float, n: list) -> tuple[tuple, tuple]:
+    """Position p (m) and velocity v (m/s) with noise of std ps and vs per axis from six standard normals n."""
+    return ((p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
+            (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
 
 
 class Sensing:
