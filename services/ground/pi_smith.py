@@ -20,8 +20,6 @@ linear design, which only a ground built from the run's options has. It runs on 
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from services.link.clock_model import make_clock
@@ -37,8 +35,7 @@ class PISmith(LoopPredictor):
     """The pi-smith learner, in RCTDA's place in GroundCoreDA: `observe` (a fix) then `output` (C_N) per sample."""
 
     def __init__(self, config: PIConfig, design, kp: float, dt: float):
-        super().__init__(replace(RCTDAConfig(), max_output=config.max_output, max_rate=config.max_rate),
-                         design, kp, dt)
+        super().__init__(RCTDAConfig(), design, kp, dt)  # the predictor's settings at rct-da's defaults
         self.integral = Integrator(config)
         self.undelayed = LoopModel(design, kp)  # driven by C_N as sent: its state now is the loop's at t_fly
         self._e = None  # e_s of this sample's fix (m), None without one

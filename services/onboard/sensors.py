@@ -16,7 +16,7 @@ velocity at their stamp with the track's own noise (track_std, track_vel_std; st
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from services.plant.model import world_velocity
 from services.plant.params import check_numbers
