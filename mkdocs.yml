@@ -45,6 +45,7 @@ nav:
       - Delay compensation methods: delay-compensation.md
       - Disturbances: disturbances.md
       - Onboard baselines: baselines.md
+      - Ground baselines and the ground's track: baselines-ground.md
       - The mesh: mesh.md
       - Faults and failsafes: faults.md
       - Security: security.md
