@@ -110,6 +110,10 @@ class RunOptions:
             raise OptionError("logger: only a mesh run has a logger; the in-process loop would ignore it")
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:
             raise OptionError(f"gps_every: must be an integer >= 1, got {self.gps_every!r}")
+        try:
+            self.part("compensator").check_options(self)  # ilc: its convergence condition
+        except (ValueError, parts.PartError) as exc:
+            raise OptionError(str(exc)) from None
 
     @functools.cached_property
     def path(self):

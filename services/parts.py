@@ -4,7 +4,7 @@ Four kinds of part, each chosen by one top-level option:
 
 | kind          | option               | built-ins                                   | option table of a built-in  |
 |---------------|----------------------|---------------------------------------------|-----------------------------|
-| `compensator` | `controller`         | `pd` (none), `rct`; `rct-da` (a Ground)     | `[rct]`, `[rct_da]`         |
+| `compensator` | `controller`         | `pd` (none), `rct`; `rct-da`, `ilc` (Grounds) | `[rct]`, `[rct_da]`, `[ilc]` |
 | `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
 | `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
 | `disturbance` | `disturbance_model`  | `vibration`                                 | `[disturbance]`             |
@@ -170,6 +170,7 @@ class Part:
     rct_form: bool = False  # a compensator in RCT's own form (services/ground/compensators.py)
     also: tuple = ()  # other tables the part reads (rct-da: [rct], its network)
     ground: bool = False  # a whole Ground, built as factory(config, opts) (rct-da)
+    check: Any = None  # "module:function" or a callable (opts) that raises ValueError on options it refuses
 
     @property
     def config_class(self):
@@ -190,6 +191,11 @@ class Part:
         f = _load(self.factory) if isinstance(self.factory, str) else self.factory
         return f(config, ctx)
 
+    def check_options(self, opts) -> None:
+        """The part's own check of the run's options at start (ilc: its convergence condition); ValueError."""
+        if self.check is not None:
+            (_load(self.check) if isinstance(self.check, str) else self.check)(opts)
+
     def build(self, opts):
         """The part for the run `opts` (services.options.RunOptions), from its option table."""
         return self.make(opts.config_of(self), opts if self.ground else context_of(opts))
@@ -199,11 +205,12 @@ REGISTRY: dict[str, dict[str, Part]] = {kind: {} for kind in KINDS}
 
 
 def register(kind: str, name: str, factory, config=None, table: str | None = None, rct_form: bool = False,
-             also: tuple = (), ground: bool = False) -> None:
+             also: tuple = (), ground: bool = False, check=None) -> None:
     """Name a built-in part. `factory(config, ctx)` builds it (a class is a factory); `table` defaults to `name`
     when the part has a config. `rct_form`: a compensator written like RCT, `Class(config, seed)` with
     `step(xd, vd, ad, e, edot)` (factory is then "module:Class"), adapted to the Compensator Protocol.
-    `ground`: the `controller` names a whole Ground, `factory(config, opts)`."""
+    `ground`: the `controller` names a whole Ground, `factory(config, opts)`. `check(opts)`: the part's own
+    check of the run's options at start (ValueError, one line naming the option)."""
     if kind not in REGISTRY:
         raise ValueError(f"unknown part kind {kind!r}; one of {', '.join(KINDS)}")
     if ":" in name or "." in name:
@@ -213,7 +220,7 @@ def register(kind: str, name: str, factory, config=None, table: str | None = Non
     if ground and kind != "compensator":
         raise ValueError("ground is for a part the controller option names")
     REGISTRY[kind][name] = Part(kind, name, factory, config, table or (name if config is not None else None),
-                                rct_form, tuple(also), ground)
+                                rct_form, tuple(also), ground, check)
 
 
 def builtins(kind: str) -> list[str]:
@@ -327,6 +334,8 @@ register("compensator", "pd", None)
 register("compensator", "rct", "services.ground.rct:RCT", config="services.ground.rct_config:RCTConfig", rct_form=True)
 register("compensator", "rct-da", "services.ground.rct_da:rct_da_ground",
          config="services.ground.rct_da_config:RCTDAConfig", table="rct_da", also=("rct",), ground=True)
+register("compensator", "ilc", "services.ground.ilc:ilc_ground", config="services.ground.ilc_config:ILCConfig",
+         also=("rct", "rct_da"), ground=True, check="services.ground.ilc_config:check")
 register("path", "step", _path, config="services.ground.trajectory:Step")
 register("path", "circle", _path, config="services.ground.trajectory:Circle")
 register("path", "figure8", _path, config="services.ground.trajectory:FigureEight")

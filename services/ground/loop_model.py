@@ -73,5 +73,11 @@ class LoopModel:
     def velocity(self) -> np.ndarray:
         return self.z[4:6].copy()
 
+    def response(self, w: float) -> complex:
+        """The loop's gain from C_N to position at w (rad/s), C_N flown with its rate (C_dot = i w C_N)."""
+        z = np.exp(1j * w * self.dt)
+        x = np.linalg.solve(z * np.eye(self._N) - self.Phi, self.Gam[:, [0, 2]] @ np.array([1.0, 1j * w]))
+        return complex(x[6])
+
     def stable(self) -> bool:
         return bool(np.max(np.abs(np.linalg.eigvals(self.Phi))) < 1.0)

@@ -138,6 +138,7 @@ class RCTDA:
             dv = edot + self.model.velocity  # and its rate, from the fix's velocity
         else:
             d, dv = e, edot
+        d, dv = self._repeating_removed(t_fix, d, dv, e, learn)
         horizon = min(t_at - t_fix, c.predict_max)
         # The prediction multiplies the rate by the horizon: filter it over at least horizon x rate_share, so
         # the loop model's error in d (while C_N moves) is not amplified round the loop.
@@ -164,6 +165,11 @@ class RCTDA:
         if c.leak > 0 and self.net.active:
             self.net._theta.mul_(1.0 - c.leak)
         self.learned += 1
+
+    def _repeating_removed(self, t_fix: float, d, dv, e, learn: bool):
+        """What of the rebuilt error d (m) and its rate dv (m/s) at t_fix the network is to learn: all of it here;
+        the ILC (ilc.py) learns the part that repeats along the path and leaves the network the rest."""
+        return d, dv
 
     def remember(self, stamp_ns: int, at: float, xd, vd) -> None:
         """A path sample sent (stamp on the ground's clock, at: its play time or -1, position, velocity)."""
