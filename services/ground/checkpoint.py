@@ -1,6 +1,6 @@
 """The ground's checkpoint: the compensator's state in the run dir, so a respawned ground resumes at once.
 
-torch.save of the network's weights, its counters and the compensation last sent, tagged with VERSION and the
+torch.save of the network's weights, its counters and the compensation last sent (ilc: its learnt maps), tagged with VERSION and the
 run's id, written to a temporary file and renamed (a kill mid-write leaves the previous checkpoint whole). A file
 is checked before use (version, run, the network's shapes, finite values); a bad one is rejected, named in the
 ground's fault, and the ground starts with a new network. A save that fails (disk full, a directory in its place)
@@ -23,12 +23,19 @@ class Rejected(ValueError):
 
 
 def supported(ground) -> bool:
-    """The paper's RCT is checkpointed; rct-da (its loop model and buffers) is not yet: a respawned one starts new."""
-    return ground.rct is not None and hasattr(ground.rct, "state_dict")
+    """The paper's RCT is checkpointed, and ilc's learnt maps; rct-da (its loop model and buffers) is not yet: a
+    respawned one starts new."""
+    return ground.rct is not None and (hasattr(ground.rct, "state_dict") or _maps(ground))
+
+
+def _maps(ground) -> bool:
+    return hasattr(ground.rct, "map_state")  # ilc (services/ground/ilc.py)
 
 
 def state_of(ground, run: str) -> dict:
     rct = ground.rct
+    if _maps(ground):
+        return {"version": VERSION, "run": run, "ilc": rct.map_state(), "fixes_used": ground.fixes_used}
     return {"version": VERSION, "run": run, "weights": rct.state_dict(), "calls": rct.calls,
             "updates": rct.updates, "cn": ground.cn, "cn_dot": ground.cn_dot, "fixes_used": ground.fixes_used}
 
@@ -63,6 +70,9 @@ def check(state, ground, run: str) -> None:
         raise Rejected(f"version {state.get('version')!r}, expected {VERSION}")
     if state.get("run") != run:
         raise Rejected(f"from run {state.get('run')!r}, not this one ({run!r})")
+    if _maps(ground):
+        _counter(state, "fixes_used")
+        return
     weights, own = state.get("weights"), ground.rct.state_dict()
     if not isinstance(weights, dict) or set(weights) != set(own):
         raise Rejected(f"weights {sorted(weights) if isinstance(weights, dict) else weights!r}, expected "
@@ -77,9 +87,13 @@ def check(state, ground, run: str) -> None:
         if not (isinstance(v, (tuple, list)) and len(v) == 2 and all(_finite(x) for x in v)):
             raise Rejected(f"{name} = {v!r}: expected two finite numbers")
     for name in COUNTERS:
-        v = state.get(name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise Rejected(f"{name} = {v!r}: expected a non-negative integer")
+        _counter(state, name)
+
+
+def _counter(state: dict, name: str) -> None:
+    v = state.get(name)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise Rejected(f"{name} = {v!r}: expected a non-negative integer")
 
 
 def restore(out: str, ground, run: str) -> str:
@@ -98,6 +112,13 @@ def restore(out: str, ground, run: str) -> str:
         except Exception as exc:  # random bytes, a cut file, a hostile pickle: all just unreadable
             raise Rejected(f"unreadable ({type(exc).__name__}: {str(exc)[:120]})") from None
         check(state, ground, run)
+        if _maps(ground):
+            try:
+                ground.rct.load_map(state["ilc"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise Rejected(str(exc)[:160]) from None
+            ground.fixes_used = state["fixes_used"]
+            return "restored"
     except Rejected as exc:
         return f"rejected: {exc}"
     ground.rct.load_state_dict(state["weights"])

@@ -28,6 +28,7 @@ from services.link.clock_model import make_clock
 from .ilc_config import ILCConfig, design_law, period_of
 from .rct_da import RCTDA, GroundCoreDA
 
+GAP_BINS = 20  # fixes lost in a row up to this many: their bins of the map are filled by a line (a hole is a spike)
 REVISIT_S = 10.0  # a cell of the position map left this long ago is visited again (a new pass)
 STATE_VERSION = 1
 
@@ -110,6 +111,7 @@ class ILC(RCTDA):
         self.leaking = False
         self.events: list[str] = []
         self._settle_until = -math.inf
+        self._last = None  # (t, d) of the last fix learnt from
         self._t_at = 0.0  # when the output of this sample will be flown
         self._r, self._rv, self._r_prev = np.zeros(2), np.zeros(2), None  # the low-passed residual
         self._respawned = False
@@ -171,15 +173,23 @@ class ILC(RCTDA):
                 self._t_map = t + REVISIT_S
             return
         b = self.phase.index(t)
-        if self.seen[b]:
-            self.M[b] += c.map_gain * (d - self.M[b])
-        else:
-            self.M[b], self.seen[b] = d, True
+        last, self._last = self._last, (t, d)
+        gap = 0 if last is None else int(round((t - last[0]) / self.phase.bin_s))
+        if not 1 < gap <= GAP_BINS:
+            gap = 1
+        for i in range(gap):  # the bins of fixes lost or dropped since the last one: a line between the two
+            f = (i + 1) / gap
+            bi = (b - gap + 1 + i) % self.phase.n
+            v = d if gap == 1 else last[1] + f * (d - last[1])
+            if self.seen[bi]:
+                self.M[bi] += c.map_gain * (v - self.M[bi])
+            else:
+                self.M[bi], self.seen[bi] = v, True
         if self._t_map is None:
             self._t_map = t + self.period
-        t_k = self._t_map + self.ilc.blend_s + self.period
+        t_k = self._t_map + self.ilc.blend_s + self.ilc.k_after * self.period
         if t < t_k:
-            return  # K learns once the map has flown a whole pass: the error then changes only with K
+            return  # K learns once the map has settled over whole passes: the error then changes only with K
         ramp = 1.0 if self.ilc.blend_s == 0 else min((t - t_k) / self.ilc.blend_s, 1.0)  # no step where it begins
         self.E[b], self.Kp[b], self.ts[b] = ramp * e, self.K[b], t
         half = (len(self.q) - 1) // 2
@@ -284,6 +294,11 @@ class ILC(RCTDA):
         n = self.phase.n if self.phase else 0
         if state.get("bins") != n:
             raise ValueError(f"ilc map: {state.get('bins')!r} bins, expected {n}")
+        scalars = (state["t_map"], state["frontier"], state["t_start"])
+        if not all(v is None or (isinstance(v, (int, float)) and math.isfinite(v)) for v in scalars):
+            raise ValueError(f"ilc map: times {scalars!r} not finite numbers")
+        passes = {int(j): [np.array(p[0], float), int(p[1]), np.array(p[2], float)]
+                  for j, p in state["passes"].items()}
         arrays = {}
         for a in (self.ARRAYS if self.phase else ()):
             v = np.asarray(state["arrays"].get(a), dtype=bool if a == "seen" else float)
@@ -296,11 +311,10 @@ class ILC(RCTDA):
             for k, old, cur, t in state.get("cells", []):
                 self.space.cells[tuple(k)] = [None if old is None else np.array(old, float), np.array(cur, float),
                                               float(t)]
-        self._t_map, self._frontier, self._t_start = state["t_map"], state["frontier"], state["t_start"]
+        self._t_map, self._frontier, self._t_start = scalars
         self.frozen, self.leaking = bool(state["frozen"]), bool(state["leaking"])
-        self.events = list(state["events"])
-        self.passes = {int(j): [np.array(p[0], float), int(p[1]), np.array(p[2], float)]
-                       for j, p in state["passes"].items()}
+        self.events = [str(e) for e in state["events"]]
+        self.passes = passes
         self._respawned = True
 
     def report(self) -> dict:

@@ -24,6 +24,8 @@ class ILCConfig:
     map_gain: how much of each new pass the map of the rebuilt disturbance takes (the first pass: all of it).
     blend_s (s): the map enters the output (and leaves the network's target) over this time, so the two do not
         both compensate while the network lets go.
+    k_after: K learns from this many passes after the map is in (the network lets go of what repeats meanwhile,
+        and an error that changes for that reason is not K's to learn).
     diverge_ratio, diverge_floor (m): a pass whose rms error is more than ratio x the previous pass's and above
         the floor is divergence; on_diverge then "stop"s the learning (the map is kept) or "leak"s it (halved
         every pass from then on).
@@ -34,16 +36,17 @@ class ILCConfig:
     max_output (m): clamp on the whole compensation sent (network + map + learnt correction).
     """
 
-    gain: float = 0.7
+    gain: float = 0.9
     lead: float = -1.0
     q_sigma: float = 0.3
-    map_gain: float = 0.5
-    blend_s: float = 10.0
+    map_gain: float = 1.0
+    blend_s: float = 5.0
+    k_after: float = 2.0
     diverge_ratio: float = 1.5
     diverge_floor: float = 0.005
     on_diverge: str = "leak"
     cell: float = 0.05
-    settle_s: float = 5.0
+    settle_s: float = 1.0
     residual_share: float = 1.0
     max_output: float = 1.0
 
@@ -59,11 +62,13 @@ class ILCConfig:
             if f.name == "lead":
                 if v < 0 and v != -1:
                     raise ValueError(f"lead must be >= 0 s or -1 (chosen from the loop model), got {v!r}")
-            elif f.name in ("q_sigma", "blend_s", "settle_s", "diverge_floor", "residual_share"):
+            elif f.name in ("q_sigma", "blend_s", "settle_s", "diverge_floor", "residual_share", "k_after"):
                 if v < 0:
                     raise ValueError(f"{f.name} must be >= 0, got {v!r}")
             elif v <= 0:
                 raise ValueError(f"{f.name} must be > 0, got {v!r}")
+        if self.k_after > 100:
+            raise ValueError(f"k_after must be <= 100 passes, got {self.k_after!r}")
         if self.map_gain > 1:
             raise ValueError(f"map_gain must be <= 1, got {self.map_gain!r}")
         if self.diverge_ratio <= 1:

@@ -1,0 +1,166 @@
+"""Issue 20's cells: the ILC on a repeated path against the other compensators, in process.
+
+A circle of PERIOD s flown LAPS times in a frozen wind field; per cell (method, one-way delay, link) and seed the
+max error per axis in each lap. Heavy (an 800 s flight is about 25 s of CPU): run it in pieces under the lock,
+each piece adding to one JSON file, then print the table and draw the figures from it:
+
+    flock /tmp/rotorlink-heavy.lock .venv/bin/python bench/bench_ilc.py --methods ilc,rct-da --delays 0,1,3 \
+        --seeds 0 --json /tmp/ilc.json
+    .venv/bin/python bench/bench_ilc.py --json /tmp/ilc.json --report --figures docs/results
+
+--disturbance names the field (a plug-in until the built-in wind field is in); --vibration flies the paper's
+vibration instead (it does not repeat per lap: the ILC must be no worse than rct-da there).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+PERIOD = 100.0
+LAPS = 8
+WIND = "tests.helpers.wind_plugin:PathWind"
+LINKS = {"clean": {}, "lossy": {"jitter": 0.2, "loss": 10.0}}
+
+
+def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturbance: str) -> dict:
+    import services
+
+    keywords = {"controller": method, "delay": delay, "seed": seed, "duration": PERIOD * laps,
+                "disturbance_model": disturbance, **LINKS[link]}
+    sets = {"circle.period": PERIOD}
+    if disturbance == WIND:
+        sets["plugin.disturbance.period"] = PERIOD
+    f = services.fly("circle", set=sets, **keywords)
+    s = f.series
+    t = s["t"].to_numpy()
+    ex, ey = (s["x_d"] - s["x"]).to_numpy(), (s["y_d"] - s["y"]).to_numpy()
+    per_lap = []
+    for j in range(laps):
+        m = (t >= j * PERIOD) & (t < (j + 1) * PERIOD)
+        per_lap.append([float(np.max(np.abs(ex[m]))) * 100, float(np.max(np.abs(ey[m]))) * 100])
+    row = {"method": method, "delay": delay, "link": link, "seed": seed, "disturbance": disturbance,
+           "lap_max_cm": per_lap}
+    ilc = f.summary.get("rct", {}).get("ilc")
+    if ilc is not None:
+        row["margin"] = ilc["margin"]
+        row["map"] = ilc["map"]
+    if method == "pd" and seed == 0:  # the error PD leaves along the last lap: the true rebuilt disturbance
+        m = t >= (laps - 1) * PERIOD
+        row["pd_last_lap"] = {"phase_s": (t[m] - (laps - 1) * PERIOD)[::5].round(3).tolist(),
+                              "e": np.column_stack([ex[m], ey[m]])[::5].round(6).tolist()}
+    return row
+
+
+def key(r: dict) -> tuple:
+    return (r["disturbance"], r["method"], r["delay"], r["link"])
+
+
+def table(rows: list) -> str:
+    cells: dict = {}
+    for r in rows:
+        cells.setdefault(key(r), []).append(r)
+    out = ["| disturbance | method | delay each way | link | seeds | max x / y from lap 4 (cm) | max per lap, "
+           "worse axis, worst seed (cm) | monotone |", "|---|---|---:|---|---:|---:|---|---|"]
+    for k in sorted(cells):
+        rs = cells[k]
+        laps = np.array([r["lap_max_cm"] for r in rs])  # seeds x laps x 2
+        late = laps[:, 3:, :].max(axis=(0, 1))
+        per_lap = laps.max(axis=(0, 2))
+        floor = per_lap.min()
+        mono = all(b <= a * 1.05 or b <= 1.5 * floor for a, b in zip(per_lap, per_lap[1:]))
+        name = "wind field" if k[0] == WIND else k[0]
+        out.append(f"| {name} | {k[1]} | {k[2]:g} s | {k[3]} | {len(rs)} | {late[0]:.2f} / {late[1]:.2f} | "
+                   f"{' '.join(f'{v:.2f}' for v in per_lap)} | {'yes' if mono else 'no'} |")
+    return "\n".join(out)
+
+
+def figures(rows: list, out: str) -> list:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out, exist_ok=True)
+    written = []
+    fig, ax = plt.subplots(figsize=(7, 4))
+    cells: dict = {}
+    for r in rows:
+        if r["disturbance"] == WIND and r["link"] == "clean":
+            cells.setdefault((r["method"], r["delay"]), []).append(r)
+    for (method, delay), rs in sorted(cells.items()):
+        laps = np.array([r["lap_max_cm"] for r in rs]).max(axis=(0, 2))
+        ax.semilogy(np.arange(1, len(laps) + 1), laps, marker="o", label=f"{method}, {delay:g} s")
+    ax.axhline(1.0, color="k", lw=0.8, ls=":")
+    ax.set(xlabel="lap", ylabel="max error, worse axis (cm)", title="wind-field circle: error per lap")
+    ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    path = os.path.join(out, "ilc_laps.png")
+    fig.savefig(path, dpi=110)
+    written.append(path)
+    pd = next((r for r in rows if "pd_last_lap" in r), None)
+    learnt = next((r for r in rows if r["method"] == "ilc" and r["delay"] == 0 and r["link"] == "clean"
+                   and "map" in r), None)
+    if pd is not None and learnt is not None:
+        fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        m = np.asarray(learnt["map"]["m"])
+        k = np.asarray(learnt["map"]["k"])
+        ph = np.asarray(learnt["map"]["phase_s"])
+        true = np.asarray(pd["pd_last_lap"]["e"])
+        tp = np.asarray(pd["pd_last_lap"]["phase_s"])
+        for i, (a, name) in enumerate(zip(axes, "xy")):
+            a.plot(tp, true[:, i] * 100, "k", lw=2, alpha=0.4, label="true: PD's error (the force through the loop)")
+            a.plot(ph, m[:, i] * 100, label="learnt disturbance M")
+            a.plot(ph, (m[:, i] + k[:, i]) * 100, ls="--", label="M + learnt correction K (flown)")
+            a.set(ylabel=f"{name} (cm)")
+        axes[0].legend(fontsize=8)
+        axes[1].set(xlabel="phase along the circle (s)")
+        fig.suptitle("learnt compensation against the true disturbance, along the path")
+        fig.tight_layout()
+        path = os.path.join(out, "ilc_map.png")
+        fig.savefig(path, dpi=110)
+        written.append(path)
+    return written
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--methods", default="ilc,rct-da,pd")
+    ap.add_argument("--delays", default="0,1,3")
+    ap.add_argument("--links", default="clean,lossy")
+    ap.add_argument("--seeds", default="0,1,2,3,4")
+    ap.add_argument("--laps", type=int, default=LAPS)
+    ap.add_argument("--disturbance", default=WIND)
+    ap.add_argument("--vibration", action="store_true", help="the paper's vibration instead of the wind field")
+    ap.add_argument("--json", required=True, help="results file, added to by every piece")
+    ap.add_argument("--report", action="store_true", help="only print the table from --json")
+    ap.add_argument("--figures", default=None, help="write the two figures into this directory")
+    a = ap.parse_args(argv)
+    rows = json.load(open(a.json)) if os.path.exists(a.json) else []
+    if not a.report:
+        dist = "vibration" if a.vibration else a.disturbance
+        for method in a.methods.split(","):
+            for delay in (float(d) for d in a.delays.split(",")):
+                for link in a.links.split(","):
+                    for seed in (int(s) for s in a.seeds.split(",")):
+                        row = fly_cell(method, delay, link, seed, a.laps, dist)
+                        rows = [r for r in rows if (key(r), r["seed"]) != (key(row), seed)] + [row]
+                        late = np.array(row["lap_max_cm"])[3:].max(axis=0)
+                        print(f"{method} {delay:g} s {link} seed {seed}: from lap 4 {late[0]:.2f} / {late[1]:.2f} cm",
+                              flush=True)
+                        with open(a.json, "w") as f:
+                            json.dump(rows, f)
+    print(table(rows))
+    if a.figures:
+        print("\n".join(figures(rows, a.figures)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

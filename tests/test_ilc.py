@@ -1,0 +1,100 @@
+"""The ILC ground (services/ground/ilc.py): its convergence condition refuses a gain beyond it at start, naming
+the option and the margin; it learns only from fixes flown with its compensation (a counterfactual); its learnt
+map survives a checkpoint; it cuts the error of a repeated path pass by pass; the mesh equals the in-process loop."""
+import numpy as np
+import pytest
+
+from services.clock import to_ns
+from services.compose import make_ground
+from services.ground import checkpoint
+from services.inprocess import run as run_inprocess
+from services.mesh_run import run_mesh
+from services.messages import Gps
+from services.options import OptionError, build
+
+PERIOD = 10.0  # s: a short lap, so that a few of them fly quickly
+WIND = "tests.helpers.wind_plugin:PathWind"
+TREE = {"scenario": "circle", "controller": "ilc", "circle": {"period": PERIOD}, "disturbance_model": WIND,
+        "plugin": {"disturbance": {"period": PERIOD}}, "ilc": {"settle_s": 1.0, "blend_s": 2.0}}
+
+
+def test_a_gain_beyond_the_convergence_condition_is_refused_naming_it_and_the_margin():
+    with pytest.raises(OptionError) as err:
+        build({**TREE, "ilc": {"gain": 1.9}})
+    text = str(err.value)
+    assert text.startswith("ilc.gain = 1.9") and "margin -" in text and "\n" not in text
+    ground = make_ground(build(TREE))  # the default is inside it, with its margin
+    assert 0 < ground.rct.condition < 1
+
+
+@pytest.fixture(scope="module")
+def laps():
+    """Six laps of the wind-field circle, 1 s each way: the summary and the series."""
+    return run_inprocess(build({**TREE, "duration": 6 * PERIOD, "link": {"delay": 1.0}}))
+
+
+def test_the_error_falls_pass_by_pass_and_the_margin_is_reported(laps):
+    summary, series = laps
+    ilc = summary["rct"]["ilc"]
+    assert ilc["margin"] > 0 and not ilc["frozen"]
+    t = series["t"]
+    err = np.hypot(series["x_d"] - series["x"], series["y_d"] - series["y"])
+    lap = [np.max(err[(t >= j * PERIOD) & (t < (j + 1) * PERIOD)]) for j in range(6)]
+    assert lap[5] < 0.2 * lap[0], lap
+    assert all(b <= a * 1.05 for a, b in zip(lap[2:], lap[3:])), lap
+    m = np.asarray(ilc["map"]["m"])
+    assert m.shape == (100, 2) and np.max(np.abs(m)) > 0.01  # the learnt disturbance, in the log
+
+
+def _fixes(n: int, comp_from: int, comp_to: int, comp: float, offset: float):
+    """A steady stream of fixes on the circle with a 2 cm error; those in [comp_from, comp_to) flown with `comp`
+    and `offset` (m) more error."""
+    ground = make_ground(build(TREE))
+    path = ground.path
+    for i in range(n):
+        k = 5 * i
+        t = k * 0.02
+        (x, y, _), (vx, vy, _), _ = path.sample(t)
+        bad = comp_from <= i < comp_to
+        extra = offset if bad else 0.0
+        fix = Gps(stamp_ns=to_ns(t), seq=i, x=x + 0.02 + extra, y=y, z=0.0, vx=vx, vy=vy, vz=0.0,
+                  comp=comp if bad else 1.0, ref_stamp_ns=0 if i else -1, rx_ref_stamp_ns=0, rx_ref_ns=0)
+        ground.on_gps(fix, to_ns(t))
+        ground.tick(k)
+    return ground.rct
+
+
+def test_it_learns_only_from_fixes_flown_with_its_compensation():
+    """Fixes flown in the failsafe (comp < 1) carry a large error: the maps are as if it were not there; the same
+    error flown with comp = 1 changes them (the test can fail)."""
+    n, a, b = 450, 250, 300  # 4.5 laps, the odd fixes in the third and fourth
+    clean = _fixes(n, a, b, 0.5, 0.0)
+    failsafe = _fixes(n, a, b, 0.5, 0.5)
+    flown = _fixes(n, a, b, 1.0, 0.5)
+    assert np.max(np.abs(clean.K)) > 0 and np.max(np.abs(clean.M)) > 0
+    for name in ("M", "K", "E"):
+        assert np.array_equal(getattr(clean, name), getattr(failsafe, name)), name
+    assert not np.array_equal(clean.M, flown.M) and not np.array_equal(clean.K, flown.K)
+
+
+def test_the_learnt_map_survives_a_checkpoint(tmp_path):
+    learnt = _fixes(450, 0, 0, 1.0, 0.0)
+    ground = make_ground(build(TREE))
+    ground.rct = learnt
+    checkpoint.save(str(tmp_path), ground, "run")
+    new = make_ground(build(TREE))
+    assert checkpoint.restore(str(tmp_path), new, "run") == "restored"
+    for name in ("M", "K", "Kp", "E", "ts", "seen"):
+        assert np.array_equal(getattr(new.rct, name), getattr(learnt, name)), name
+    assert checkpoint.restore(str(tmp_path), new, "another run").startswith("rejected: from run")
+
+
+def test_ilc_mesh_equals_in_process_to_1e_9(tmp_path):
+    tree = {**TREE, "duration": 2.5 * PERIOD, "seed": 3, "link": {"delay": 0.3, "jitter": 0.1, "loss": 10.0}}
+    out = str(tmp_path)
+    summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
+    ref_summary, ref = run_inprocess(build(tree))
+    for name in ("x", "y", "z", "vx", "vy", "lat", "lon", "col", "ped", "cn_x", "cn_y"):
+        assert np.max(np.abs(series[name] - ref[name])) <= 1e-9, name
+    assert summary["rct"]["ilc"]["map"] == ref_summary["rct"]["ilc"]["map"]
+    assert np.max(np.abs(ref_summary["rct"]["ilc"]["map"]["k"])) > 0  # K learnt within the flight
