@@ -148,7 +148,7 @@ class ILC(RCTDA):
     def _repeating_removed(self, t_fix: float, d, dv, e, learn: bool):
         m, rate = self.map_at(t_fix)
         r, rv = d - m, dv - rate
-        if self.ilc.residual_share > 0 and self._t_map is not None:
+        if self.ilc.residual_share > 0 and self._t_map is not None and learn:
             # What does not repeat is slow or it cannot be fed back across the round trip: low-pass it over
             # residual_share x the horizon before the network predicts it over that horizon.
             tau = self.ilc.residual_share * max(self._t_at - t_fix, self.dt)
