@@ -6,8 +6,10 @@ Four kinds of part, each chosen by one top-level option:
 |---------------|----------------------|---------------------------------------------|-----------------------------|
 | `compensator` | `controller`         | `pd` (none), `rct`; `rct-da`, `ilc` (Grounds) | `[rct]`, `[rct_da]`, `[ilc]` |
 | `path`        | `scenario`           | `step`, `circle`, `figure8`, `waypoints`    | `[step]`, `[circle]`, ...   |
-| `onboard`     | `onboard_controller` | `lqr-pd`                                    | `[onboard]`                 |
-| `disturbance` | `disturbance_model`  | `vibration`                                 | `[disturbance]`             |
+| `onboard`     | `onboard_controller` | `lqr-pd`, `lqi`, `dob`                      | `[onboard]`, `[lqi]`, `[dob]` |
+| `disturbance` | `disturbance_model`  | `vibration`, `wind-field`, `turbulence`     | `[disturbance]`, ...        |
+
+A disturbance may also be a sum, `disturbance_model = "wind-field+turbulence"`: each term reads its own table.
 
 A part is named by a built-in name or by a dotted path `module:Class` importable on the Python path (on every dask
 worker too). A plug-in's options come from `[plugin.<kind>]` (e.g. `[plugin.compensator]`, or
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
 from dataclasses import dataclass
 from typing import Any, Optional, Protocol, runtime_checkable
 
@@ -63,6 +66,7 @@ class Context:
     kp: float  # 1/s, the onboard's position-loop gain (onboard.kp): u = kp (e + C_N) + kd (ė + Ċ_N), kd = 1
     actuation_delay: int  # control ticks from the onboard's sample to its command taking effect
     plant: Any  # services.plant.params.XCellParams of the flown helicopter
+    onboard: Any = None  # the [onboard] table (ControllerConfig): what the onboard baselines build on
 
     def rng(self, name: str) -> np.random.Generator:
         """A numpy Generator of its own for the stream `name`, from the run's seed (services/seeding.py)."""
@@ -72,7 +76,8 @@ class Context:
 def context_of(opts) -> Context:
     """The Context of a run (services.options.RunOptions)."""
     return Context(seed=opts.seed, dt=opts.dt, plant_dt=opts.plant_dt, sample_dt=opts.dt * opts.gps_every,
-                   kp=opts.onboard.kp, actuation_delay=opts.actuation_delay, plant=opts.plant)
+                   kp=opts.onboard.kp, actuation_delay=opts.actuation_delay, plant=opts.plant,
+                   onboard=opts.onboard)
 
 
 @runtime_checkable
@@ -120,11 +125,48 @@ class OnboardController(Protocol):
 
 @runtime_checkable
 class Disturbance(Protocol):
-    """A force on the helicopter, as a world-frame acceleration."""
+    """A force on the helicopter, as a world-frame acceleration. A plug-in written as `sample(t)` still works: it
+    is adapted once, when the part is built (`with_state`)."""
 
-    def sample(self, t: float) -> NED:
-        """Acceleration (north, east, down) in m/s² at t (s); called once per plant step, in time order."""
+    def sample(self, t: float, state: State) -> NED:
+        """Acceleration (north, east, down) in m/s² at t (s) for the helicopter's state at that time (the start of
+        the plant step); called once per plant step, in time order."""
         ...
+
+
+class _TimeOnly:
+    """A disturbance written as `sample(t)`, given the state it does not use."""
+
+    def __init__(self, part):
+        self.part = part
+
+    def sample(self, t, state):
+        return self.part.sample(t)
+
+
+class Sum:
+    """Disturbances added, in the order named."""
+
+    def __init__(self, terms):
+        self.terms = terms
+
+    def sample(self, t, state):
+        x = y = z = 0.0
+        for term in self.terms:
+            dx, dy, dz = term.sample(t, state)
+            x, y, z = x + dx, y + dy, z + dz
+        return (x, y, z)
+
+
+def with_state(part):
+    """`part` if its `sample` takes (t, state), else it wrapped so that it does."""
+    try:
+        inspect.signature(part.sample).bind(0.0, None)
+    except TypeError:
+        return _TimeOnly(part)
+    except ValueError:  # no signature to read (a builtin): take it as written for (t, state)
+        pass
+    return part
 
 
 @runtime_checkable
@@ -171,6 +213,12 @@ class Part:
     also: tuple = ()  # other tables the part reads (rct-da: [rct], its network)
     ground: bool = False  # a whole Ground, built as factory(config, opts) (rct-da)
     check: Any = None  # "module:function" or a callable (opts) that raises ValueError on options it refuses
+    terms: tuple = ()  # a sum of disturbances ("wind-field+turbulence"): its parts, each with its own table
+
+    @property
+    def members(self) -> tuple:
+        """The parts whose tables the run reads: the terms of a sum, else the part itself."""
+        return self.terms or (self,)
 
     @property
     def config_class(self):
@@ -178,7 +226,7 @@ class Part:
 
     @property
     def plugin(self) -> bool:
-        return ":" in self.name
+        return any(":" in p.name for p in self.members)
 
     def make(self, config, ctx):
         """The part from its config and the run's Context (a Ground: the run's options)."""
@@ -189,7 +237,8 @@ class Part:
 
             return error_driven(self.factory)(config, ctx)
         f = _load(self.factory) if isinstance(self.factory, str) else self.factory
-        return f(config, ctx)
+        part = f(config, ctx)
+        return with_state(part) if self.kind == "disturbance" else part
 
     def check_options(self, opts) -> None:
         """The part's own check of the run's options at start (ilc: its convergence condition); ValueError."""
@@ -198,6 +247,8 @@ class Part:
 
     def build(self, opts):
         """The part for the run `opts` (services.options.RunOptions), from its option table."""
+        if self.terms:
+            return Sum([p.build(opts) for p in self.terms])
         return self.make(opts.config_of(self), opts if self.ground else context_of(opts))
 
 
@@ -234,6 +285,8 @@ def resolve(kind: str, name) -> Part:
         raise PartError(f"{option}: must be a name, got {name!r}")
     if name in REGISTRY[kind]:
         return REGISTRY[kind][name]
+    if kind == "disturbance" and "+" in name:
+        return _sum(name)
     if ":" not in name:
         raise PartError(f"{option}: unknown {name!r}; choose one of {', '.join(REGISTRY[kind])} "
                         "or a plug-in module:Class")
@@ -251,6 +304,17 @@ def resolve(kind: str, name) -> Part:
     if config is not None and not dataclasses.is_dataclass(config):
         raise PartError(f"{option}: plug-in {name!r}: its Config must be a dataclass")
     return Part(kind, name, cls, config, f"plugin.{kind}")
+
+
+def _sum(name: str) -> Part:
+    """The disturbance `a+b+...`: each term a built-in or one plug-in, each read from its own table."""
+    names = [n.strip() for n in name.split("+")]
+    if not all(names) or len(set(names)) != len(names):
+        raise PartError(f"disturbance_model: {name!r}: name each disturbance once, joined by '+'")
+    terms = tuple(resolve("disturbance", n) for n in names)
+    if sum(p.plugin for p in terms) > 1:
+        raise PartError(f"disturbance_model: {name!r}: at most one plug-in (they would share [plugin.disturbance])")
+    return Part("disturbance", name, None, terms=terms)
 
 
 def make_config(part: Part, values: dict | None):
@@ -342,5 +406,11 @@ register("path", "figure8", _path, config="services.ground.trajectory:FigureEigh
 register("path", "waypoints", _path, config="services.ground.trajectory:Waypoints")
 register("onboard", "lqr-pd", "services.onboard.controller:lqr_pd",
          config="services.onboard.controller:ControllerConfig", table="onboard")
+register("onboard", "lqi", "services.onboard.lqi:lqi", config="services.onboard.lqi:LQIConfig", also=("onboard",))
+register("onboard", "dob", "services.onboard.dob:dob", config="services.onboard.dob:DOBConfig", also=("onboard",))
 register("disturbance", "vibration", "services.plant.disturbance:vibration",
          config="services.plant.disturbance:DisturbanceConfig", table="disturbance")
+register("disturbance", "turbulence", "services.plant.turbulence:turbulence",
+         config="services.plant.turbulence:TurbulenceConfig")
+register("disturbance", "wind-field", "services.plant.wind:wind_field", config="services.plant.wind:WindFieldConfig",
+         table="wind_field")
