@@ -42,6 +42,7 @@ nav:
       - The model: model.md
       - Control: control.md
       - Delay-aware compensation: rct-da.md
+      - Iterative learning control: ilc.md
       - Delay compensation methods: delay-compensation.md
       - Disturbances: disturbances.md
       - Onboard baselines: baselines.md

@@ -8,7 +8,7 @@ each piece adding to one JSON file, then print the table and draw the figures fr
         --seeds 0 --json /tmp/ilc.json
     .venv/bin/python bench/bench_ilc.py --json /tmp/ilc.json --report --figures docs/results
 
---disturbance names the field (a plug-in until the built-in wind field is in); --vibration flies the paper's
+--disturbance names the field (default the built-in wind-field, its modes drawn from the seed); --vibration flies the paper's
 vibration instead (it does not repeat per lap: the ILC must be no worse than rct-da there).
 """
 from __future__ import annotations
@@ -25,7 +25,8 @@ sys.path.insert(0, ROOT)
 
 PERIOD = 100.0
 LAPS = 8
-WIND = "tests.helpers.wind_plugin:PathWind"
+WIND = "wind-field"
+PLUGIN = "tests.helpers.wind_plugin:PathWind"  # the stand-in used before wind-field was in
 LINKS = {"clean": {}, "lossy": {"jitter": 0.2, "loss": 10.0}}
 
 
@@ -35,7 +36,7 @@ def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturb
     keywords = {"controller": method, "delay": delay, "seed": seed, "duration": PERIOD * laps,
                 "disturbance_model": disturbance, **LINKS[link]}
     sets = {"circle.period": PERIOD}
-    if disturbance == WIND:
+    if disturbance == PLUGIN:
         sets["plugin.disturbance.period"] = PERIOD
     f = services.fly("circle", set=sets, **keywords)
     s = f.series

@@ -39,7 +39,7 @@ class ILCConfig:
     gain: float = 0.9
     lead: float = -1.0
     q_sigma: float = 0.3
-    map_gain: float = 1.0
+    map_gain: float = 0.5
     blend_s: float = 5.0
     k_after: float = 2.0
     diverge_ratio: float = 1.5
