@@ -76,13 +76,15 @@ def table(rows: list) -> str:
         per_lap = laps.max(axis=(0, 2))
         floor = per_lap.min()
         mono = all(b <= a * 1.05 or b <= 1.5 * floor for a, b in zip(per_lap, per_lap[1:]))
-        name = "wind field" if k[0] == WIND else k[0]
+        name = {PLUGIN: "path wind (stand-in)"}.get(k[0], k[0])
         out.append(f"| {name} | {k[1]} | {k[2]:g} s | {k[3]} | {len(rs)} | {late[0]:.2f} / {late[1]:.2f} | "
                    f"{' '.join(f'{v:.2f}' for v in per_lap)} | {'yes' if mono else 'no'} |")
     return "\n".join(out)
 
 
-def figures(rows: list, out: str) -> list:
+def figures(rows: list, out: str, disturbance: str) -> list:
+    """The error per lap of every method on the clean link, and ilc's learnt maps at 0 s against PD's error along
+    its last lap (the disturbance through the loop), both on `disturbance`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -93,21 +95,21 @@ def figures(rows: list, out: str) -> list:
     fig, ax = plt.subplots(figsize=(7, 4))
     cells: dict = {}
     for r in rows:
-        if r["disturbance"] == WIND and r["link"] == "clean":
+        if r["disturbance"] == disturbance and r["link"] == "clean":
             cells.setdefault((r["method"], r["delay"]), []).append(r)
     for (method, delay), rs in sorted(cells.items()):
         laps = np.array([r["lap_max_cm"] for r in rs]).max(axis=(0, 2))
         ax.semilogy(np.arange(1, len(laps) + 1), laps, marker="o", label=f"{method}, {delay:g} s")
     ax.axhline(1.0, color="k", lw=0.8, ls=":")
-    ax.set(xlabel="lap", ylabel="max error, worse axis (cm)", title="wind-field circle: error per lap")
+    ax.set(xlabel="lap", ylabel="max error, worse axis (cm)", title=f"{disturbance}: error per lap, clean link")
     ax.legend(fontsize=8, ncol=2)
     fig.tight_layout()
     path = os.path.join(out, "ilc_laps.png")
     fig.savefig(path, dpi=110)
     written.append(path)
-    pd = next((r for r in rows if "pd_last_lap" in r), None)
+    pd = next((r for r in rows if "pd_last_lap" in r and r["disturbance"] == disturbance), None)
     learnt = next((r for r in rows if r["method"] == "ilc" and r["delay"] == 0 and r["link"] == "clean"
-                   and "map" in r), None)
+                   and "map" in r and r["disturbance"] == disturbance), None)
     if pd is not None and learnt is not None:
         fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         m = np.asarray(learnt["map"]["m"])
@@ -142,6 +144,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", required=True, help="results file, added to by every piece")
     ap.add_argument("--report", action="store_true", help="only print the table from --json")
     ap.add_argument("--figures", default=None, help="write the two figures into this directory")
+    ap.add_argument("--doc", default=None, help="rewrite the table between <!-- ilc:start/end --> in this page")
     a = ap.parse_args(argv)
     rows = json.load(open(a.json)) if os.path.exists(a.json) else []
     if not a.report:
@@ -158,8 +161,14 @@ def main(argv=None) -> int:
                         with open(a.json, "w") as f:
                             json.dump(rows, f)
     print(table(rows))
+    if a.doc:
+        text = open(a.doc).read()
+        head, rest = text.split("<!-- ilc:start -->", 1)
+        tail = rest.split("<!-- ilc:end -->", 1)[1]
+        with open(a.doc, "w") as f:
+            f.write(f"{head}<!-- ilc:start -->\n{table(rows)}\n<!-- ilc:end -->{tail}")
     if a.figures:
-        print("\n".join(figures(rows, a.figures)))
+        print("\n".join(figures(rows, a.figures, "vibration" if a.vibration else a.disturbance)))
     return 0
 
 

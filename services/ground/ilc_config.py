@@ -36,9 +36,9 @@ class ILCConfig:
     max_output (m): clamp on the whole compensation sent (network + map + learnt correction).
     """
 
-    gain: float = 0.9
+    gain: float = 0.3
     lead: float = -1.0
-    q_sigma: float = 0.3
+    q_sigma: float = 1.0
     map_gain: float = 0.5
     blend_s: float = 5.0
     k_after: float = 2.0
