@@ -22,9 +22,9 @@ TREE = {"scenario": "circle", "controller": "ilc", "circle": {"period": PERIOD},
 
 def test_a_gain_beyond_the_convergence_condition_is_refused_naming_it_and_the_margin():
     with pytest.raises(OptionError) as err:
-        build({**TREE, "ilc": {"gain": 1.9}})
+        build({**TREE, "ilc": {"gain": 2.1}})
     text = str(err.value)
-    assert text.startswith("ilc.gain = 1.9") and "margin -" in text and "\n" not in text
+    assert text.startswith("ilc.gain = 2.1") and "margin -" in text and "\n" not in text
     ground = make_ground(build(TREE))  # the default is inside it, with its margin
     assert 0 < ground.rct.condition < 1
 
