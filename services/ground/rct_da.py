@@ -105,10 +105,11 @@ class LoopPredictor:
                 del self._lag[old]
         return self._lag.get(k, np.zeros(4))
 
-    def predicted(self, fix: Gps, t_fix: float, e, edot, t_at: float) -> np.ndarray:
+    def predicted(self, fix: Gps, t_fix: float, e, edot, t_at: float, learn: bool = True) -> np.ndarray:
         """The error left at t_at (m) without compensation, from one fix measured at t_fix (helicopter time, s):
         e = path(t_fix) - fix position, edot likewise for velocity (m, m/s). The loop model follows what was flown;
-        without the model (config.model false) it is e itself."""
+        without the model (config.model false) it is e itself. `learn` false: a fix flown without the ground's
+        compensation (what is learnt from the rebuilt error, ILC's map, leaves it alone)."""
         c = self.config
         e, edot = np.asarray(e, float), np.asarray(edot, float)
         ca = self.applied(fix, t_fix)
@@ -233,7 +234,7 @@ class RCTDA(LoopPredictor):
         velocity (m, m/s); xd vd ad: the path at t_at, the time the next C_N will be flown. `learn` false: only
         the loop model follows what was flown (a fix flown in the failsafe)."""
         c = self.config
-        target = self.predicted(fix, t_fix, e, edot, t_at)
+        target = self.predicted(fix, t_fix, e, edot, t_at, learn)
         if not learn:
             return
         # With the model: the error the current weights would leave at t_at (their output at the last sample:
