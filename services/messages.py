@@ -98,19 +98,16 @@ class Gps(_Msg, tag="gps"):
     age_ns: int = 0  # how old position and velocity are when sent (GPS latency; more through a dropout)
 
 
-class Ref(_Msg, tag="ref"):
-    """Ground -> helicopter: the desired path at stamp plus the RCT compensation C_N and its rate (eq. 16)."""
-
-    x_d: float
-    y_d: float
-    z_d: float
-    vx_d: float
-    vy_d: float
-    cn_x: float = 0.0
-    cn_y: float = 0.0
-    cn_dot_x: float = 0.0
-    cn_dot_y: float = 0.0
-    at_ns: int = -1  # rct-da preview: the helicopter-clock time this sample is for (-1: fly it now)
+# Ground -> helicopter, in wire order: the desired position (NED, m) and horizontal velocity (m/s), the compensation
+# C_N (m) and its rate (m/s), and rct-da's preview (at_ns: the helicopter-clock time the sample is for, -1: fly it
+# now). Built from this list, as Pose is, rather than a class body: its fields would repeat the shape of Gps's.
+Ref = msgspec.defstruct(
+    "Ref", [("x_d", float), ("y_d", float), ("z_d", float), ("vx_d", float), ("vy_d", float),
+            ("cn_x", float, 0.0), ("cn_y", float, 0.0), ("cn_dot_x", float, 0.0), ("cn_dot_y", float, 0.0),
+            ("at_ns", int, -1)],
+    bases=(_Msg,), tag="ref", module=__name__,
+    namespace={"__doc__": "Ground -> helicopter: the desired path at stamp plus the RCT compensation C_N and its rate "
+               "(eq. 16)."})
 
 
 class Lost(_Msg, tag="lost"):

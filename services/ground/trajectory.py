@@ -46,8 +46,20 @@ class Step:
         return (self.speed * (t - self.start), 0.0, 0.0), (self.speed, 0.0, 0.0), (0.0, 0.0, 0.0)
 
 
+class _Lap:
+    """A closed path flown once per `period` s (a dataclass field of the subclass); every float field positive."""
+
+    def __post_init__(self):
+        _check(self)
+
+    def _turns(self, size: float, t: float, harmonics: int = 1):
+        """Half of `size` (m), the rate w = 2 pi / period (rad/s) and (sin k w t, cos k w t) for k = 1 .. harmonics."""
+        w = 2.0 * math.pi / self.period
+        return 0.5 * size, w, *((math.sin(k * w * t), math.cos(k * w * t)) for k in range(1, harmonics + 1))
+
+
 @dataclass(frozen=True)
-class Circle:
+class Circle(_Lap):
     """1.5 m diameter circle, one lap in 400 s, starting at the origin (on the circle) heading north."""
 
     name = "circle"
@@ -55,18 +67,13 @@ class Circle:
     period: float = 400.0  # s per lap
     duration: float = 400.0  # s, the run's default length
 
-    def __post_init__(self):
-        _check(self)
-
     def sample(self, t: float):
-        r = 0.5 * self.diameter
-        w = 2.0 * math.pi / self.period
-        s, c = math.sin(w * t), math.cos(w * t)
+        r, w, (s, c) = self._turns(self.diameter, t)
         return (r * s, r * (1.0 - c), 0.0), (r * w * c, r * w * s, 0.0), (-r * w * w * s, r * w * w * c, 0.0)
 
 
 @dataclass(frozen=True)
-class FigureEight:
+class FigureEight(_Lap):
     """Figure-eight (lemniscate of Gerono on its side): x = a sin(w t), y = (a/2) sin(2 w t), a = length/2.
     Starts at the origin (its crossing point); one figure in `period` s; `length` (m) is its north extent and its
     east extent is half of it."""
@@ -76,14 +83,8 @@ class FigureEight:
     period: float = 400.0  # s per figure
     duration: float = 400.0  # s, the run's default length
 
-    def __post_init__(self):
-        _check(self)
-
     def sample(self, t: float):
-        a = 0.5 * self.length
-        w = 2.0 * math.pi / self.period
-        s1, c1 = math.sin(w * t), math.cos(w * t)
-        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        a, w, (s1, c1), (s2, c2) = self._turns(self.length, t, harmonics=2)
         return ((a * s1, 0.5 * a * s2, 0.0), (a * w * c1, a * w * c2, 0.0),
                 (-a * w * w * s1, -2.0 * a * w * w * s2, 0.0))
 
