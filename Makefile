@@ -19,13 +19,11 @@ circle: $(STAMP)
 step: $(STAMP)
 	$(BIN)/python -m services.launch step $(ARGS)
 
-# Two phases: the CPU-bound tests on both cores, then the wall-clock ones (mostly asleep at 1x) side by side,
-# so that no timing test shares the machine with a CPU-bound one. Module-scoped flights stay on one worker
-# (loadscope; loadgroup with xdist_group marks), else each worker would fly them again. Exit 5 (nothing selected)
-# is not a failure.
+# The tests that judge time alone, then the 1x flights (mostly asleep) with the CPU-bound tests beside them at idle
+# priority, so that the flights' deadlines see an idle machine (tests/helpers/suite.py, docs/testing.md). ARGS go
+# to every phase.
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist loadscope -m "not wall" $(ARGS) || [ $$? -eq 5 ]
-	$(BIN)/python -m pytest -n 2 --dist loadgroup -m wall $(ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m tests.helpers.suite $(ARGS)
 
 bench: $(STAMP)
 	for f in bench/*.py; do $(BIN)/python $$f || exit 1; done

@@ -1,6 +1,7 @@
 """Flights shared by several test modules: flown once per run of the suite, also under pytest-xdist, where the
 first worker to ask flies and the others read its result (pytest-xdist's recipe for a once-only session fixture)."""
 import fcntl
+import hashlib
 import json
 import pickle
 import threading
@@ -27,18 +28,40 @@ def _fly_live_wall(out):
         return got, json.load(f)
 
 
+def _once(tmp_path_factory, worker_id, name: str, make):
+    """make(dir) -> a picklable result, made once per run of the suite under `name`; a fresh copy for each caller
+    (a test that changes what it got changes nothing for the next)."""
+    shared = tmp_path_factory.getbasetemp()
+    if worker_id != "master":  # under xdist: this session's, common to its workers
+        shared = shared.parent
+    out, result = shared / name, shared / f"{name}.pickle"
+    with open(shared / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not result.exists():
+            out.mkdir(exist_ok=True)
+            result.write_bytes(pickle.dumps(make(out)))
+    return out, pickle.loads(result.read_bytes())
+
+
 @pytest.fixture(scope="session")
 def live_wall_run(tmp_path_factory, worker_id):
     """An 8 s step at 1x with --live (and the logger): one client reads everything, a second subscribes, never
     reads and disconnects mid-flight. Gives (run dir with run.mcap, what the reading client got, summary)."""
-    if worker_id == "master":  # no xdist
-        out = tmp_path_factory.mktemp("live-wall")
-        return (out, *_fly_live_wall(out))
-    shared = tmp_path_factory.getbasetemp().parent  # this session's, common to its workers
-    out, result = shared / "live-wall", shared / "live-wall.pickle"
-    with open(shared / "live-wall.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if not result.exists():
-            out.mkdir(exist_ok=True)
-            result.write_bytes(pickle.dumps(_fly_live_wall(out)))
-    return (out, *pickle.loads(result.read_bytes()))
+    out, result = _once(tmp_path_factory, worker_id, "live-wall", _fly_live_wall)
+    return (out, *result)
+
+
+@pytest.fixture(scope="session")
+def reference(tmp_path_factory, worker_id):
+    """reference(tree) -> (summary, series): the in-process run of these options, flown once per run of the suite
+    (several modules judge the same flight: the paper's circle with RCT is test_rct_system's and test_failsafe's).
+    Keyed by every option after build, so that two spellings of the same run are one flight."""
+    from services.inprocess import run
+    from services.options import build
+
+    def flown(tree: dict):
+        opts = build(tree)
+        key = hashlib.sha256(json.dumps(opts.to_tree(), sort_keys=True, default=repr).encode()).hexdigest()[:16]
+        return _once(tmp_path_factory, worker_id, f"reference-{key}", lambda _: run(opts))[1]
+
+    return flown

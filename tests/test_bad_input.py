@@ -98,6 +98,7 @@ def leftovers(out) -> list[str]:
     return found
 
 
+@pytest.mark.timing  # the signal must land in a 0.4 s window: beside the CPU-bound tests it was lost (exit 0)
 @pytest.mark.parametrize("after_s", [0.0, 0.15])
 def test_ctrl_c_during_the_imports_is_exit_130_and_one_line(after_s, tmp_path):
     """Sent once the launcher's own imports have begun (-X importtime tells when; the interpreter's start-up is

@@ -51,8 +51,8 @@ def test_failsafe_fades_out_and_back_without_a_step():
                                                          "compensation restored"]
 
 
-def test_fault_free_results_are_the_papers():
-    summary, _ = _run({})
+def test_fault_free_results_are_the_papers(reference):
+    summary, _ = reference({"scenario": "circle", "controller": "rct"})  # also test_rct_system's
     assert summary["faults"] == []
     assert summary["error_cm"]["x"]["max"] == pytest.approx(2.00, abs=0.01)
     assert summary["error_cm"]["y"]["max"] == pytest.approx(0.91, abs=0.01)

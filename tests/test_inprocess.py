@@ -15,8 +15,8 @@ def fly(**tree):
 
 
 @pytest.fixture(scope="module")
-def circle_pd():
-    return fly(scenario="circle", controller="pd")
+def circle_pd(reference):  # also test_rct_system's
+    return reference({"scenario": "circle", "controller": "pd"})
 
 
 @pytest.fixture(scope="module")

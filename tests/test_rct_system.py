@@ -11,8 +11,8 @@ def fly(scenario, controller, delay=0.0, **extra):
 
 
 @pytest.fixture(scope="module")
-def circle():
-    return {name: fly("circle", c, d) for name, c, d in
+def circle(reference):  # PD's and RCT's are also test_inprocess's and test_failsafe's
+    return {name: reference({"scenario": "circle", "controller": c, "link": {"delay": d}}) for name, c, d in
             (("pd", "pd", 0.0), ("rct", "rct", 0.0), ("rct1", "rct", 1.0))}
 
 

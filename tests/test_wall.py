@@ -68,15 +68,19 @@ def sim_run(controller: str, duration: float):
     return run_inprocess(build({"scenario": "circle", "controller": controller, "duration": duration}))
 
 
+EQUAL_S = 20.0  # the sim-clock circle's max errors, PD's and RCT's, are those of 30 s and more by then
+
+
 @pytest.mark.parametrize("controller", ["pd", "rct"])
 def test_a_wall_clock_flight_equals_the_sim_clock_flight(tmp_path, controller):
-    code, err, summary = fly(tmp_path / controller, controller, 30.0)
+    code, err, summary = fly(tmp_path / controller, controller, EQUAL_S)
     assert code == 0, err[-3000:]
-    ref, _ = sim_run(controller, 30.0)
+    ref, _ = sim_run(controller, EQUAL_S)
     assert tolerance_ok(summary["error_cm"], ref["error_cm"]), (summary["error_cm"], ref["error_cm"])
     assert summary["faults"] == [] and summary["status"] == "completed"
     misses = {s: summary["services"][s]["deadline_misses"] for s in ("plant", "onboard", "ground")}
-    assert all(isinstance(n, int) and 0 <= n <= 1500 for n in misses.values())  # counted (load-dependent)
+    ticks = round(EQUAL_S / 0.02)
+    assert all(isinstance(n, int) and 0 <= n <= ticks for n in misses.values())  # counted (load-dependent)
 
 
 def test_the_flight_survives_the_ground_killed_and_resumes_its_learning(tmp_path):
