@@ -3,6 +3,8 @@ first worker to ask flies and the others read its result (pytest-xdist's recipe 
 import fcntl
 import hashlib
 import json
+import os
+import pathlib
 import pickle
 import threading
 
@@ -28,11 +30,22 @@ def _fly_live_wall(out):
         return got, json.load(f)
 
 
+SUITE_DIR = "ROTORLINK_SUITE_DIR"  # set by tests/helpers/suite.py: one directory for all of make test's sessions
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:  # the 1x flight they share, flown on one worker while the other works
+        if "live_wall_run" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("live_wall_run"))
+
+
 def _once(tmp_path_factory, worker_id, name: str, make):
     """make(dir) -> a picklable result, made once per run of the suite under `name`; a fresh copy for each caller
     (a test that changes what it got changes nothing for the next)."""
     shared = tmp_path_factory.getbasetemp()
-    if worker_id != "master":  # under xdist: this session's, common to its workers
+    if os.environ.get(SUITE_DIR):
+        shared = pathlib.Path(os.environ[SUITE_DIR])
+    elif worker_id != "master":  # under xdist: this session's, common to its workers
         shared = shared.parent
     out, result = shared / name, shared / f"{name}.pickle"
     with open(shared / f"{name}.lock", "w") as lock:

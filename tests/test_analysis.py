@@ -14,6 +14,8 @@ from services.inprocess import run
 from services.logger.reader import iter_records, read_metadata
 from services.options import build
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 LINK = {"delay": 0.1, "jitter": 0.04, "loss": 5.0, "duplicate": 3.0}
 
 

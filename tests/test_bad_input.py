@@ -86,7 +86,13 @@ def test_a_bad_path_or_value_is_one_line_and_exit_2(case, argv, needle, results)
 
 def launcher(out, *args, python=()):
     return subprocess.Popen([sys.executable, *python, *LAUNCH, "--out", str(out), *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_as_in_a_terminal)
+
+
+def _as_in_a_terminal():
+    """Ctrl-C as a terminal's foreground job has it: a suite started in the background (`make test &`) ignores
+    SIGINT, and so would the launcher, which inherits that (then the Ctrl-C tests saw exit 0)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def leftovers(out) -> list[str]:
@@ -98,7 +104,6 @@ def leftovers(out) -> list[str]:
     return found
 
 
-@pytest.mark.timing  # the signal must land in a 0.4 s window: beside the CPU-bound tests it was lost (exit 0)
 @pytest.mark.parametrize("after_s", [0.0, 0.15])
 def test_ctrl_c_during_the_imports_is_exit_130_and_one_line(after_s, tmp_path):
     """Sent once the launcher's own imports have begun (-X importtime tells when; the interpreter's start-up is

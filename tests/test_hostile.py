@@ -15,6 +15,8 @@ from services.mesh.statuses import StatusReader
 from services.options import build
 from services.rejects import Rejected
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 OPTS = build({"scenario": "circle", "controller": "rct", "duration": 4.0})
 

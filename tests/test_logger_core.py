@@ -279,7 +279,6 @@ CHILD = textwrap.dedent("""
 """)
 
 
-@pytest.mark.timing  # a writer at 2000 msg/s
 def test_sigkill_then_recover(tmp_path):
     raw, out = tmp_path / "killed.mcap", tmp_path / "recovered.mcap"
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(raw)], cwd=ROOT, stdout=subprocess.PIPE, text=True)

@@ -161,7 +161,6 @@ def test_node_closes_on_cancellation(sockdir):
     assert holder["node"]._session is None
 
 
-@pytest.mark.timing  # within 5 s
 @pytest.mark.parametrize("extra,code", [([], 0), (["--raise"], 1)])
 def test_process_exits_promptly(sockdir, extra, code):
     t0 = time.monotonic()

@@ -11,6 +11,8 @@ from services.inprocess import run
 from services.launch import main as launch_main
 from services.options import OptionError, build
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 PLUGINS = '''
 from dataclasses import dataclass
 

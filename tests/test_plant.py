@@ -10,6 +10,8 @@ from services.plant.model import Helicopter
 from services.plant.params import XCellParams
 from services.state import State, state_of
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 
 @pytest.fixture(scope="module")
 def heli():

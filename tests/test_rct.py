@@ -9,6 +9,8 @@ import torch
 
 from services.ground.rct import RCT, RCTConfig, configure_torch
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 configure_torch()
 
 # A generic path point and errors (m, m/s, m/s²).

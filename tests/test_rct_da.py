@@ -6,6 +6,8 @@ import pytest
 from services.inprocess import run
 from services.options import OptionError, build
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 LOSSY_3S = {"delay": 3.0, "jitter": 0.3, "loss": 10.0}
 CLOCKS = {"clock_offset": 0.5, "clock_drift_ppm": 100.0}
 

@@ -5,6 +5,8 @@ import pytest
 from services.inprocess import run
 from services.options import build
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 
 def fly(scenario, controller, delay=0.0, **extra):
     return run(build({"scenario": scenario, "controller": controller, "link": {"delay": delay}, **extra}))

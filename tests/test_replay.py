@@ -15,11 +15,10 @@ from services.logger.recorder import Recorder
 from services.mesh import Node, build_config, unix_mesh
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-pytestmark = [pytest.mark.timeout(60), pytest.mark.timing]
+pytestmark = pytest.mark.timeout(60)
 LOG_MS = [0, 10, 60, 61, 200, 350, 351, 500]  # recorded log times, irregular on purpose
 # Pacing tolerance: the gaps are 50-150 ms; a loaded 2-core machine adds up to ~10 ms of wake-up. These tests run
-# in make test's `timing` phase, alone: not beside 1x flights (their aircraft run at nice -10), nor beside the
-# CPU-bound tests (at idle priority they would wait for the flights' CPU).
+# with the CPU-bound ones (all at the same priority), not beside 1x flights, whose aircraft run at nice -10.
 PACE_MS = 15.0
 
 
