@@ -33,10 +33,16 @@ def _fly_live_wall(out):
 SUITE_DIR = "ROTORLINK_SUITE_DIR"  # set by tests/helpers/suite.py: one directory for all of make test's sessions
 
 
+LONGEST_FIRST = ("test_wall.py", "test_reliability.py", "test_checkpoint.py")  # their 1x flights: 20-40 s each
+
+
 def pytest_collection_modifyitems(items):
     for item in items:  # the 1x flight they share, flown on one worker while the other works
         if "live_wall_run" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("live_wall_run"))
+    # The workers take the 1x flights in this order: the long ones first, so that the short ones fill in at the end.
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)) if item.get_closest_marker("wall") else 0)
 
 
 def _once(tmp_path_factory, worker_id, name: str, make):

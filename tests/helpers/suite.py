@@ -1,8 +1,10 @@
-"""`make test`: the suite in two phases on 2 cores, extra pytest arguments passed to each (docs/testing.md).
+"""`make test`: the suite in three phases on 2 cores, extra pytest arguments passed to each (docs/testing.md).
 
-1. The tests marked `wall` (1x flights, mostly asleep) and, beside them, the tests marked `pure` (computed in the
-   test process only) at the scheduler's idle priority (SCHED_IDLE): these take only the CPU the 1x flights leave.
-2. Once the 1x flights are done, every other test (processes, sockets, the timing of a replay or an exit) at the
+1. The tests marked `alone` (a 1x flight that allows 1 deadline miss in 1000 ticks), with nothing beside them.
+2. The other tests marked `wall` (1x flights, mostly asleep) and, beside them, the tests marked `pure` (computed in
+   the test process only) at the scheduler's idle priority (SCHED_IDLE): these take only the CPU the 1x flights
+   leave.
+3. Once the 1x flights are done, every other test (processes, sockets, the timing of a replay or an exit) at the
    usual priority; the pure tests still running go on beside them, still at idle priority.
 
 Both phases share one directory for the flights the suite flies once (tests/conftest.py). Exit 0 when every phase
@@ -35,14 +37,16 @@ def main(args: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="rotorlink-suite-") as shared, tempfile.TemporaryFile("w+") as walls, \
             tempfile.TemporaryFile("w+") as pures:  # reports held until their phase ends: no interleaved lines
         os.environ["ROTORLINK_SUITE_DIR"] = shared
-        wall = subprocess.Popen(PYTEST + ["--dist", "loadgroup", "-m", "wall", *args], stdout=walls,
+        alone = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-m", "alone", *args])  # one worker
+        codes = [_verdict("alone", alone, t0)]
+        wall = subprocess.Popen(PYTEST + ["--dist", "loadgroup", "-m", "wall and not alone", *args], stdout=walls,
                                 stderr=subprocess.STDOUT)
-        pure = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "pure and not wall", *args], stdout=pures,
-                                stderr=subprocess.STDOUT, preexec_fn=_idle)
-        codes = [_report("wall (1x)", wall, walls, t0)]
+        pure = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "pure and not wall and not alone", *args],
+                                stdout=pures, stderr=subprocess.STDOUT, preexec_fn=_idle)
+        codes.append(_report("wall (1x)", wall, walls, t0))
         t1 = time.monotonic()  # the rest starts with the 1x flights done; the pure tests still fill the idle CPU
         codes.append(_verdict("the rest", subprocess.call(
-            PYTEST + ["--dist", "loadscope", "-m", "not wall and not pure", *args]), t1))
+            PYTEST + ["--dist", "loadscope", "-m", "not wall and not pure and not alone", *args]), t1))
         codes.append(_report("pure, at idle priority", pure, pures, t0))
     print(f"== suite: {time.monotonic() - t0:.0f} s", flush=True)
     return next((c for c in codes if c), 0)
