@@ -5,14 +5,16 @@ import pytest
 from services.inprocess import run
 from services.options import build
 
+pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+
 
 def fly(scenario, controller, delay=0.0, **extra):
     return run(build({"scenario": scenario, "controller": controller, "link": {"delay": delay}, **extra}))
 
 
 @pytest.fixture(scope="module")
-def circle():
-    return {name: fly("circle", c, d) for name, c, d in
+def circle(reference):  # PD's and RCT's are also test_inprocess's and test_failsafe's
+    return {name: reference({"scenario": "circle", "controller": c, "link": {"delay": d}}) for name, c, d in
             (("pd", "pd", 0.0), ("rct", "rct", 0.0), ("rct1", "rct", 1.0))}
 
 
