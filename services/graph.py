@@ -29,6 +29,7 @@ FAULTS_RUN = "launcher/fault"  # services lost and respawned, as the launcher sa
 FAULTS = (FAULTS_AIR, FAULTS_PLANT, FAULTS_GROUND, FAULTS_RUN)  # every fault key, for those that read them all
 REPORT_PLANT = "report/plant"  # the plant's per-tick rows, at the end (report/<service>)
 REPORT_ONBOARD = "report/onboard"  # the compensation the onboard applied per tick, at the end
+MAV_TARGET = "mavlink/target"  # a MAVLink GCS's position target as a path message (mavlink.targets = "mavlink")
 CTL = "ctl"  # ctl/<service>: each service's Status
 # The per-tick and per-sample data keys. In sim clock the logger does not subscribe to them: a second, cross-core
 # subscriber doubles the cost of every put on the lockstep's critical path (docs/performance.md). Their owners
@@ -43,7 +44,8 @@ SEQUENCED = frozenset({POSE, CMD, GPS_SENT})
 
 AIRCRAFT = ("plant", "onboard")  # losing one of these ends the flight
 SERVICES = ("logger", "ground", "onboard", "plant")  # launch order: the recorder first, the pace-maker last
-OBSERVERS = ("logger", "viewer")  # may subscribe to every key of the run, put only their own ctl/<name> status
+OBSERVERS = ("logger", "viewer", "mavlink")  # may subscribe to every key of the run, put their own ctl/<name>
+MAVLINK = "mavlink"  # the MAVLink gateway (services/mavlink): an observer that also owns what a GCS may send
 
 
 def tap(service: str) -> str:
@@ -77,6 +79,7 @@ TOPICS: dict[str, Topic] = {t.suffix: t for t in (
     Topic(FAULTS_RUN, "fault", "launcher", ()),
     Topic(REPORT_PLANT, "series", "plant", ("launcher",)),
     Topic(REPORT_ONBOARD, "series", "onboard", ("launcher",)),
+    Topic(MAV_TARGET, "ref", MAVLINK, ("ground",)),  # read by the ground's seat (services/mavlink/relay.py)
     *(Topic(tap(s), "tap", s, ("logger",)) for s in ("plant", "onboard", "ground")),
 )}
 

@@ -44,6 +44,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines on a mesh run")
     p.add_argument("--live", metavar="[HOST:]PORT",
                    help="mesh: serve a live Foxglove view of the run here (docs/live-view.md)")
+    p.add_argument("--mavlink", metavar="ENDPOINT", help="mesh: also serve the aircraft as a MAVLink 2 vehicle at "
+                   "udpout:|udpin:|tcp:|tcpin:HOST:PORT (docs/mavlink.md)")
+    p.add_argument("--vehicle", metavar="mavlink:ENDPOINT",
+                   help="fly the ground station against an external MAVLink vehicle instead (docs/mavlink.md)")
     return p
 
 
@@ -73,6 +77,8 @@ def tree_from_args(args) -> dict:
         tree.setdefault("mode", "mesh")
     if args.no_logger:
         tree["logger"] = False
+    if args.mavlink is not None:
+        set_path(tree, "mavlink.endpoint", args.mavlink)
     if args.no_disturbance:
         set_path(tree, "disturbance.enabled", False)
     for name in LINK_FLAGS:
@@ -178,7 +184,17 @@ def fly(args) -> int:
     if args.live is not None:
         check_live(args.live, opts)
     out = opts.out or default_out(opts)
+    if args.vehicle is not None:
+        from services.mavlink.ground import fly_vehicle
+
+        prepare_out(out, False)
+        summary, series = fly_vehicle(opts, args.vehicle, out, quiet=args.quiet)
+        problems = outputs.write_run(out, summary, series)
+        print_summary(summary, out)
+        return EXIT_SERVICE_LOST if problems else EXIT_OK
     prepare_out(out, opts.mode == "mesh")
+    if opts.mavlink.endpoint:
+        opts = mavlink_preflight(args, opts, out)
     try:
         if opts.mode == "in-process":
             summary, series = run(opts)
@@ -200,6 +216,30 @@ def fly(args) -> int:
     if problems or summary.get("status", "completed") != "completed":
         return EXIT_SERVICE_LOST
     return EXIT_OK
+
+
+def mavlink_preflight(args, opts, out: str):
+    """--mavlink: the endpoint must open now (not after the flight's start); with mavlink.mission = "wait" the
+    uploaded mission becomes the path (services/mavlink/preflight.py)."""
+    from services.mavlink import key as mavlink_key
+    from services.mavlink.port import Port, PortError
+    from services.options import build, set_path
+
+    try:
+        Port(opts.mavlink.endpoint).close()
+    except PortError as exc:
+        raise usage.UsageError(str(exc)) from None
+    if opts.mavlink.signing:
+        print(f"  MAVLink signing key: {mavlink_key.ensure(out)}")
+    if opts.mavlink.mission != "wait":
+        return opts
+    from services.mavlink.preflight import receive_mission
+
+    tree = tree_from_args(args)
+    tree["scenario"] = "waypoints"
+    set_path(tree, "waypoints.file", receive_mission(opts.mavlink, out))
+    tree.pop("duration", None)
+    return build(tree)
 
 
 def _say_disk_full(problems: list[str], out: str) -> None:

@@ -25,6 +25,7 @@ import uuid
 from services import graph, messages, reports, watchdog
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
+from services.mavlink import key as mavlink_key
 from services.mesh import placement, security
 from services.mesh.node import BLOCK, DROP, Node
 from services.mesh.statuses import StatusReader, max_announced
@@ -53,9 +54,10 @@ class MeshError(RuntimeError):
         self.summary = summary or {}
 
 
-def service_names(logger: bool) -> list[str]:
-    """The launch order, from the graph (the recorder first, the pace-maker last)."""
-    return [s for s in graph.SERVICES if logger or s != "logger"]
+def service_names(logger: bool, mavlink: bool = False) -> list[str]:
+    """The launch order, from the graph (the recorder first, the MAVLink gateway next, the pace-maker last)."""
+    names = [s for s in graph.SERVICES if logger or s != "logger"]
+    return names[:1] + [graph.MAVLINK] + names[1:] if mavlink else names
 
 
 def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, live: str | None = None,
@@ -84,7 +86,7 @@ class Run:
     def __init__(self, opts: RunOptions, out: str, run_id: str, quiet: bool, live: str | None = None,
                  secure: bool = True):
         self.opts, self.out, self.run_id, self.quiet, self.live, self.secure = opts, out, run_id, quiet, live, secure
-        self.names = service_names(opts.logger)
+        self.names = service_names(opts.logger, bool(opts.mavlink.endpoint))
         self.reports: dict[str, dict] = {}  # done status bodies
         self.series: dict[str, reports.Parts] = {}  # the Series parts each service sent
         self.faults: list[messages.Fault] = []
@@ -110,6 +112,8 @@ class Run:
         t0 = self.t0 = wall_seconds()
         try:
             sec = security.RunSecurity(out, self.run_id, topo, self.secure)
+            if opts.mavlink.endpoint and opts.mavlink.signing:
+                mavlink_key.ensure(out)
             wall = opts.clock == "wall"  # the queued transport, where DROP works (docs/reliability.md)
             cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect,
                                extra=sec.settings("launcher"), lowlatency=not wall)
@@ -186,6 +190,10 @@ class Run:
                 extra += ["--file", self.segments[-1], "--drain-timeout", "1"]
             return "services.logger", [*extra, *args]
         args.append("--ack-reports")
+        if name == graph.MAVLINK:
+            return "services.mavlink", args
+        if name == "ground" and self.opts.mavlink.targets == "mavlink":  # the GCS's targets take its seat
+            return "services.mavlink.relay", args
         if rejoin:  # it waits only for the flight, not for the observers (the logger may be down for good)
             flight = [n for n in self.names if n not in graph.OBSERVERS]
             args += ["--rejoin", "--epoch", repr(self.epoch), "--expect", ",".join(flight)]

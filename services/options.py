@@ -19,6 +19,7 @@ from services import parts
 from services.ground.rct_config import RCTConfig
 from services.ground.rct_da_config import RCTDAConfig
 from services.link.config import LinkPair
+from services.mavlink.config import MavlinkConfig
 from services.onboard.controller import ControllerConfig
 from services.onboard.sensors import SensorConfig
 from services.plant.disturbance import DisturbanceConfig
@@ -29,7 +30,8 @@ from services.watchdog import WatchdogConfig
 MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
 TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig,
-          "rct_da": RCTDAConfig, "sensors": SensorConfig, "watchdog": WatchdogConfig}
+          "rct_da": RCTDAConfig, "sensors": SensorConfig, "watchdog": WatchdogConfig,
+          "mavlink": MavlinkConfig}
 
 
 class OptionError(UsageError, ValueError):
@@ -60,6 +62,7 @@ class RunOptions:
     rct_da: RCTDAConfig = field(default_factory=RCTDAConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)  # wall clock (services/watchdog.py)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)  # the MAVLink gateway (services/mavlink)
     link: LinkPair = field(default_factory=LinkPair)
     tables: dict = field(default_factory=dict)  # the parts' own option tables: dotted name -> config (build)
 
@@ -108,6 +111,11 @@ class RunOptions:
             raise OptionError("placement: only a mesh run places its services on cores")
         if self.mode == "in-process" and not self.logger:
             raise OptionError("logger: only a mesh run has a logger; the in-process loop would ignore it")
+        if self.mavlink.endpoint and self.mode != "mesh":
+            raise OptionError("mavlink.endpoint: the MAVLink gateway is a mesh service (drop --in-process)")
+        if self.mavlink.targets == "mavlink" and not (self.mavlink.endpoint and self.clock == "wall"):
+            raise OptionError("mavlink.targets: a GCS flies the aircraft at 1x only, through --mavlink "
+                              "(set --clock wall and --mavlink ENDPOINT)")
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:
             raise OptionError(f"gps_every: must be an integer >= 1, got {self.gps_every!r}")
 

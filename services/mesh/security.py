@@ -229,6 +229,24 @@ def settings(me: str, run: str, *, auth_dir: str | None = None, tls_dir: str | N
     return out
 
 
+def write_secret(out: str, name: str, text: str) -> str:
+    """`<out>/auth/<name>`: a run secret other than zenoh's (the MAVLink signing key), private like them."""
+    path = os.path.join(_private_dir(os.path.join(out, AUTH_DIR)), name)
+    _write_private(path, text)
+    return path
+
+
+def read_secret(out: str, name: str) -> str:
+    path = os.path.join(out, AUTH_DIR, name)
+    _check_private(os.path.dirname(path))
+    _check_private(path)
+    try:
+        with open(path) as f:
+            return f.read()
+    except OSError as exc:
+        raise SecurityError(f"{path}: {exc.strerror}") from None
+
+
 # --- the launcher's side ----------------------------------------------------------------------------------------
 
 class RunSecurity:

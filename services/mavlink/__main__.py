@@ -1,0 +1,3 @@
+from services.mavlink.gateway import main
+
+main()

@@ -1,0 +1,205 @@
+"""The ground station against an external MAVLink vehicle (`python -m services.launch SCENARIO --vehicle
+mavlink:ENDPOINT`): the run's ground core (any compensator, services/ground/core.py make_ground) and both link
+cores, at 1x, in this process.
+
+- Fixes: every LOCAL_POSITION_NED (position and velocity) the vehicle streams is a GPS fix stamped with its
+  time_boot_ms, put through the up link's model and handed to the ground when the link delivers it.
+- Output: each ground sample (path + C_N, at the fix rate) goes through the down link's model and, when it is
+  delivered, to the vehicle as SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, type_mask 0x0DC0 (position
+  x_d + C_N and velocity v_d + Ċ_N used; acceleration, yaw and yaw rate ignored). Lost, late or cut-off samples
+  are simply not sent: on a silent link the vehicle's own failsafe (or loiter) flies.
+- Time: the run's t = 0 is the vehicle's boot time, from the least (arrival - time_boot_ms) seen.
+- Output files as for a simulated run: run.mcap (the fixes and path messages on their usual keys), summary.json
+  and timeseries.npz. The error is measured at the fixes (the vehicle's own position), at the fix rate.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import uuid
+
+import numpy as np
+
+from services import compose, graph, messages
+from services.clock import to_ns
+from services.ground.core import make_ground
+from services.inprocess import fault_list
+from services.logger.recorder import Recorder, run_metadata
+from services.mavlink import key as mavlink_key
+from services.mavlink.core import POS_VEL_MASK
+from services.mavlink.port import Port, PortError
+from services.mavlink.wire import Wire, mavlink
+from services.metrics import tracking_error
+from services.usage import UsageError
+
+FIRST_FIX_S = 30.0  # how long to wait for the vehicle's first LOCAL_POSITION_NED
+GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
+POLL_S = 0.002
+
+
+def endpoint_of(vehicle: str) -> str:
+    scheme, _, endpoint = vehicle.partition(":")
+    if scheme != "mavlink" or not endpoint:
+        raise UsageError(f"--vehicle {vehicle!r}: expected mavlink:ENDPOINT (e.g. mavlink:udpin:127.0.0.1:14550)")
+    return endpoint
+
+
+def fly_vehicle(opts, vehicle: str, out: str, quiet: bool = False):
+    """Fly `opts`' path with its ground against the vehicle; returns (summary, series) like services.inprocess.run."""
+    if opts.clock != "wall":
+        opts = _wall(opts)
+    try:
+        port = Port(endpoint_of(vehicle), "--vehicle")
+    except PortError as exc:
+        raise UsageError(str(exc)) from None
+    key = _key(opts.mavlink.key_file)
+    try:
+        return GroundSide(opts, port, key, out, quiet).fly()
+    finally:
+        port.close()
+
+
+def _wall(opts):
+    import dataclasses
+
+    return dataclasses.replace(opts, clock="wall", mode="mesh")
+
+
+def _key(path: str | None) -> bytes | None:
+    """The vehicle's signing key: a file holding it in hex (a rotorlink vehicle's <out>/auth/mavlink.key)."""
+    if not path:
+        return None
+    out = os.path.dirname(os.path.dirname(os.path.abspath(path)))
+    try:
+        return mavlink_key.load(out)
+    except Exception as exc:
+        raise UsageError(f"mavlink.key_file {path!r}: {exc}") from None
+
+
+class GroundSide:
+    def __init__(self, opts, port: Port, key: bytes | None, out: str, quiet: bool):
+        self.opts, self.port, self.out, self.quiet = opts, port, out, quiet
+        self.wire = Wire(GCS_SYSTEM, GCS_COMPONENT, key)
+        self.ground = make_ground(opts)
+        self.link_up, self.link_down = compose.make_links(opts)
+        self.up, self.down = (compose.make_receivers(opts, self.link_up, self.link_down))
+        self.run = f"r{uuid.uuid4().hex[:12]}"
+        self.offset: float | None = None  # wall - run time (s)
+        self.fixes: list[tuple[float, float, float, float]] = []  # (t, x, y, z) of every fix received
+        self.faults: list = []
+        self.sent = 0
+        self._fix_seq = 0
+        self._target_system = opts.mavlink.system_id
+        self.rec = Recorder(os.path.join(out, "run.mcap"), {"rotorlink": run_metadata(opts.to_tree())})
+        self._rec_seq: dict[str, int] = {}
+
+    def now(self) -> float:
+        return time.time() - self.offset
+
+    def fly(self):
+        opts, dt, every = self.opts, self.opts.dt, self.opts.gps_every
+        t0 = time.time()
+        while self.offset is None:
+            if time.time() - t0 > FIRST_FIX_S:
+                raise UsageError(f"--vehicle: no LOCAL_POSITION_NED from {self.port.endpoint} in {FIRST_FIX_S:.0f} s")
+            self._read()
+            time.sleep(POLL_S)
+        k = every * max(0, math.ceil(self.now() / (every * dt)))
+        self.ground.start_at(k, every)
+        while k < opts.n_ticks:
+            while self.now() < k * dt:
+                self._read()
+                self._deliver_down()
+                time.sleep(POLL_S)
+            self._read()
+            for msg, t_d_ns in self.up.due_timed(k):
+                self._record(graph.GPS, msg, t_d_ns)
+                self.ground.on_gps(msg, t_d_ns)
+            ref = self.ground.tick(k)
+            self._record(graph.REF_SENT, ref, to_ns(k * dt))
+            try:
+                self.down.arrive(ref, len(messages.encode(ref)), to_ns(k * dt))
+            except Exception:  # refused by the link's checks: counted there
+                pass
+            for f in self.ground.take_faults():
+                self.faults.append(f)
+                self._record(graph.FAULTS_GROUND, f, f.stamp_ns)
+                if not self.quiet:
+                    print(f"  fault at t = {f.stamp_ns * 1e-9:.2f} s: {f.source}: {f.what}")
+            self._deliver_down()
+            k += every
+        self.rec.close()
+        return self._summary(time.time() - t0)
+
+    def _read(self) -> None:
+        for data in self.port.recv():
+            for msg in self.wire.parse(data, self.port.datagrams):
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    self._on_fix(msg)
+        for data in self.wire.take():
+            self.port.send(data)
+
+    def _on_fix(self, m) -> None:
+        values = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+        if not all(math.isfinite(v) for v in values):
+            self.wire.refuse("bad fix")
+            return
+        t = m.time_boot_ms / 1000.0
+        lag = time.time() - t
+        self.offset = lag if self.offset is None else min(self.offset, lag)
+        cn = self.ground.cn
+        fix = messages.Gps(stamp_ns=to_ns(t), seq=self._fix_seq, x=m.x, y=m.y, z=m.z, vx=m.vx, vy=m.vy, vz=m.vz,
+                           cn_x=cn[0], cn_y=cn[1])
+        self._fix_seq += 1
+        self.fixes.append((t, m.x, m.y, m.z))
+        self._record(graph.GPS_SENT, fix, fix.stamp_ns)
+        try:
+            self.up.arrive(fix, len(messages.encode(fix)), to_ns(self.now()))
+        except Exception:  # a stale or forged stamp: refused and counted by the link end
+            pass
+
+    def _deliver_down(self) -> None:
+        k_now = int(self.now() / self.opts.dt + 1e-9)
+        for ref, t_d_ns in self.down.due_timed(k_now):
+            self._record(graph.REF, ref, t_d_ns)
+            self.wire.send(mavlink.MAVLink_set_position_target_local_ned_message(
+                _ms(ref.stamp_ns), self._target_system, 1, mavlink.MAV_FRAME_LOCAL_NED, POS_VEL_MASK,
+                ref.x_d + ref.cn_x, ref.y_d + ref.cn_y, ref.z_d, ref.vx_d + ref.cn_dot_x, ref.vy_d + ref.cn_dot_y,
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            self.sent += 1
+        for data in self.wire.take():
+            self.port.send(data)
+
+    def _record(self, suffix: str, msg, t_ns: int) -> None:
+        n = self._rec_seq.get(suffix, 0)
+        self._rec_seq[suffix] = n + 1
+        self.rec.record(messages.key(self.run, suffix), messages.encode(msg), max(0, t_ns), max(0, t_ns), n)
+
+    def _summary(self, wall: float):
+        opts = self.opts
+        fx = np.array(self.fixes, dtype=float).reshape(-1, 4)
+        desired = np.array([opts.path.sample(t)[0] for t in fx[:, 0]]).reshape(-1, 3)
+        series = {"t": fx[:, 0], "x": fx[:, 1], "y": fx[:, 2], "z": fx[:, 3],
+                  "x_d": desired[:, 0], "y_d": desired[:, 1], "z_d": desired[:, 2]}
+        from services.inprocess import delay_s
+
+        summary = {"scenario": opts.scenario, "controller": opts.controller, "delay_s": delay_s(opts),
+                   "seed": opts.seed, "mode": "mavlink", "clock": "wall", "sim_s": opts.run_seconds, "wall_s": wall,
+                   "speed_factor": opts.run_seconds / wall if wall > 0 else None, "run_id": self.run,
+                   "error_cm": tracking_error(desired[:, :2], fx[:, 1:3]), "status": "completed",
+                   "vehicle": {"endpoint": self.port.endpoint, "fixes": len(self.fixes), "targets_sent": self.sent,
+                               "received": self.wire.received, "rejected": dict(self.wire.rejected)},
+                   "link": {"up": self.link_up.stats_dict(), "down": self.link_down.stats_dict()},
+                   "faults": fault_list(self.faults), "options": opts.to_tree()}
+        if self.ground.rct is not None:
+            from services import parts
+
+            summary["rct"] = {"fixes_used": self.ground.fixes_used, **parts.report(self.ground.rct)}
+        json.dumps(summary)  # everything in it is plain
+        return summary, series
+
+
+def _ms(stamp_ns: int) -> int:
+    return max(0, min(stamp_ns // 1_000_000, 2**32 - 1))
