@@ -36,6 +36,7 @@ nav:
       - Studies: studies.md
       - Logger, replay and analysis: logging.md
       - Live view: live-view.md
+      - MAVLink (QGroundControl, autopilots): mavlink.md
       - Foxglove and Lichtblick: viewer.md
       - Python API: api.md
   - How it works:

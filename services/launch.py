@@ -187,6 +187,9 @@ def fly(args) -> int:
     if args.vehicle is not None:
         from services.mavlink.ground import fly_vehicle
 
+        if opts.mavlink.endpoint or opts.mode != "mesh":
+            raise usage.UsageError("--vehicle: the ground flies an external vehicle alone (no --mavlink, "
+                                   "no --in-process)")
         prepare_out(out, False)
         summary, series = fly_vehicle(opts, args.vehicle, out, quiet=args.quiet)
         problems = outputs.write_run(out, summary, series)

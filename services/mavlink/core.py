@@ -41,15 +41,13 @@ class Rates:
         for name, period in self.periods.items():
             if t_ms >= self.next[name]:
                 out.append(name)
-                self.next[name] = max(self.next[name] + period, t_ms - t_ms % period)
-                if self.next[name] <= t_ms:
-                    self.next[name] = t_ms + period
+                self.next[name] = (t_ms // period + 1) * period  # on the period's multiples; a gap is skipped
         return out
 
 
 def statustext_chunks(text: str, ident: int) -> list:
     """STATUSTEXT messages for one text: MAVLink 2 splits a long one into 50-byte chunks sharing an id."""
-    data = text.encode("utf-8", "replace")[:STATUSTEXT_LEN * 20]
+    data = text.encode("ascii", "replace")[:STATUSTEXT_LEN * 20]  # char[50]: ASCII, no split characters
     parts = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)] or [b""]
     single = len(parts) == 1 and len(data) < STATUSTEXT_LEN
     return [mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, p, 0 if single else ident, n)
@@ -88,7 +86,7 @@ class VehicleCore:
     def on_fix(self, fix) -> None:
         """A GPS fix (services.messages.Gps): LOCAL_POSITION_NED at the fix's own time."""
         self.wire.send(mavlink.MAVLink_local_position_ned_message(
-            _ms(fix.stamp_ns), fix.x, fix.y, fix.z, fix.vx, fix.vy, fix.vz))
+            time_boot_ms(fix.stamp_ns), fix.x, fix.y, fix.z, fix.vx, fix.vy, fix.vz))
 
     def on_fault(self, fault) -> None:
         """Every fault as STATUSTEXT (severity WARNING), `source: what`."""
@@ -208,7 +206,8 @@ class VehicleCore:
         return out
 
 
-def _ms(stamp_ns: int) -> int:
+def time_boot_ms(stamp_ns: int) -> int:
+    """A run-time stamp (ns) as MAVLink's uint32 time_boot_ms."""
     return max(0, min(stamp_ns // 1_000_000, 2**32 - 1))
 
 

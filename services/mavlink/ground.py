@@ -28,7 +28,7 @@ from services.ground.core import make_ground
 from services.inprocess import fault_list
 from services.logger.recorder import Recorder, run_metadata
 from services.mavlink import key as mavlink_key
-from services.mavlink.core import POS_VEL_MASK
+from services.mavlink.core import POS_VEL_MASK, time_boot_ms
 from services.mavlink.port import Port, PortError
 from services.mavlink.wire import Wire, mavlink
 from services.metrics import tracking_error
@@ -165,7 +165,7 @@ class GroundSide:
         for ref, t_d_ns in self.down.due_timed(k_now):
             self._record(graph.REF, ref, t_d_ns)
             self.wire.send(mavlink.MAVLink_set_position_target_local_ned_message(
-                _ms(ref.stamp_ns), self._target_system, 1, mavlink.MAV_FRAME_LOCAL_NED, POS_VEL_MASK,
+                time_boot_ms(ref.stamp_ns), self._target_system, 1, mavlink.MAV_FRAME_LOCAL_NED, POS_VEL_MASK,
                 ref.x_d + ref.cn_x, ref.y_d + ref.cn_y, ref.z_d, ref.vx_d + ref.cn_dot_x, ref.vy_d + ref.cn_dot_y,
                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
             self.sent += 1
@@ -199,7 +199,3 @@ class GroundSide:
             summary["rct"] = {"fixes_used": self.ground.fixes_used, **parts.report(self.ground.rct)}
         json.dumps(summary)  # everything in it is plain
         return summary, series
-
-
-def _ms(stamp_ns: int) -> int:
-    return max(0, min(stamp_ns // 1_000_000, 2**32 - 1))
