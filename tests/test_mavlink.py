@@ -29,8 +29,10 @@ from services.mavlink.wire import Wire, mavlink, new_key  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HOME = (47.397742, 8.545594, 488.0)
-# Local NED waypoints (m): a 3 m square's three corners, the last held 1 s.
-SQUARE = [(3.0, 0.0, 0.0, 0.0), (3.0, 3.0, 0.0, 0.0), (0.0, 3.0, 0.0, 1.0)]
+# Local NED waypoints (m): a 2 m square's three corners, the last held 1 s.
+SQUARE = [(2.0, 0.0, 0.0, 0.0), (2.0, 2.0, 0.0, 0.0), (0.0, 2.0, 0.0, 1.0)]
+SPEED = 0.5  # m/s, mavlink.speed's default
+BAND_M = 0.35  # PD's lag on 0.5 m/s legs that start and stop at once: 0.30 m in process, disturbance on
 
 
 def free_port() -> int:
@@ -113,12 +115,15 @@ class GCS(threading.Thread):
         unknown = bytes([0xFD, 2, 0, 0, 7, 255, 190, 0xF0, 0xFF, 0xFF, 1, 2, 0x12, 0x34])  # msg id 0xFFFFF0
         nan = mavlink.MAVLink_set_position_target_local_ned_message(
             0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DF8, math.nan, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0)
-        frames = [bytes(bad_crc)] * 3 + [bytes(short)] * 3 + [unknown] * 1000 + unsigned.take() + wrong.take()
+        # 1000 unknown messages, 50 to a datagram (a flood of single ones may overflow the socket's buffer: the
+        # kernel's drops are never seen, so never counted)
+        frames = [bytes(bad_crc)] * 3 + [bytes(short)] * 3 + [unknown * 50] * 20 + unsigned.take() + wrong.take()
         for f in frames:
             c.write(f)
         mav.send(nan)
         mav.mission_count_send(1, 1, 10_000, mavlink.MAV_MISSION_TYPE_MISSION)  # refused: in flight, and too many
-        self.sent.update({"bad crc": 3, "bad length": 3, "unknown message": 1000, "unsigned": 4, "bad signature": 4})
+        self.sent.update({"bad crc": 3, "unknown message": 1000, "unsigned": 4, "bad signature": 4})
+        self.short = 3
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +169,7 @@ def test_uploaded_mission_is_flown(flight):
     summary, gcs, out = flight
     assert gcs.acks[:2] == [mavlink.MAV_MISSION_UNSUPPORTED, mavlink.MAV_MISSION_ACCEPTED]
     assert summary["scenario"] == "waypoints"
-    rows = timed(SQUARE, 1.0)
+    rows = timed(SQUARE, SPEED)
     assert summary["sim_s"] == pytest.approx(rows[-1][0], abs=0.03)
     from services.inprocess import run
     from services.options import build
@@ -174,7 +179,7 @@ def test_uploaded_mission_is_flown(flight):
     for axis in "xy":
         for stat in ("rms", "max"):
             assert summary["error_cm"][axis][stat] == pytest.approx(ref["error_cm"][axis][stat], abs=1e-7)
-    assert summary["error_cm"]["x"]["max"] < 15.0  # PD's band on a slow path (docs/results.md)
+    assert max(summary["error_cm"][a]["max"] for a in "xy") < 100 * BAND_M
     current = [m.seq for m in gcs.got["MISSION_CURRENT"]]
     assert current == sorted(current) and current[-1] == len(rows) - 1
 
@@ -195,6 +200,10 @@ def test_signing_and_hostile_input_counted(flight):
     rejected = rep["rejected"]
     for reason, n in gcs.sent.items():
         assert rejected.get(reason, 0) >= n, (reason, rejected)
+    # A frame's length byte that lies is caught by its CRC (computed over the claimed length); the bytes left over
+    # are refused apart.
+    broken = sum(rejected.get(r, 0) for r in ("bad crc", "bad length", "malformed"))
+    assert broken >= gcs.sent["bad crc"] + gcs.short, rejected
     assert rejected.get("bad target", 0) + rejected.get("target not taken (targets = ground)", 0) >= 1
     assert rejected.get("mission refused", 0) >= 1  # the 10 000 items in flight
 

@@ -38,7 +38,7 @@ class MavlinkConfig:
     system_id: int = 1  # this vehicle's MAVLink system id
     mission: str = "none"  # "wait": before take-off, wait for a GCS to upload the mission that is then flown
     mission_timeout: float = 120.0  # s (wall), how long "wait" waits for the upload
-    speed: float = 1.0  # m/s, the uploaded mission's ground speed between waypoints
+    speed: float = 0.5  # m/s, the uploaded mission's ground speed between waypoints
     targets: str = "ground"  # what the onboard flies: "ground" (rotorlink's) or "mavlink" (SET_POSITION_TARGET)
     key_file: str = ""  # --vehicle: the vehicle's signing key, hex (a rotorlink vehicle's <out>/auth/mavlink.key)
 

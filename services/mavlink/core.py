@@ -56,7 +56,7 @@ def statustext_chunks(text: str, ident: int) -> list:
 
 class VehicleCore:
     """`cfg`: services.mavlink.config.MavlinkConfig; `key`: the signing key (None: unsigned); `mission_times`: the
-    flown path's waypoint times (MISSION_CURRENT), if it is a mission; `dt_ref`: how long a target is held."""
+    flown path's waypoint times (s, for MISSION_CURRENT), if it is a mission."""
 
     def __init__(self, cfg, key: bytes | None, mission_times=(), unix_s: float | None = None):
         self.cfg = cfg
@@ -90,12 +90,12 @@ class VehicleCore:
 
     def on_fault(self, fault) -> None:
         """Every fault as STATUSTEXT (severity WARNING), `source: what`."""
-        text = f"{fault.source}: {fault.what}"
-        if fault.source in ("down link", "failsafe") or "failsafe" in fault.what:
-            self.failsafe = "back" not in fault.what and "resum" not in fault.what
-        self._text_id = self._text_id % 65535 + 1
-        for m in statustext_chunks(text, self._text_id):
-            self.wire.send(m)
+        if fault.source == "down link":  # the onboard's failsafe (services/onboard/failsafe.py): HEARTBEAT says it
+            if "failsafe" in fault.what:
+                self.failsafe = True
+            elif fault.what.startswith("back"):
+                self.failsafe = False
+        self.on_text(f"{fault.source}: {fault.what}")
         self.faults_sent += 1
 
     # --- the streams --------------------------------------------------------------------------------------------

@@ -25,6 +25,7 @@ import numpy as np
 from services import compose, graph, messages
 from services.clock import to_ns
 from services.ground.core import make_ground
+from services.link.delivery import make_receiver
 from services.inprocess import fault_list
 from services.logger.recorder import Recorder, run_metadata
 from services.mavlink import key as mavlink_key
@@ -32,6 +33,7 @@ from services.mavlink.core import POS_VEL_MASK, time_boot_ms
 from services.mavlink.port import Port, PortError
 from services.mavlink.wire import Wire, mavlink
 from services.metrics import tracking_error
+from services.rejects import Rejected
 from services.usage import UsageError
 
 FIRST_FIX_S = 30.0  # how long to wait for the vehicle's first LOCAL_POSITION_NED
@@ -84,7 +86,9 @@ class GroundSide:
         self.wire = Wire(GCS_SYSTEM, GCS_COMPONENT, key)
         self.ground = make_ground(opts)
         self.link_up, self.link_down = compose.make_links(opts)
-        self.up, self.down = (compose.make_receivers(opts, self.link_up, self.link_down))
+        # Not strict on seq, as at any 1x receiving end: a ground starts at the vehicle's time, not at seq 0.
+        self.up = make_receiver(opts, "up", self.link_up, strict_seq=False)
+        self.down = make_receiver(opts, "down", self.link_down, strict_seq=False)
         self.run = f"r{uuid.uuid4().hex[:12]}"
         self.offset: float | None = None  # wall - run time (s)
         self.fixes: list[tuple[float, float, float, float]] = []  # (t, x, y, z) of every fix received
@@ -121,7 +125,7 @@ class GroundSide:
             self._record(graph.REF_SENT, ref, to_ns(k * dt))
             try:
                 self.down.arrive(ref, len(messages.encode(ref)), to_ns(k * dt))
-            except Exception:  # refused by the link's checks: counted there
+            except Rejected:  # counted by the link end (summary: link_rejected)
                 pass
             for f in self.ground.take_faults():
                 self.faults.append(f)
@@ -157,7 +161,7 @@ class GroundSide:
         self._record(graph.GPS_SENT, fix, fix.stamp_ns)
         try:
             self.up.arrive(fix, len(messages.encode(fix)), to_ns(self.now()))
-        except Exception:  # a stale or forged stamp: refused and counted by the link end
+        except Rejected:  # a stale or forged stamp: refused and counted by the link end
             pass
 
     def _deliver_down(self) -> None:
@@ -192,6 +196,7 @@ class GroundSide:
                    "vehicle": {"endpoint": self.port.endpoint, "fixes": len(self.fixes), "targets_sent": self.sent,
                                "received": self.wire.received, "rejected": dict(self.wire.rejected)},
                    "link": {"up": self.link_up.stats_dict(), "down": self.link_down.stats_dict()},
+                   "link_rejected": {"up": dict(self.up.rejected), "down": dict(self.down.rejected)},
                    "faults": fault_list(self.faults), "options": opts.to_tree()}
         if self.ground.rct is not None:
             from services import parts
