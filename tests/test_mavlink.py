@@ -235,6 +235,19 @@ def test_core_refuses_everything_hostile():
     assert sum(rejected.values()) >= 300
 
 
+def test_a_forged_signature_does_not_lock_out_the_gcs():
+    """A message signed with another key but a later timestamp on the GCS's stream is refused, and the GCS's own
+    next message is still taken (pymavlink alone would take the forgery's timestamp as the stream's)."""
+    key = new_key()
+    vehicle, gcs = Wire(1, 1, key), Wire(255, 190, key, unix_s=time.time())
+    forger = Wire(255, 190, new_key(), unix_s=time.time() + 60)  # same stream (link 0, 255/190), a later stamp
+    got = []
+    for w in (gcs, forger, gcs):
+        w.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        got.append(len(vehicle.parse(b"".join(w.take()))))
+    assert got == [1, 0, 1] and vehicle.mav.signing.badsig_count == 1
+
+
 @pytest.mark.parametrize("flags, names", [
     (["--mavlink", "tcp:127.0.0.1:1"], "mavlink.endpoint 'tcp:127.0.0.1:1': cannot be opened"),
     (["--mavlink", "udpout:127.0.0.1:14550", "--set", "mavlink.home_lat=95"], "mavlink: home_lat"),

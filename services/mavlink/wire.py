@@ -6,6 +6,7 @@ well-signed MAVLink 2 message of a known type is never handed on; it is counted 
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 
@@ -16,6 +17,17 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 SIGNING_EPOCH = 1420070400  # MAVLink signing timestamps count 10 us from 2015-01-01 (Unix s)
 KEY_BYTES = 32
 REASONS = ("bad crc", "bad length", "bad signature", "unsigned", "unknown message", "malformed")
+
+
+class _MAVLink(mavlink.MAVLink):
+    def check_signature(self, msgbuf, srcSystem, srcComponent) -> bool:
+        """pymavlink 2.4.50 records a stream's timestamp before it checks the signature: one forged message with a
+        later timestamp would turn every genuine one after it into a refused replay. The signature first."""
+        h = hashlib.sha256(self.signing.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        return super().check_signature(msgbuf, srcSystem, srcComponent)
 
 
 class Outbox:
@@ -43,7 +55,7 @@ class Wire:
 
     def __init__(self, system: int, component: int, key: bytes | None, unix_s: float | None = None):
         self.outbox = Outbox()
-        self.mav = mavlink.MAVLink(self.outbox, srcSystem=system, srcComponent=component)
+        self.mav = _MAVLink(self.outbox, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True  # a bad message becomes MAVLink_bad_data, not an exception
         self.signed = key is not None
         if key is not None:
