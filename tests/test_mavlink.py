@@ -221,6 +221,11 @@ def test_core_refuses_everything_hostile():
         20, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DC0, 1.0, 2.0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0))
     for data in gcs.take():
         core.feed(data, 0.0, whole=True)
+    gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 2, 0))  # an upload whose second item is NaN high
+    gcs.send(item(0, 1.0, 0.0, 0.0))
+    gcs.send(item(1, 1.0, 1.0, math.nan))
+    for data in gcs.take():
+        core.feed(data, 0.0, whole=True)
     import random
 
     rnd = random.Random(0)
@@ -228,10 +233,11 @@ def test_core_refuses_everything_hostile():
         core.feed(bytes([0xFD]) + rnd.randbytes(rnd.randrange(1, 300)), 0.0, whole=True)
     acks = [m for m in gcs.parse(b"".join(core.wire.take())) if m.get_type() == "MISSION_ACK"]
     assert acks[0].type == mavlink.MAV_MISSION_NO_SPACE and MAX_ITEMS < 10_000
+    assert acks[1].type == mavlink.MAV_MISSION_INVALID_PARAM7 and core.mission.mission is None
     targets = core.take_targets()
     assert [(t.x_d, t.y_d, t.vx_d) for t in targets] == [(1.0, 2.0, 0.5)]
     rejected = core.rejected()
-    assert rejected["bad target"] == 1 and rejected["mission refused"] == 1
+    assert rejected["bad target"] == 1 and rejected["mission refused"] == 2
     assert sum(rejected.values()) >= 300
 
 
@@ -321,6 +327,11 @@ def test_end_to_end_agrees_with_the_zenoh_run(tmp_path):
     (sv, tv), (sg, tg), (sz, tz) = load(veh), load(gnd), load(ref)
     assert sg["vehicle"]["targets_sent"] >= E2E_S * 10 - 5 and sv["services"]["ground"]["forwarded"] > 0
     assert sg["link"]["down"]["sent"] >= E2E_S * 10 - 5
+    from services.logger.reader import iter_records
+
+    topics = collections.Counter(t.split("/", 2)[2] for t, *_ in iter_records(os.path.join(gnd, "run.mcap")))
+    assert topics["air/gps"] == sg["vehicle"]["fixes"] and topics["air/ref"] == sg["vehicle"]["targets_sent"]
+    assert topics["ground/gps"] >= sg["vehicle"]["fixes"] - 3 and topics["ground/ref"] >= E2E_S * 10 - 5
     diff = max(np.max(np.abs(tv[a] - tz[a])) for a in ("x", "y"))
     print(f"e2e: max |position difference| {100 * diff:.2f} cm; error x max {sv['error_cm']['x']['max']:.2f} vs "
           f"{sz['error_cm']['x']['max']:.2f} cm, y max {sv['error_cm']['y']['max']:.2f} vs "
