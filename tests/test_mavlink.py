@@ -324,7 +324,7 @@ def test_end_to_end_agrees_with_the_zenoh_run(tmp_path):
     assert z.returncode == 0, z.stderr
     load = lambda d: (json.load(open(os.path.join(d, "summary.json"))),  # noqa: E731
                       dict(np.load(os.path.join(d, "timeseries.npz"))))
-    (sv, tv), (sg, tg), (sz, tz) = load(veh), load(gnd), load(ref)
+    (sv, tv), (sg, _), (sz, tz) = load(veh), load(gnd), load(ref)
     assert sg["vehicle"]["targets_sent"] >= E2E_S * 10 - 5 and sv["services"]["ground"]["forwarded"] > 0
     assert sg["link"]["down"]["sent"] >= E2E_S * 10 - 5
     from services.logger.reader import iter_records
