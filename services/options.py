@@ -15,7 +15,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 
-from services import parts
+from services import jit, parts
 from services.ground.rct_config import RCTConfig
 from services.ground.rct_da_config import RCTDAConfig
 from services.link.config import LinkPair
@@ -53,6 +53,7 @@ class RunOptions:
     actuation_delay: int = 2  # ticks from the onboard's sample to the command taking effect (docs/model.md §8)
     logger: bool = True  # mesh: record every message to DIR/run.mcap
     placement: str = "auto"  # mesh, sim clock: pin the services to cores (services/mesh/placement.py), or "off"
+    kernels: str = "auto"  # auto: compiled (numba) in process, plain Python on the mesh; or compiled, python
     plant: XCellParams = field(default_factory=XCellParams)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     onboard: ControllerConfig = field(default_factory=ControllerConfig)
@@ -108,6 +109,8 @@ class RunOptions:
             raise OptionError("placement: only a mesh run places its services on cores")
         if self.mode == "in-process" and not self.logger:
             raise OptionError("logger: only a mesh run has a logger; the in-process loop would ignore it")
+        if self.kernels not in jit.KERNELS:
+            raise OptionError(f"kernels: unknown {self.kernels!r}; choose one of {', '.join(jit.KERNELS)}")
         if isinstance(self.gps_every, bool) or not isinstance(self.gps_every, int) or self.gps_every < 1:
             raise OptionError(f"gps_every: must be an integer >= 1, got {self.gps_every!r}")
 

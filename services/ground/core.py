@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Optional
 
+from services import jit
 from services.clock import from_ns, to_ns
 from services.link.clock_model import make_clock
 from services.messages import Fault, Gps, Ref
@@ -44,6 +45,7 @@ class Fix(NamedTuple):
 def make_ground(opts):
     """The ground of the run (services.options.RunOptions): the standard one flying the options' compensator, or
     the ground the `controller` names when it is a ground of its own (rct-da; services.parts.Ground)."""
+    jit.configure(opts)
     if opts.part("compensator").ground:
         return opts.make_part("compensator")
     return GroundCore(opts.path, opts.dt, opts.make_part("compensator"), opts.onboard.link_timeout, make_clock(opts))

@@ -7,7 +7,8 @@ on-line to minimise E = ½ vᵀv with the training signal v = kp e + kd ė (eq. 
     ∂E/∂w = −v (kp ∂C_N/∂w + kd ∂Ċ_N/∂w)         (the paper prints kp twice; the second is kd)
 
 where Ċ_N = (∂C_N/∂input)·(d input/dt) is the derivative of the output along the path (d input/dt from v_d, a_d).
-Forward pass, path derivative and weight gradient are written analytically (no autograd on the hot path: ~4x faster).
+Forward pass, path derivative and weight gradient are written analytically (no autograd on the hot path: ~4x faster),
+in torch and, for a process that compiles its kernels (services/jit.py), as one numba kernel (rct_kernel.py).
 
 What the network really does (docs/model.md §7): its inputs barely change along a slow path, so it cannot store a
 time-varying disturbance as a function of them; the on-line update acts as adaptive integral action on v. With the
@@ -24,7 +25,10 @@ import math
 import numpy as np
 import torch
 
+from services import jit
 from services.seeding import rng
+
+from . import rct_kernel
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +89,8 @@ class RCT:
         self._onesH = torch.ones(N, H, dtype=_DT)
         self._K = torch.zeros(N, H, 2, dtype=_DT)
         self._K0, self._K1 = self._K[..., 0], self._K[..., 1]
+        # Compiled (services/jit.py): the kernel works on the weights' own memory, in place.
+        self._kernel = rct_kernel.Kernel(self._theta.numpy(), self._dims, c) if jit.enabled() else None
         self._lim_out = c.diverge_factor * c.max_output
         self._lim_rate = c.diverge_factor * c.max_rate
 
@@ -134,14 +140,23 @@ class RCT:
 
         v = c.kp * raw[6:8] + c.kd * raw[8:10]
         self._last_v = v
-        X2 = torch.from_numpy(raw[self._idx] * self._scl)
-        fw = self._forward(X2)
-        if k % c.update_every == 0:
-            self._update(X2, fw, v)
-            if not math.isfinite(self._theta.sum().item()):  # nan/inf propagate through the sum
-                return self._diverge("non-finite weights after update")
-            fw = self._forward(X2)
-        return self._output(fw[-1])
+        X2 = raw[self._idx] * self._scl
+        learn = k % c.update_every == 0
+        if self._kernel is not None:
+            Y, finite = self._kernel.step(X2, v, learn)
+            if learn:
+                self.updates += 1
+        else:
+            X2 = torch.from_numpy(X2)
+            fw = self._forward_torch(X2)
+            if learn:
+                self._update_torch(X2, fw, v)
+                fw = self._forward_torch(X2)
+            Y = fw[-1].numpy()
+            finite = not learn or math.isfinite(self._theta.sum().item())  # nan/inf propagate through the sum
+        if not finite:
+            return self._diverge("non-finite weights after update")
+        return self._output(Y)
 
     def predict(self, xd, vd, ad) -> tuple[np.ndarray, np.ndarray]:
         """(C_N, Ċ_N) at a path point without learning (e.g. ticks with no new fix). Same clamps as `step`."""
@@ -157,7 +172,10 @@ class RCT:
             return self._reject(f"non-finite or out-of-range path input: {raw[:6].tolist()}", path_ok=False)
         if self._latched_off:
             return np.zeros(2), np.zeros(2)
-        return self._output(self._forward(torch.from_numpy(raw[self._idx] * self._scl))[-1])
+        X2 = raw[self._idx] * self._scl
+        if self._kernel is not None:
+            return self._output(self._kernel.forward(X2))
+        return self._output(self._forward_torch(torch.from_numpy(X2))[-1].numpy())
 
     def leak(self, factor: float) -> None:
         """Scale the output layer by `factor` in [0, 1]: C_N and its rate shrink by exactly that factor."""
@@ -213,7 +231,7 @@ class RCT:
         self._A1[..., -1].copy_((torch.rand(N, H, generator=g, dtype=_DT) * 2 - 1) * s)
         self._A2.zero_()
 
-    def _forward(self, X2):
+    def _forward_torch(self, X2):
         """X2 (N, I+1, 2) = [input, d input/dt]. Returns what the update needs and Y (N, O, 2) = [C_N, Ċ_N].
         Writes into persistent buffers (fewer allocations: per-op overhead dominates at this size)."""
         Z = torch.bmm(self._A1, X2)  # (N,H,2): [z, ż = W1 ẋ]
@@ -233,7 +251,7 @@ class RCT:
         Y = torch.bmm(self._A2, self._HH)  # HH = [[h, ḣ], [1, 0]]: last row feeds b2
         return h, d1, s, Y
 
-    def _update(self, X2, fw, v: np.ndarray) -> None:
+    def _update_torch(self, X2, fw, v: np.ndarray) -> None:
         c = self.config
         N, I, O, H = self._dims
         h, d1, s, Y = fw
@@ -268,7 +286,7 @@ class RCT:
 
     def _output(self, Y):
         c = self.config
-        out = Y.reshape(2, 2).numpy()  # rows = axes x, y; cols = C_N, Ċ_N
+        out = Y.reshape(2, 2)  # rows = axes x, y; cols = C_N, Ċ_N
         y, yd = out[:, 0], out[:, 1]
         if not (np.isfinite(out).all() and (np.abs(y) <= self._lim_out).all()
                 and (np.abs(yd) <= self._lim_rate).all()):

@@ -1,10 +1,13 @@
 """The plant service's core: state, disturbance, one control tick at a time."""
 from __future__ import annotations
 
+from services import jit
 from services.clock import to_ns
 from services.messages import Cmd, Pose
 
 from .disturbance import Disturbance, DisturbanceConfig
+from services.state import State
+
 from .model import Helicopter
 
 
@@ -20,6 +23,7 @@ class PlantCore:
         self.state, self.trim_controls = heli.trim()
         self.k = 0
         self._seq = 0
+        self._stepper = None
 
     def pose(self) -> Pose:
         msg = Pose(*self.state, stamp_ns=to_ns(self.k * self.dt), seq=self._seq)
@@ -31,9 +35,18 @@ class PlantCore:
         lat, lon, col, ped = self.trim_controls
         return Cmd(stamp_ns=0, seq=0, lat=lat, lon=lon, col=col, ped=ped)
 
+    def compile(self) -> None:
+        """Fly on the compiled step (services/plant/kernel.py): the same results, several times faster."""
+        from .kernel import Stepper
+
+        self._stepper = Stepper(self.heli, self.state)
+
     def advance(self, cmd: Cmd) -> None:
         """Fly one control tick with `cmd` held (zero-order hold), plant steps of heli.dt."""
         controls = (cmd.lat, cmd.lon, cmd.col, cmd.ped)
+        if self._stepper is not None:
+            self._advance_compiled(controls)
+            return
         s = self.state
         h = self.heli.dt
         t0 = self.k * self.dt
@@ -42,9 +55,24 @@ class PlantCore:
         self.state = s
         self.k += 1
 
+    def _advance_compiled(self, controls) -> None:
+        st = self._stepper
+        if self.state is not st.last:  # set from outside (a checkpoint): take it
+            st.s[:] = self.state
+        st.set_controls(self.heli.saturate(controls))
+        h = self.heli.dt
+        t0 = self.k * self.dt
+        for i in range(self._substeps):
+            st.step(self.disturbance.sample(t0 + i * h))
+        self.state = st.last = State._make(st.s.tolist())
+        self.k += 1
+
 
 def make_plant(opts) -> PlantCore:
     """The plant of the run (services.options.RunOptions), with the disturbance part the options name."""
+    jit.configure(opts)
     plant = PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
     plant.disturbance = opts.make_part("disturbance")
+    if jit.enabled():
+        plant.compile()
     return plant

@@ -35,7 +35,9 @@ class Helicopter:
             raise ValueError(f"plant step dt must be in (0, 0.05] s, got {dt!r}")
         self.params = params or XCellParams()
         self.dt = float(dt)
-        self._deriv = _make_derivative(self.params)
+        self.constants = constants(self.params)
+        k = self.constants
+        self._deriv = lambda s, c, d: deriv(s, c, d, k)
         P = self.params
         self.limits = (P.lat_max, P.lon_max, P.col_max, P.ped_max)
 
@@ -129,109 +131,102 @@ def world_velocity(state):
     )
 
 
-def _make_derivative(P: XCellParams):
-    """Build the derivative as a closure over plain floats: this is the simulator's hot path."""
-    m, g, rho = P.m, P.g, P.rho
-    Ixx, Iyy, Izz = P.Ixx, P.Iyy, P.Izz
-    omega, h_mr, K_beta = P.omega_mr, P.h_mr, P.K_beta
-    S_b = P.S_beta
+def constants(P: XCellParams) -> tuple:
+    """The plain floats `deriv` reads, in its order, derived once from the parameters."""
+    omega, S_b = P.omega_mr, P.S_beta
     sixteen_g = 16.0 / P.gamma_fb
     flap_k = 1.0 / (1.0 + S_b * S_b)
     p_on_b = (S_b + sixteen_g) * flap_k / omega  # d b1 / d p  (= d a1 / d q)
     q_on_b = -(S_b * sixteen_g - 1.0) * flap_k / omega  # d b1 / d q  (= -d a1 / d p)
-    sigma = P.solidity
-    A_mr = P.disc_area
-    tip = P.tip_speed
-    thrust_k = rho * A_mr * tip * tip  # T = thrust_k * C_T
-    ct_k = P.a_mr * sigma / 4.0
-    ct_max = P.C_T_max
-    v_i = P.v_induced_hover
+    rho, sigma, tip = P.rho, P.solidity, P.tip_speed
+    thrust_k = rho * P.disc_area * tip * tip  # T = thrust_k * C_T
     torque_k = thrust_k * P.R_mr
     cq_profile = sigma * P.C_D0 / 8.0
     # Tail rotor: inflow frozen at the hover value that balances the main rotor torque.
     A_tr = math.pi * P.R_tr**2
     tip_tr = P.omega_mr * P.gear_tr * P.R_tr
-    thrust_tr_k = rho * A_tr * tip_tr * tip_tr
-    ct_tr_k = P.a_tr * (P.n_blades * P.c_tr / (math.pi * P.R_tr)) / 4.0
-    lam0 = v_i / tip
-    ct_hover = m * g / thrust_k
+    lam0 = P.v_induced_hover / tip
+    ct_hover = P.m * P.g / thrust_k
     q_hover = torque_k * (ct_hover * lam0 + cq_profile)
     v_i_tr = math.sqrt((q_hover / P.l_tr) / (2.0 * rho * A_tr))
-    l_tr, h_tr = P.l_tr, P.h_tr
     half_rho = 0.5 * rho
-    fus_x, fus_y = half_rho * P.S_x, half_rho * P.S_y
-    vf_k, vf_a = half_rho * P.S_vf, P.a_vf
-    ht_k, ht_a, l_ht = half_rho * P.S_ht, P.a_ht, P.l_ht
-    cos, sin, sqrt = math.cos, math.sin, math.sqrt
+    return (P.m, P.g, P.Ixx, P.Iyy, P.Izz, P.h_mr, P.K_beta, S_b, flap_k, p_on_b, q_on_b, tip, thrust_k,
+            P.a_mr * sigma / 4.0, P.C_T_max, P.v_induced_hover, torque_k, cq_profile, rho * A_tr * tip_tr * tip_tr,
+            P.a_tr * (P.n_blades * P.c_tr / (math.pi * P.R_tr)) / 4.0, tip_tr, v_i_tr, P.l_tr, P.h_tr,
+            half_rho * P.S_x, half_rho * P.S_y, half_rho * P.S_vf, P.a_vf, half_rho * P.S_ht, P.a_ht, P.l_ht)
 
-    def deriv(s, c, d):
-        _, _, _, u, v, w, phi, theta, psi, p, q, r = s
-        lat, lon, col, ped = c
-        cf, sf = cos(phi), sin(phi)
-        ct, st = cos(theta), sin(theta)
-        cp, sp = cos(psi), sin(psi)
 
-        # Main rotor thrust and torque.
-        lam = (v_i - w) / tip
-        c_t = ct_k * (2.0 / 3.0 * col - lam)
-        c_t = ct_max if c_t > ct_max else -ct_max if c_t < -ct_max else c_t
-        T = thrust_k * c_t
-        Q_e = torque_k * (c_t * lam + cq_profile)
+def deriv(s, c, d, k):
+    """The state derivative: state s, controls c, world disturbance d, constants k (`constants`). The simulator's
+    hot path, in plain Python that numba also compiles (services/plant/kernel.py): keep it to scalar arithmetic
+    and the math module, in this order of operations, so both give the same bits."""
+    (m, g, Ixx, Iyy, Izz, h_mr, K_beta, S_b, flap_k, p_on_b, q_on_b, tip, thrust_k, ct_k, ct_max, v_i, torque_k,
+     cq_profile, thrust_tr_k, ct_tr_k, tip_tr, v_i_tr, l_tr, h_tr, fus_x, fus_y, vf_k, vf_a, ht_k, ht_a, l_ht) = k
+    _, _, _, u, v, w, phi, theta, psi, p, q, r = s
+    lat, lon, col, ped = c
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
 
-        # Quasi-steady flapping, eqs. (7)-(8), p_bar = p / Omega.
-        b1 = flap_k * (S_b * lon + lat) + p_on_b * p + q_on_b * q
-        a1 = flap_k * (S_b * lat - lon) - q_on_b * p + p_on_b * q
-        Kh = K_beta + T * h_mr
-        X_mr, Y_mr, Z_mr = T * a1, -T * b1, -T
-        L_mr, M_mr = -Kh * b1, -Kh * a1
+    # Main rotor thrust and torque.
+    lam = (v_i - w) / tip
+    c_t = ct_k * (2.0 / 3.0 * col - lam)
+    c_t = ct_max if c_t > ct_max else -ct_max if c_t < -ct_max else c_t
+    T = thrust_k * c_t
+    Q_e = torque_k * (c_t * lam + cq_profile)
 
-        # Fuselage drag in the downwash, eqs. (3)-(4).
-        wd = w - v_i
-        V_inf = sqrt(u * u + v * v + wd * wd)
-        X_fus = -fus_x * u * V_inf
-        Y_fus = -fus_y * v * V_inf
+    # Quasi-steady flapping, eqs. (7)-(8), p_bar = p / Omega.
+    b1 = flap_k * (S_b * lon + lat) + p_on_b * p + q_on_b * q
+    a1 = flap_k * (S_b * lat - lon) - q_on_b * p + p_on_b * q
+    Kh = K_beta + T * h_mr
+    X_mr, Y_mr, Z_mr = T * a1, -T * b1, -T
+    L_mr, M_mr = -Kh * b1, -Kh * a1
 
-        # Tail rotor (thrust to the left, pushing the nose right) and vertical fin, both at the tail.
-        v_tail = v - l_tr * r + h_tr * p
-        T_tr = thrust_tr_k * ct_tr_k * (2.0 / 3.0 * ped - (v_i_tr - v_tail) / tip_tr)
-        Y_tr = -T_tr
-        Y_vf = -vf_k * (vf_a * abs(u) * v_tail + abs(v_tail) * v_tail)
-        L_tr, N_tr = h_tr * Y_tr, -l_tr * Y_tr
-        L_vf, N_vf = h_tr * Y_vf, -l_tr * Y_vf
+    # Fuselage drag in the downwash, eqs. (3)-(4).
+    wd = w - v_i
+    V_inf = math.sqrt(u * u + v * v + wd * wd)
+    X_fus = -fus_x * u * V_inf
+    Y_fus = -fus_y * v * V_inf
 
-        # Horizontal stabiliser.
-        w_ht = w + l_ht * q
-        Z_ht = -ht_k * (ht_a * abs(u) * w_ht + abs(w_ht) * w_ht)
-        M_ht = l_ht * Z_ht
+    # Tail rotor (thrust to the left, pushing the nose right) and vertical fin, both at the tail.
+    v_tail = v - l_tr * r + h_tr * p
+    T_tr = thrust_tr_k * ct_tr_k * (2.0 / 3.0 * ped - (v_i_tr - v_tail) / tip_tr)
+    Y_tr = -T_tr
+    Y_vf = -vf_k * (vf_a * abs(u) * v_tail + abs(v_tail) * v_tail)
+    L_tr, N_tr = h_tr * Y_tr, -l_tr * Y_tr
+    L_vf, N_vf = h_tr * Y_vf, -l_tr * Y_vf
 
-        # World-frame disturbance acceleration into body axes (R^T d).
-        dN, dE, dD = d
-        r11, r12, r13 = ct * cp, ct * sp, -st
-        r21, r22, r23 = sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct
-        r31, r32, r33 = cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct
-        ax = r11 * dN + r12 * dE + r13 * dD
-        ay = r21 * dN + r22 * dE + r23 * dD
-        az = r31 * dN + r32 * dE + r33 * dD
+    # Horizontal stabiliser.
+    w_ht = w + l_ht * q
+    Z_ht = -ht_k * (ht_a * abs(u) * w_ht + abs(w_ht) * w_ht)
+    M_ht = l_ht * Z_ht
 
-        # Eq. (1).
-        du = v * r - w * q - g * st + (X_mr + X_fus) / m + ax
-        dv = w * p - u * r + g * sf * ct + (Y_mr + Y_fus + Y_tr + Y_vf) / m + ay
-        dw = u * q - v * p + g * cf * ct + (Z_mr + Z_ht) / m + az
-        dp = (q * r * (Iyy - Izz) + L_mr + L_vf + L_tr) / Ixx
-        dq = (p * r * (Izz - Ixx) + M_mr + M_ht) / Iyy
-        dr = (p * q * (Ixx - Iyy) - Q_e + N_vf + N_tr) / Izz
+    # World-frame disturbance acceleration into body axes (R^T d).
+    dN, dE, dD = d
+    r11, r12, r13 = ct * cp, ct * sp, -st
+    r21, r22, r23 = sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct
+    r31, r32, r33 = cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct
+    ax = r11 * dN + r12 * dE + r13 * dD
+    ay = r21 * dN + r22 * dE + r23 * dD
+    az = r31 * dN + r32 * dE + r33 * dD
 
-        # Eq. (2) and position kinematics (body velocity rotated to the world).
-        tt = st / ct
-        dphi = p + (q * sf + r * cf) * tt
-        dtheta = q * cf - r * sf
-        dpsi = (q * sf + r * cf) / ct
-        dx = r11 * u + r21 * v + r31 * w
-        dy = r12 * u + r22 * v + r32 * w
-        dz = r13 * u + r23 * v + r33 * w
-        return (dx, dy, dz, du, dv, dw, dphi, dtheta, dpsi, dp, dq, dr)
+    # Eq. (1).
+    du = v * r - w * q - g * st + (X_mr + X_fus) / m + ax
+    dv = w * p - u * r + g * sf * ct + (Y_mr + Y_fus + Y_tr + Y_vf) / m + ay
+    dw = u * q - v * p + g * cf * ct + (Z_mr + Z_ht) / m + az
+    dp = (q * r * (Iyy - Izz) + L_mr + L_vf + L_tr) / Ixx
+    dq = (p * r * (Izz - Ixx) + M_mr + M_ht) / Iyy
+    dr = (p * q * (Ixx - Iyy) - Q_e + N_vf + N_tr) / Izz
 
-    return deriv
+    # Eq. (2) and position kinematics (body velocity rotated to the world).
+    tt = st / ct
+    dphi = p + (q * sf + r * cf) * tt
+    dtheta = q * cf - r * sf
+    dpsi = (q * sf + r * cf) / ct
+    dx = r11 * u + r21 * v + r31 * w
+    dy = r12 * u + r22 * v + r32 * w
+    dz = r13 * u + r23 * v + r33 * w
+    return (dx, dy, dz, du, dv, dw, dphi, dtheta, dpsi, dp, dq, dr)
 
 
 def as_array(state) -> np.ndarray:
