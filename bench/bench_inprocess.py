@@ -1,23 +1,53 @@
 """In-process baseline: wall time and speed factor of the 400 s circle (target: <= 5 s wall for PD).
 
-    .venv/bin/python bench/bench_inprocess.py [--repeat N] [--controller pd rct]
+    .venv/bin/python bench/bench_inprocess.py [--repeat N] [--controller pd rct rct-da] [--against CHECKOUT]
+
+With --against (a checkout of the reference code, e.g. a worktree of main), each flight runs in a subprocess of
+its own with its own PYTHONPATH, this checkout and the reference alternating, and the ratios of the median loop
+walls are printed (the issue 21 figures). A first flight per side warms numba's cache and is not counted.
 """
 import argparse
+import json
 import os
 import statistics
+import subprocess
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, HERE)
 
-from services.inprocess import run  # noqa: E402
-from services.options import build  # noqa: E402
+ONE = ("import json, sys; from services.inprocess import run; from services.options import build; "
+       "s, _ = run(build({'scenario': 'circle', 'controller': sys.argv[1]})); print(json.dumps(s['wall_s']))")
+
+
+def flight(checkout: str, controller: str) -> float:
+    env = dict(os.environ, PYTHONPATH=checkout)
+    out = subprocess.run([sys.executable, "-c", ONE, controller], cwd=checkout, env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--controller", nargs="+", default=["pd", "rct"])
+    p.add_argument("--against", help="a checkout of the reference code to pair with this one")
     args = p.parse_args()
+    if args.against:
+        ref = os.path.abspath(args.against)
+        for controller in args.controller:
+            flight(HERE, controller), flight(ref, controller)  # warm caches
+            ours, theirs = [], []
+            for _ in range(args.repeat):
+                ours.append(flight(HERE, controller))
+                theirs.append(flight(ref, controller))
+            a, b = statistics.median(ours), statistics.median(theirs)
+            print(f"in-process circle 400 s, {controller}: this {a:.2f} s, reference {b:.2f} s (medians of "
+                  f"{args.repeat}, loop wall): {b / a:.2f}x faster")
+        return
+    from services.inprocess import run
+    from services.options import build
+
     for controller in args.controller:
         walls = []
         for _ in range(args.repeat):

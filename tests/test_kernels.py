@@ -1,0 +1,33 @@
+"""The compiled kernels (services/jit.py) against their plain-Python and torch originals: the plant's RK4 gives the
+same bits, RCT's and rct-da's differ in the last bits only (the sums run in another order than torch's bmm)."""
+import numpy as np
+import pytest
+
+from services import jit
+from services.inprocess import run
+from services.options import OptionError, build
+
+FLIGHT = {"scenario": "circle", "duration": 30.0}  # long enough for the network to learn a 1 cm compensation
+
+
+@pytest.fixture(scope="module", params=["pd", "rct", "rct-da"])
+def pair(request):
+    ran = {k: run(build({**FLIGHT, "controller": request.param, "kernels": k}))[1] for k in ("compiled", "python")}
+    jit.configure(build({"scenario": "circle"}))  # leave this process as a run in process would
+    return request.param, ran["compiled"], ran["python"]
+
+
+def test_compiled_flight_equals_the_plain_one(pair):
+    controller, compiled, python = pair
+    worst = max(float(np.max(np.abs(compiled[name] - python[name]))) for name in python)
+    if controller == "pd":  # the plant and the controller alone: the same operations in the same order
+        assert all(np.array_equal(compiled[name], python[name]) for name in python)
+    else:
+        assert worst <= 1e-12
+    assert np.max(np.abs(python["cn_x"])) > (0.01 if controller != "pd" else -1)  # the network did learn
+
+
+def test_kernels_option_is_checked_at_start():
+    with pytest.raises(OptionError, match="kernels: unknown 'fast'"):
+        build({"scenario": "circle", "kernels": "fast"})
+    assert jit.wanted("auto", "in-process") and not jit.wanted("auto", "mesh") and jit.wanted("compiled", "mesh")
