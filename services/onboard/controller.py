@@ -12,6 +12,7 @@ model (natural frequencies below). All outputs are saturated to the actuator lim
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 
 from services.plant.model import Helicopter
@@ -103,8 +104,8 @@ class OnboardController:
         lon = self._trim_u[1] - (b0 * e0 + b1 * e1 + b2 * e2 + b3 * e3 + b4 * e4 + b5 * e5)
         hist = self._in_flight
         if hist:
-            lat -= sum(k * e for k, e in zip(self._Ku[0], hist))
-            lon -= sum(k * e for k, e in zip(self._Ku[1], hist))
+            lat -= sum(map(operator.mul, self._Ku[0], hist))
+            lon -= sum(map(operator.mul, self._Ku[1], hist))
         # Altitude (z down) and heading: w' = b_col dcol, r' = b_ped dped.
         col = self._trim_u[2] - self._kz * (z - ref.z_d) - self._kvz * vD
         dpsi = (psi + math.pi) % (2.0 * math.pi) - math.pi

@@ -62,8 +62,10 @@ class PlantCore:
         st.set_controls(self.heli.saturate(controls))
         h = self.heli.dt
         t0 = self.k * self.dt
-        for i in range(self._substeps):
-            st.step(self.disturbance.sample(t0 + i * h))
+        sample, rk4, s, c, k = self.disturbance.sample, st.rk4, st.s, st.c, st.k
+        for i in range(self._substeps):  # Stepper.step, inlined (two calls fewer per plant step)
+            d0, d1, d2 = sample(t0 + i * h)
+            rk4(s, c, d0, d1, d2, k, h, s)
         self.state = st.last = State._make(st.s.tolist())
         self.k += 1
 

@@ -39,12 +39,12 @@ class Stepper:
         self.h = heli.dt
         self.s = np.array(state, dtype=float)
         self.last = None  # the State last made from s
-        self._c = np.zeros(4)
-        self._rk4 = jit.compiled(rk4_into, uses=(model.deriv,))
+        self.c = np.zeros(4)
+        self.rk4 = jit.compiled(rk4_into, uses=(model.deriv,))
 
     def set_controls(self, controls) -> None:
-        self._c[:] = controls
+        self.c[:] = controls
 
     def step(self, dist) -> None:
         d0, d1, d2 = dist
-        self._rk4(self.s, self._c, d0, d1, d2, self.k, self.h, self.s)
+        self.rk4(self.s, self.c, d0, d1, d2, self.k, self.h, self.s)
