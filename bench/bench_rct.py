@@ -9,7 +9,10 @@ import time
 
 import numpy as np
 
-from services.ground.rct import RCT, RCTConfig, configure_torch
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from services import jit  # noqa: E402
+from services.ground.rct import RCT, RCTConfig, configure_torch  # noqa: E402
 
 TARGET_US = 200.0
 
@@ -40,12 +43,14 @@ def main():
     configure_torch()
     print(f"RCT cost per call over {n} calls, one torch thread, float64 (target <= {TARGET_US:.0f} us per step)")
     print(f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (other load inflates mean and p99)")
-    for label, cfg, what in (("step decoupled (default)", RCTConfig(), "step"),
-                             ("step coupled", RCTConfig(form="coupled"), "step"),
-                             ("predict only (default)", RCTConfig(), "predict")):
-        us = bench(cfg, n, what)
-        print(f"  {label:26s} mean {us.mean():7.1f} us   p50 {np.percentile(us, 50):7.1f} us   "
-              f"p99 {np.percentile(us, 99):7.1f} us")
+    for compiled in (False, True):  # torch, then the numba kernel (services/jit.py), as in process
+        jit.enable(compiled)
+        for label, cfg, what in (("step decoupled (default)", RCTConfig(), "step"),
+                                 ("step coupled", RCTConfig(form="coupled"), "step"),
+                                 ("predict only (default)", RCTConfig(), "predict")):
+            us = bench(cfg, n, what)
+            print(f"  {'compiled' if compiled else 'torch':8s} {label:26s} mean {us.mean():7.1f} us   "
+                  f"p50 {np.percentile(us, 50):7.1f} us   p99 {np.percentile(us, 99):7.1f} us")
 
 
 if __name__ == "__main__":

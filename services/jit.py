@@ -21,8 +21,13 @@ def wanted(kernels: str, mode: str) -> bool:
 
 def configure(opts) -> None:
     """Set this process's choice from a run's options (every core's factory calls it first)."""
+    enable(wanted(opts.kernels, opts.mode))
+
+
+def enable(on: bool = True) -> None:
+    """Compile the kernels of the parts built from now on in this process (or not)."""
     global _enabled
-    _enabled = wanted(opts.kernels, opts.mode)
+    _enabled = on
 
 
 def enabled() -> bool:

@@ -13,7 +13,7 @@ FLIGHT = {"scenario": "circle", "duration": 30.0}  # long enough for the network
 @pytest.fixture(scope="module", params=["pd", "rct", "rct-da"])
 def pair(request):
     ran = {k: run(build({**FLIGHT, "controller": request.param, "kernels": k}))[1] for k in ("compiled", "python")}
-    jit.configure(build({"scenario": "circle"}))  # leave this process as a run in process would
+    jit.enable(False)  # as a process that has flown nothing yet: later tests build torch RCTs
     return request.param, ran["compiled"], ran["python"]
 
 
