@@ -4,10 +4,9 @@ from __future__ import annotations
 from services import jit
 from services.clock import to_ns
 from services.messages import Cmd, Pose
-
-from .disturbance import Disturbance, DisturbanceConfig
 from services.state import State
 
+from .disturbance import Disturbance, DisturbanceConfig
 from .model import Helicopter
 
 
