@@ -31,3 +31,28 @@ def test_kernels_option_is_checked_at_start():
     with pytest.raises(OptionError, match="kernels: unknown 'fast'"):
         build({"scenario": "circle", "kernels": "fast"})
     assert jit.wanted("auto", "in-process") and not jit.wanted("auto", "mesh") and jit.wanted("compiled", "mesh")
+
+
+@pytest.mark.parametrize("cfg", [{}, {"form": "coupled"}, {"activation": "sigmoid", "normalised": False},
+                                 {"activation": "relu", "update_every": 3}, {"max_output": 0.02}])
+def test_compiled_rct_follows_the_torch_one_in_every_form(cfg):
+    import math
+
+    from services.ground.rct import RCT, RCTConfig
+
+    nets = {}
+    for on in (False, True):
+        jit.enable(on)
+        nets[on] = RCT(RCTConfig(**cfg), seed=3)
+    jit.enable(False)
+    w, R = 2 * math.pi / 40.0, 0.75
+    worst = 0.0
+    for k in range(300):
+        s, c = math.sin(w * k * 0.1), math.cos(w * k * 0.1)
+        args = ([R * s, R - R * c], [R * w * c, R * w * s], [-R * w * w * s, R * w * w * c], [0.1 * c, -0.05 * s],
+                [0.01 * s, 0.02 * c])
+        (a, ad), (b, bd) = nets[False].step(*args), nets[True].step(*args)
+        worst = max(worst, float(np.max(np.abs(a - b))), float(np.max(np.abs(ad - bd))))
+    assert nets[True].updates == nets[False].updates > 0
+    assert np.max(np.abs(nets[False].weights())) > 0.01 and worst <= 1e-12
+    assert np.max(np.abs(nets[True].weights() - nets[False].weights())) <= 1e-12
