@@ -127,7 +127,8 @@ class OnboardController(Protocol):
 @runtime_checkable
 class Disturbance(Protocol):
     """A force on the helicopter, as a world-frame acceleration. A plug-in written as `sample(t)` still works: it
-    is adapted once, when the part is built (`with_state`)."""
+    is adapted once, when the part is built (`with_state`). Optional: `uses_state = False` when `sample` ignores
+    the state, so that the compiled plant need not build one per plant step (it passes None then)."""
 
     def sample(self, t: float, state: State) -> NED:
         """Acceleration (north, east, down) in m/s² at t (s) for the helicopter's state at that time (the start of
@@ -137,6 +138,8 @@ class Disturbance(Protocol):
 
 class _TimeOnly:
     """A disturbance written as `sample(t)`, given the state it does not use."""
+
+    uses_state = False
 
     def __init__(self, part):
         self.part = part
@@ -150,6 +153,7 @@ class Sum:
 
     def __init__(self, terms):
         self.terms = terms
+        self.uses_state = any(getattr(term, "uses_state", True) for term in terms)
 
     def sample(self, t, state):
         x = y = z = 0.0

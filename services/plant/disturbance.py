@@ -52,6 +52,8 @@ class Disturbance:
         self._a = math.exp(-dt / config.noise_tau)
         self._b = config.noise_std * math.sqrt(1.0 - self._a * self._a)
 
+    uses_state = False  # the compiled plant passes None (services/plant/core.py)
+
     def sample(self, t: float, state=None):
         c = self.config
         if not c.enabled:

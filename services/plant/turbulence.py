@@ -126,6 +126,8 @@ class Turbulence:
         g = self._C @ self._x
         return float(g[0]), float(g[1])
 
+    uses_state = False  # the compiled plant passes None (services/plant/core.py)
+
     def sample(self, t: float, state):
         u, v = self.gust()
         return (self.drag[0] * u, self.drag[1] * v, 0.0)

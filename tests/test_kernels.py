@@ -1,0 +1,62 @@
+"""The compiled kernels (services/jit.py) against their plain-Python and torch originals: the plant's RK4 gives the
+same bits, RCT's and rct-da's differ in the last bits only (the sums run in another order than torch's bmm)."""
+import numpy as np
+import pytest
+
+from services import jit
+from services.inprocess import run
+from services.options import OptionError, build
+
+FLIGHT = {"scenario": "circle", "duration": 30.0}  # long enough for the network to learn a 1 cm compensation
+
+
+@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pd wind-field+turbulence"])
+def pair(request):
+    controller, _, dist = request.param.partition(" ")  # a disturbance that reads the state, one that does not
+    extra = {"disturbance_model": dist} if dist else {}
+    ran = {k: run(build({**FLIGHT, **extra, "controller": controller, "kernels": k}))[1]
+           for k in ("compiled", "python")}
+    jit.enable(False)  # as a process that has flown nothing yet: later tests build torch RCTs
+    return request.param, ran["compiled"], ran["python"]
+
+
+def test_compiled_flight_equals_the_plain_one(pair):
+    controller, compiled, python = pair
+    controller = controller.split()[0]
+    worst = max(float(np.max(np.abs(compiled[name] - python[name]))) for name in python)
+    if controller == "pd":  # the plant and the controller alone: the same operations in the same order
+        assert all(np.array_equal(compiled[name], python[name]) for name in python)
+    else:
+        assert worst <= 1e-12
+    assert np.max(np.abs(python["cn_x"])) > (0.01 if controller != "pd" else -1)  # the network did learn
+
+
+def test_kernels_option_is_checked_at_start():
+    with pytest.raises(OptionError, match="kernels: unknown 'fast'"):
+        build({"scenario": "circle", "kernels": "fast"})
+    assert jit.wanted("auto", "in-process") and not jit.wanted("auto", "mesh") and jit.wanted("compiled", "mesh")
+
+
+@pytest.mark.parametrize("cfg", [{}, {"form": "coupled"}, {"activation": "sigmoid", "normalised": False},
+                                 {"activation": "relu", "update_every": 3}, {"max_output": 0.02}])
+def test_compiled_rct_follows_the_torch_one_in_every_form(cfg):
+    import math
+
+    from services.ground.rct import RCT, RCTConfig
+
+    nets = {}
+    for on in (False, True):
+        jit.enable(on)
+        nets[on] = RCT(RCTConfig(**cfg), seed=3)
+    jit.enable(False)
+    w, R = 2 * math.pi / 40.0, 0.75
+    worst = 0.0
+    for k in range(300):
+        s, c = math.sin(w * k * 0.1), math.cos(w * k * 0.1)
+        args = ([R * s, R - R * c], [R * w * c, R * w * s], [-R * w * w * s, R * w * w * c], [0.1 * c, -0.05 * s],
+                [0.01 * s, 0.02 * c])
+        (a, ad), (b, bd) = nets[False].step(*args), nets[True].step(*args)
+        worst = max(worst, float(np.max(np.abs(a - b))), float(np.max(np.abs(ad - bd))))
+    assert nets[True].updates == nets[False].updates > 0
+    assert np.max(np.abs(nets[False].weights())) > 0.01 and worst <= 1e-12
+    assert np.max(np.abs(nets[True].weights() - nets[False].weights())) <= 1e-12
