@@ -230,9 +230,10 @@ def _default(option: str):
 
 # ----------------------------------------------------------------------------------------------- one run
 
-def run_point(tree: dict, out_dir: str | None = None) -> dict:
+def run_point(tree: dict, out_dir: str | None = None, laps: bool = False) -> dict:
     """Fly one point (in process, or on the mesh when tree["mode"] == "mesh", in out_dir); never raises: a
-    failing run comes back with status "error" and the reason. Runs on a dask worker."""
+    failing run comes back with status "error" and the reason. Runs on a dask worker. `laps`: also the error
+    per lap of a path with a `period` (lap_x_max, lap_x_rms, lap_y_max, lap_y_rms: lists in cm)."""
     from services.clock import wall_seconds
 
     t0 = wall_seconds()
@@ -247,10 +248,11 @@ def run_point(tree: dict, out_dir: str | None = None) -> dict:
         else:
             from services.inprocess import run
 
-            summary, _ = run(opts)
+            summary, series = run(opts)
         e = summary["error_cm"]
         return {"error_x_rms": e["x"]["rms"], "error_x_max": e["x"]["max"], "error_y_rms": e["y"]["rms"],
-                "error_y_max": e["y"]["max"], "wall_s": wall_seconds() - t0, "status": "ok", "error": "",
+                "error_y_max": e["y"]["max"], **(lap_errors(series, opts.path) if laps else {}),
+                "wall_s": wall_seconds() - t0, "status": "ok", "error": "",
                 "summary": json.dumps(summary, default=_jsonable)}
     except BaseException as exc:  # noqa: BLE001 - a failing point is a result, not the end of the sweep
         if isinstance(exc, KeyboardInterrupt):
@@ -259,6 +261,27 @@ def run_point(tree: dict, out_dir: str | None = None) -> dict:
         where = f" ({os.path.basename(last.filename)}:{last.lineno})" if last else ""
         return {**{m: math.nan for m in METRICS}, "wall_s": wall_seconds() - t0, "status": "error",
                 "error": f"{type(exc).__name__}: {exc}{where}", "summary": ""}
+
+
+def lap_errors(series: dict, path) -> dict:
+    """Max and rms tracking error (cm) per axis in each lap [i P, (i + 1) P) of a path with a `period` P (s),
+    the last one possibly partial; empty lists for a path without one."""
+    from services.metrics import tracking_error
+
+    out = {f"lap_{a}_{m}": [] for a in "xy" for m in ("max", "rms")}
+    period = getattr(path, "period", None)
+    if not period:
+        return out
+    t = np.asarray(series["t"])
+    lap = np.floor(t / period + 1e-9).astype(int)
+    desired = np.column_stack([series["x_d"], series["y_d"]])
+    actual = np.column_stack([series["x"], series["y"]])
+    for i in range(int(lap[-1]) + 1):
+        e = tracking_error(desired[lap == i], actual[lap == i])
+        for a in "xy":
+            for m in ("max", "rms"):
+                out[f"lap_{a}_{m}"].append(e[a][m])
+    return out
 
 
 def _jsonable(x):

@@ -68,15 +68,16 @@ def connect(scheduler: str | None, workers: int | None):
         yield client
 
 
-def execute(client, todo: list[Point], out: str, on_row, quiet: bool) -> None:
-    """Run the points on dask; `on_row(point, result)` as each completes (in completion order)."""
+def execute(client, todo: list[Point], out: str, on_row, quiet: bool, laps: bool = False) -> None:
+    """Run the points on dask; `on_row(point, result)` as each completes (in completion order). `laps`: the
+    results hold the error per lap too (run_point)."""
     from distributed import as_completed
 
     by_key = {}
     futures = []
     for p in todo:
         run_dir = os.path.join(out, "runs", p.id)
-        fut = client.submit(run_point, p.tree, run_dir, key=f"rotorlink-point-{p.id}", pure=False)
+        fut = client.submit(run_point, p.tree, run_dir, laps, key=f"rotorlink-point-{p.id}", pure=False)
         by_key[fut.key] = p
         futures.append(fut)
     with _progress(len(todo), quiet) as advance:

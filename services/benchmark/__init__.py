@@ -1,0 +1,296 @@
+"""The benchmark: methods x paths x disturbances x one-way delays x links x seeds, flown on the sweep machinery.
+
+A spec (TOML) declares each dimension as data, an entry per line: a name and the run options it sets
+(services/benchmark/default.toml is the full matrix, quick.toml the test suite's dozen cells). A user's SPEC
+replaces the default's top-level keys it gives (`delays = [1.0]` alone flies the default matrix at 1 s). The
+entries' own keys: `tune = {key, values}` (a method's main gain, picked per delay on the [tuning] scenario by the
+larger of x and y max, then flown on the benchmark's seeds), `laps = N` (a repeated path: the error per lap is
+reported too) and `pending = "why"` (a part not built yet: skipped, with that message, until it is registered).
+
+Every cell is a sweep Point (services/sweep), so its id names its options and --resume skips what is done.
+"""
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+import os
+import shlex
+import tomllib
+from dataclasses import dataclass, field
+
+from services import parts
+from services.options import OptionError, build, load_toml, set_path
+from services.sweep import Point, SpecError
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT, QUICK = os.path.join(HERE, "default.toml"), os.path.join(HERE, "quick.toml")
+DIMENSIONS = {"methods": "method", "paths": "path", "disturbances": "disturbance", "links": "link"}
+SPEC_KEYS = ("seeds", "delays", "tuning", *DIMENSIONS)
+ENTRY_KEYS = ("tune", "laps", "pending")  # an entry's keys that are not run options
+TUNING_KEYS = ("path", "disturbance", "link", "seed")
+VARIED = ("phase", "method", "path", "disturbance", "link", "delay", "gain_key", "gain")  # a row's own columns
+
+
+@dataclass(frozen=True)
+class Entry:
+    name: str
+    options: dict  # dotted run option -> value
+    tune: tuple | None = None  # (option, candidate values)
+    laps: int = 0
+    pending: str = ""
+
+
+@dataclass
+class Bench:
+    seeds: list
+    delays: list
+    tuning: dict
+    methods: dict  # name -> Entry, for each dimension
+    paths: dict
+    disturbances: dict
+    links: dict
+    skipped: list = field(default_factory=list)  # one line per pending entry left out
+    declared: dict = field(default_factory=dict)  # dimension -> every flyable entry (--only aside)
+
+    def dimension(self, name: str) -> dict:
+        return getattr(self, name)
+
+
+# ----------------------------------------------------------------------------------------------- the spec
+
+def load(spec: str | None = None, quick: bool = False, only: dict | None = None) -> Bench:
+    """The benchmark of the default (or quick) spec with `spec`'s top-level keys over it; `only`: dimension ->
+    names to keep (the others stay declared, listed as skipped). SpecError names the key."""
+    raw = _toml(QUICK if quick else DEFAULT, "the default spec")
+    if spec is not None:
+        try:
+            raw.update(load_toml(spec, "spec"))
+        except OptionError as exc:
+            raise SpecError(str(exc)) from None
+    return parse(raw, only or {})
+
+
+def _toml(path: str, what: str) -> dict:
+    with open(path, "rb") as f:
+        try:
+            return tomllib.load(f)
+        except tomllib.TOMLDecodeError as exc:
+            raise SpecError(f"{what} {path!r} is not valid TOML: {exc}") from None
+
+
+def parse(raw: dict, only: dict) -> Bench:
+    unknown = sorted(set(raw) - set(SPEC_KEYS))
+    if unknown:
+        raise SpecError(f"unknown key(s) {', '.join(unknown)}; a benchmark spec has {', '.join(SPEC_KEYS)}")
+    seeds = raw.get("seeds")
+    if not isinstance(seeds, list) or not seeds or len(set(seeds)) != len(seeds) or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise SpecError(f"seeds: must be a list of distinct non-negative integers, got {seeds!r}")
+    delays = raw.get("delays")
+    if not isinstance(delays, list) or not delays or not all(
+            isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d) and d >= 0 for d in delays):
+        raise SpecError(f"delays: must be a list of one-way delays in s (>= 0), got {delays!r}")
+    dims = {}
+    for dim in DIMENSIONS:
+        table = raw.get(dim)
+        if not isinstance(table, dict) or not table:
+            raise SpecError(f"{dim}: must be a table of name = {{run options}}, with at least one entry")
+        dims[dim] = {name: _entry(dim, name, value) for name, value in table.items()}
+    for dim in only:
+        if dim not in DIMENSIONS:
+            raise SpecError(f"--only {dim}: not a dimension; one of {', '.join(DIMENSIONS)}")
+        missing = [n for n in only[dim] if n not in dims[dim]]
+        if missing:
+            raise SpecError(f"--only {dim}: unknown {', '.join(missing)}; declared: {', '.join(dims[dim])}")
+    tuning = raw.get("tuning")
+    if not isinstance(tuning, dict) or sorted(tuning) != sorted(TUNING_KEYS):
+        raise SpecError(f"tuning: must be a table with exactly {', '.join(TUNING_KEYS)}, got {tuning!r}")
+    for key in ("path", "disturbance", "link"):
+        if tuning[key] not in dims[key + "s"]:
+            raise SpecError(f"tuning.{key}: {tuning[key]!r} is not one of the declared {key}s "
+                            f"({', '.join(dims[key + 's'])})")
+    if isinstance(tuning["seed"], bool) or not isinstance(tuning["seed"], int) or tuning["seed"] < 0:
+        raise SpecError(f"tuning.seed: must be a non-negative integer, got {tuning['seed']!r}")
+    bench = Bench([int(s) for s in seeds], [float(d) for d in delays], tuning, **dims)
+    for dim, table in dims.items():
+        for name, e in list(table.items()):
+            why = _unavailable(e)
+            if why and not e.pending:
+                raise SpecError(f"{dim}.{name}: {why}")
+            if why:
+                bench.skipped.append(f"{dim}.{name}: skipped, {e.pending} is not on this branch yet")
+                del table[name]
+        if not table:
+            raise SpecError(f"{dim}: nothing left to fly ({'; '.join(bench.skipped)})")
+    bench.declared = {dim: dict(table) for dim, table in dims.items()}
+    for dim, names in only.items():  # the tuning scenario's entries stay declared
+        for name in [n for n in dims[dim] if n not in names]:
+            del dims[dim][name]
+        if not dims[dim]:
+            raise SpecError(f"--only {dim}: nothing left to fly ({'; '.join(bench.skipped)})")
+    return bench
+
+
+def _entry(dim: str, name: str, value) -> Entry:
+    where = f"{dim}.{name}"
+    if not isinstance(value, dict):
+        raise SpecError(f"{where}: must be a table of run options, got {value!r}")
+    options = {k: v for k, v in value.items() if k not in ENTRY_KEYS}
+    for k in options:
+        if k in ("seed", "mode", "out") or k == "link.delay" or (k == "link" and "delay" in options[k]):
+            raise SpecError(f"{where}.{k}: set by the benchmark (seeds, delays), not by an entry")
+    if dim != "methods" and "tune" in value:
+        raise SpecError(f"{where}.tune: only a method has a tuned gain")
+    if dim != "paths" and "laps" in value:
+        raise SpecError(f"{where}.laps: only a path is repeated")
+    tune = value.get("tune")
+    if tune is not None:
+        if not isinstance(tune, dict) or sorted(tune) != ["key", "values"] or not isinstance(tune["key"], str) \
+                or not isinstance(tune["values"], list) or not tune["values"]:
+            raise SpecError(f"{where}.tune: must be {{key = \"option\", values = [...]}}, got {tune!r}")
+        for v in tune["values"]:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise SpecError(f"{where}.tune.values: a gain must be a non-negative number, got {v!r}")
+        tune = (tune["key"], tuple(tune["values"]))
+    laps = value.get("laps", 0)
+    if isinstance(laps, bool) or not isinstance(laps, int) or laps < 0:
+        raise SpecError(f"{where}.laps: must be a whole number of laps, got {laps!r}")
+    pending = value.get("pending", "")
+    if not isinstance(pending, str):
+        raise SpecError(f"{where}.pending: must be a sentence, got {pending!r}")
+    return Entry(name, options, tune, laps, pending)
+
+
+def _unavailable(e: Entry) -> str:
+    """Why the entry's parts cannot be flown ("" when they can)."""
+    for kind, option in parts.KINDS.items():
+        if option in e.options:
+            try:
+                parts.resolve(kind, e.options[option])
+            except parts.PartError as exc:
+                return str(exc)
+    return ""
+
+
+# ----------------------------------------------------------------------------------------------- the cells
+
+def tree_of(bench: Bench, method: str, path: str, disturbance: str, link: str, delay: float, seed: int,
+            gain=None) -> dict:
+    """The run options of one cell (in process)."""
+    tree = {}
+    d = bench.declared
+    for entry in (d["paths"][path], d["disturbances"][disturbance], d["links"][link], d["methods"][method]):
+        for k, v in entry.options.items():
+            if isinstance(v, dict):
+                for kk, vv in _leaves(v, k):
+                    set_path(tree, kk, copy.deepcopy(vv))
+            else:
+                set_path(tree, k, copy.deepcopy(v))
+    if gain is not None:
+        set_path(tree, d["methods"][method].tune[0], gain)
+    set_path(tree, "link.delay", float(delay))
+    tree["seed"] = seed
+    tree["mode"] = "in-process"
+    return tree
+
+
+def _leaves(node: dict, prefix: str):
+    for k, v in node.items():
+        if isinstance(v, dict):
+            yield from _leaves(v, f"{prefix}.{k}")
+        else:
+            yield f"{prefix}.{k}", v
+
+
+def _point(bench: Bench, varied: dict, seed: int) -> Point:
+    tree = tree_of(bench, varied["method"], varied["path"], varied["disturbance"], varied["link"], varied["delay"],
+                   seed, varied["gain"])
+    try:
+        build(tree)
+    except OptionError as exc:
+        where = ", ".join(f"{k} = {varied[k]!r}" for k in VARIED[1:] if varied.get(k) is not None)
+        raise SpecError(f"cell ({where}, seed {seed}): {exc}") from None
+    return Point(dict(varied), seed, tree)
+
+
+def tuning_points(bench: Bench) -> list[Point]:
+    """Each tuned method x delay x candidate gain, on the tuning scenario."""
+    t = bench.tuning
+    out = []
+    for name, m in bench.methods.items():
+        if m.tune is None:
+            continue
+        for delay, gain in itertools.product(bench.delays, m.tune[1]):
+            varied = {"phase": "tune", "method": name, "path": t["path"], "disturbance": t["disturbance"],
+                      "link": t["link"], "delay": delay, "gain_key": m.tune[0], "gain": gain}
+            out.append(_point(bench, varied, t["seed"]))
+    return out
+
+
+def worst(row: dict) -> float:
+    """The larger of the x and y max error (cm): what the tuning and the ranks compare."""
+    return max(row["error_x_max"], row["error_y_max"])
+
+
+def gains(bench: Bench, rows: dict) -> dict:
+    """(method, delay) -> the tuned gain: the candidate whose tuning run had the smallest worst() (the first in
+    the spec's order on a tie); only where every candidate's run is done."""
+    by = {}
+    for p in tuning_points(bench):
+        r = rows.get(p.id)
+        by.setdefault((p.varied["method"], p.varied["delay"]), []).append(
+            (p.varied["gain"], worst(r) if r and r.get("status") == "ok" else None, r is not None))
+    out = {}
+    for key, runs in by.items():
+        if all(done for _, _, done in runs):
+            scored = [(s if s is not None and math.isfinite(s) else math.inf, i, g) for i, (g, s, _) in
+                      enumerate(runs)]
+            out[key] = min(scored)[2]
+    return out
+
+
+def cells(bench: Bench, tuned: dict | None = None) -> list[Point]:
+    """Every cell of the matrix; a tuned method's cells only at the delays whose gain is known (`tuned`)."""
+    tuned = tuned or {}
+    out = []
+    for (name, m), path, dist, link, delay in itertools.product(bench.methods.items(), bench.paths,
+                                                                 bench.disturbances, bench.links, bench.delays):
+        if m.tune is not None and (name, delay) not in tuned:
+            continue
+        gain = tuned.get((name, delay)) if m.tune is not None else None
+        varied = {"phase": "bench", "method": name, "path": path, "disturbance": dist, "link": link,
+                  "delay": delay, "gain_key": m.tune[0] if m.tune else None, "gain": gain}
+        for seed in bench.seeds:
+            out.append(_point(bench, varied, seed))
+    return out
+
+
+def n_cells(bench: Bench) -> int:
+    return (len(bench.methods) * len(bench.paths) * len(bench.disturbances) * len(bench.links) * len(bench.delays)
+            * len(bench.seeds))
+
+
+# ----------------------------------------------------------------------------------------------- one run's command
+
+def command(tree: dict) -> str:
+    """The single-run command that flies this cell alone (in process): the same options, bit for bit."""
+    args = ["python", "-m", "services.launch", tree["scenario"], "--in-process", "--seed", str(tree["seed"])]
+    for name in ("controller", "duration"):
+        if name in tree:
+            args += [f"--{name}", _value(tree[name], bare=True)]
+    rest = {k: v for k, v in tree.items() if k not in ("scenario", "seed", "mode", "controller", "duration")}
+    for k, v in _leaves(rest, "") if rest else ():
+        args += ["--set", f"{k[1:]}={_value(v)}"]
+    return " ".join(shlex.quote(a) for a in args)
+
+
+def _value(v, bare: bool = False) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return v if bare else '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    return repr(v)
+

@@ -1,0 +1,71 @@
+"""The benchmark's figures: the error against the one-way delay per method and disturbance (one figure per
+link, a panel per path and disturbance), and the error per lap on the repeated paths (a panel per delay)."""
+from __future__ import annotations
+
+import os
+
+from services.benchmark.tables import lap_worst
+
+
+def draw(cells, out: str) -> list[str]:
+    """Write the figures of the flown cells (a DataFrame, tables.frame) into out; returns the files."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = cells[cells.status == "ok"].copy()
+    if not len(ok):
+        return []
+    ok["worst"] = ok[["error_x_max", "error_y_max"]].max(axis=1)
+    paths, dists = list(dict.fromkeys(ok.path)), list(dict.fromkeys(ok.disturbance))
+    methods = list(dict.fromkeys(ok.method))
+    files = []
+    for link, g in ok.groupby("link", sort=False):
+        fig, axes = plt.subplots(len(dists), len(paths), figsize=(3.2 * len(paths), 2.6 * len(dists)),
+                                 squeeze=False, sharex=True)
+        for (i, dist), (j, path) in ((a, b) for a in enumerate(dists) for b in enumerate(paths)):
+            ax = axes[i][j]
+            for m in methods:
+                h = g[(g.disturbance == dist) & (g.path == path) & (g.method == m)]
+                by = h.groupby("delay").worst
+                if len(h):
+                    ax.plot(by.median().index, by.median().values, "o-", ms=3, label=m)
+            ax.set_yscale("log")
+            ax.set_title(f"{path} / {dist}", fontsize=9)
+            ax.grid(alpha=0.3, which="both")
+            if j == 0:
+                ax.set_ylabel("max error, cm")
+            if i == len(dists) - 1:
+                ax.set_xlabel("one-way delay, s")
+        axes[0][0].legend(fontsize=7)
+        fig.suptitle(f"larger of x and y max error, median over seeds ({link} link)")
+        fig.tight_layout()
+        files.append(_save(fig, out, f"error_vs_delay_{link}.png"))
+    laps = ok[ok.lap_x_max.map(len) > 1]
+    for (path, dist, link), g in laps.groupby(["path", "disturbance", "link"], sort=False):
+        delays = sorted(set(g.delay))
+        fig, axes = plt.subplots(1, len(delays), figsize=(3.2 * len(delays), 3.0), squeeze=False, sharey=True)
+        for ax, d in zip(axes[0], delays):
+            for m in methods:
+                h = g[(g.delay == d) & (g.method == m)]
+                if len(h):
+                    per = lap_worst(h)
+                    ax.plot(range(1, len(per) + 1), per, "o-", ms=3, label=m)
+            ax.set_yscale("log")
+            ax.set_title(f"{d:g} s each way", fontsize=9)
+            ax.set_xlabel("lap")
+            ax.grid(alpha=0.3, which="both")
+        axes[0][0].set_ylabel("max error per lap, cm")
+        axes[0][0].legend(fontsize=7)
+        fig.suptitle(f"error per lap: {path} / {dist} / {link} link (larger of x and y, worst seed)")
+        fig.tight_layout()
+        files.append(_save(fig, out, f"laps_{path}_{dist}_{link}.png"))
+    plt.close("all")
+    return files
+
+
+def _save(fig, out: str, name: str) -> str:
+    path = os.path.join(out, name)
+    fig.savefig(path, dpi=110)
+    return path
