@@ -61,7 +61,7 @@ class Bench:
 
 def load(spec: str | None = None, quick: bool = False, only: dict | None = None) -> Bench:
     """The benchmark of the default (or quick) spec with `spec`'s top-level keys over it; `only`: dimension ->
-    names to keep (the others stay declared, listed as skipped). SpecError names the key."""
+    names to fly (the others stay declared: the tuning scenario may name them). SpecError names the key."""
     raw = _toml(QUICK if quick else DEFAULT, "the default spec")
     if spec is not None:
         try:
@@ -103,6 +103,17 @@ def parse(raw: dict, only: dict) -> Bench:
         missing = [n for n in only[dim] if n not in dims[dim]]
         if missing:
             raise SpecError(f"--only {dim}: unknown {', '.join(missing)}; declared: {', '.join(dims[dim])}")
+    skipped = []
+    for dim, table in dims.items():
+        for name, e in list(table.items()):
+            why = _unavailable(e)
+            if why and not e.pending:
+                raise SpecError(f"{dim}.{name}: {why}")
+            if why:
+                skipped.append(f"{dim}.{name}: skipped, {e.pending} is not on this branch yet")
+                del table[name]
+        if not table:
+            raise SpecError(f"{dim}: nothing left to fly ({'; '.join(skipped)})")
     tuning = raw.get("tuning")
     if not isinstance(tuning, dict) or sorted(tuning) != sorted(TUNING_KEYS):
         raise SpecError(f"tuning: must be a table with exactly {', '.join(TUNING_KEYS)}, got {tuning!r}")
@@ -112,17 +123,7 @@ def parse(raw: dict, only: dict) -> Bench:
                             f"({', '.join(dims[key + 's'])})")
     if isinstance(tuning["seed"], bool) or not isinstance(tuning["seed"], int) or tuning["seed"] < 0:
         raise SpecError(f"tuning.seed: must be a non-negative integer, got {tuning['seed']!r}")
-    bench = Bench([int(s) for s in seeds], [float(d) for d in delays], tuning, **dims)
-    for dim, table in dims.items():
-        for name, e in list(table.items()):
-            why = _unavailable(e)
-            if why and not e.pending:
-                raise SpecError(f"{dim}.{name}: {why}")
-            if why:
-                bench.skipped.append(f"{dim}.{name}: skipped, {e.pending} is not on this branch yet")
-                del table[name]
-        if not table:
-            raise SpecError(f"{dim}: nothing left to fly ({'; '.join(bench.skipped)})")
+    bench = Bench([int(s) for s in seeds], [float(d) for d in delays], tuning, **dims, skipped=skipped)
     bench.declared = {dim: dict(table) for dim, table in dims.items()}
     for dim, names in only.items():  # the tuning scenario's entries stay declared
         for name in [n for n in dims[dim] if n not in names]:

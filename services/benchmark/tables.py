@@ -155,11 +155,8 @@ def worse_than_pd(cells):
     """The cells (one seed each) where rct-da's max error on either axis is above PD's in the same cell."""
     ok = cells[cells.status == "ok"]
     key = ["path", "disturbance", "link", "delay", "seed"]
-    pd_ = ok[ok.method == "pd"].set_index(key)
-    da = ok[ok.method == "rct-da"].set_index(key)
-    both = da.join(pd_, rsuffix="_pd", how="inner")
-    bad = both[(both.error_x_max > both.error_x_max_pd) | (both.error_y_max > both.error_y_max_pd)]
-    return bad.reset_index()
+    both = ok[ok.method == "rct-da"].merge(ok[ok.method == "pd"], on=key, suffixes=("", "_pd"))
+    return both[(both.error_x_max > both.error_x_max_pd) | (both.error_y_max > both.error_y_max_pd)]
 
 
 def _worse_than_pd(cells) -> list[str]:
