@@ -405,3 +405,6 @@ register("disturbance", "turbulence", "services.plant.turbulence:turbulence",
          config="services.plant.turbulence:TurbulenceConfig")
 register("disturbance", "wind-field", "services.plant.wind:wind_field", config="services.plant.wind:WindFieldConfig",
          table="wind_field")
+register("compensator", "pi", "services.ground.pi:PI", config="services.ground.pi:PIConfig")
+register("compensator", "pi-smith", "services.ground.pi_smith:pi_smith_ground", config="services.ground.pi:PIConfig",
+         table="pi_smith", ground=True)
