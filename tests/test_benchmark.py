@@ -32,10 +32,11 @@ def test_quick_flies_every_cell_and_the_tuning(quick):
     assert len(bench) == 12 and len(df[df.phase == "tune"]) == 4 and (df.status == "ok").all()
     assert set(bench.method) == {"pd", "rct", "rct-da"} and set(bench.path) == {"step", "laps"}
     board = open(os.path.join(out, "leaderboard.md")).read()
-    for section in ("## step / vibration / clean link", "## laps / vibration / clean link", "## Tuned gains",
-                    "## Error per lap: laps / vibration / clean link", "## Where rct-da is worse than PD"):
+    for section in ("## step / vibration / clean link / ideal sensors",
+                    "## laps / vibration / clean link / ideal sensors", "## Tuned gains",
+                    "## Error per lap: laps / vibration / clean link / ideal sensors", "## Where rct-da is worse than PD"):
         assert section in board
-    for name in ("error_vs_delay_clean.png", "laps_laps_vibration_clean.png"):
+    for name in ("error_vs_delay_clean_ideal.png", "laps_laps_vibration_clean_ideal.png"):
         assert os.path.getsize(os.path.join(out, name)) > 1000
 
 
@@ -117,7 +118,7 @@ def test_a_pending_part_is_skipped_with_its_message_and_an_unknown_one_fails(tmp
     ('[links]\nslow = {"link.delay" = 1.0}', r"^links\.slow\.link\.delay: set by the benchmark"),
     ('[methods]\nrct = {controller = "rct", tune = {key = "rct.lrr", values = [0.1]}}',
      r"^cell \(method = 'rct', .*seed 0\): rct: unknown key\(s\) lrr"),
-    ('[tuning]\npath = "spiral"\ndisturbance = "vibration"\nlink = "clean"\nseed = 0',
+    ('[tuning]\npath = "spiral"\ndisturbance = "vibration"\nlink = "clean"\nsensing = "ideal"\nseed = 0',
      r"^tuning\.path: 'spiral' is not one of the declared paths"),
 ])
 def test_bad_spec_names_the_key(tmp_path, text, message):
@@ -140,14 +141,15 @@ def test_bad_input_on_the_command_line_is_one_line_and_exit_2(tmp_path, capfd):
 
 
 def test_parse_refuses_an_empty_dimension():
-    raw = {"seeds": [1], "delays": [0.0], "tuning": {"path": "a", "disturbance": "d", "link": "l", "seed": 0},
-           "methods": {}, "paths": {"a": {"scenario": "step"}}, "disturbances": {"d": {}}, "links": {"l": {}}}
+    raw = {"seeds": [1], "delays": [0.0], "tuning": {"path": "a", "disturbance": "d", "link": "l", "sensing": "s", "seed": 0},
+           "methods": {}, "paths": {"a": {"scenario": "step"}}, "disturbances": {"d": {}}, "links": {"l": {}}, "sensors": {"s": {}}}
     with pytest.raises(SpecError, match="^methods: must be a table"):
         parse(raw, {})
 
 
 def test_worse_than_pd_lists_the_cells_where_rct_da_loses_on_either_axis():
-    key = {"path": "step", "disturbance": "vibration", "link": "clean", "delay": 3.0, "status": "ok"}
+    key = {"path": "step", "disturbance": "vibration", "link": "clean", "sensing": "ideal", "delay": 3.0,
+           "status": "ok"}
     rows = [{**key, "seed": 1, "method": "pd", "error_x_max": 29.0, "error_y_max": 1.0},
             {**key, "seed": 1, "method": "rct-da", "error_x_max": 31.0, "error_y_max": 0.5},
             {**key, "seed": 2, "method": "pd", "error_x_max": 29.0, "error_y_max": 1.0},

@@ -1,4 +1,4 @@
-"""The benchmark: methods x paths x disturbances x one-way delays x links x seeds, flown on the sweep machinery.
+"""The benchmark: methods x paths x disturbances x one-way delays x links x sensors x seeds, on the sweep machinery.
 
 A spec (TOML) declares each dimension as data, an entry per line: a name and the run options it sets
 (services/benchmark/default.toml is the full matrix, quick.toml the test suite's dozen cells). A user's SPEC
@@ -25,11 +25,13 @@ from services.sweep import Point, SpecError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT, QUICK = os.path.join(HERE, "default.toml"), os.path.join(HERE, "quick.toml")
-DIMENSIONS = {"methods": "method", "paths": "path", "disturbances": "disturbance", "links": "link"}
+DIMENSIONS = {"methods": "method", "paths": "path", "disturbances": "disturbance", "links": "link",
+              "sensors": "sensing"}  # a spec's table -> the column of a row
+SCENARIO = ("path", "disturbance", "link", "sensing")  # what a leaderboard table is per
 SPEC_KEYS = ("seeds", "delays", "tuning", *DIMENSIONS)
 ENTRY_KEYS = ("tune", "laps", "pending")  # an entry's keys that are not run options
-TUNING_KEYS = ("path", "disturbance", "link", "seed")
-VARIED = ("phase", "method", "path", "disturbance", "link", "delay", "gain_key", "gain")  # a row's own columns
+TUNING_KEYS = (*SCENARIO, "seed")
+VARIED = ("phase", "method", *SCENARIO, "delay", "gain_key", "gain")  # a row's own columns
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,7 @@ class Bench:
     paths: dict
     disturbances: dict
     links: dict
+    sensors: dict
     skipped: list = field(default_factory=list)  # one line per pending entry left out
     declared: dict = field(default_factory=dict)  # dimension -> every flyable entry (--only aside)
 
@@ -117,10 +120,10 @@ def parse(raw: dict, only: dict) -> Bench:
     tuning = raw.get("tuning")
     if not isinstance(tuning, dict) or sorted(tuning) != sorted(TUNING_KEYS):
         raise SpecError(f"tuning: must be a table with exactly {', '.join(TUNING_KEYS)}, got {tuning!r}")
-    for key in ("path", "disturbance", "link"):
-        if tuning[key] not in dims[key + "s"]:
-            raise SpecError(f"tuning.{key}: {tuning[key]!r} is not one of the declared {key}s "
-                            f"({', '.join(dims[key + 's'])})")
+    for dim, key in DIMENSIONS.items():
+        if key in SCENARIO and tuning[key] not in dims[dim]:
+            raise SpecError(f"tuning.{key}: {tuning[key]!r} is not one of the declared {dim} "
+                            f"({', '.join(dims[dim])})")
     if isinstance(tuning["seed"], bool) or not isinstance(tuning["seed"], int) or tuning["seed"] < 0:
         raise SpecError(f"tuning.seed: must be a non-negative integer, got {tuning['seed']!r}")
     bench = Bench([int(s) for s in seeds], [float(d) for d in delays], tuning, **dims, skipped=skipped)
@@ -176,21 +179,21 @@ def _unavailable(e: Entry) -> str:
 
 # ----------------------------------------------------------------------------------------------- the cells
 
-def tree_of(bench: Bench, method: str, path: str, disturbance: str, link: str, delay: float, seed: int,
-            gain=None) -> dict:
-    """The run options of one cell (in process)."""
+def tree_of(bench: Bench, varied: dict, seed: int) -> dict:
+    """The run options of one cell (in process): each dimension's entry, the tuned gain, the delay, the seed."""
     tree = {}
     d = bench.declared
-    for entry in (d["paths"][path], d["disturbances"][disturbance], d["links"][link], d["methods"][method]):
+    for dim in ("paths", "disturbances", "links", "sensors", "methods"):
+        entry = d[dim][varied[DIMENSIONS[dim]]]
         for k, v in entry.options.items():
             if isinstance(v, dict):
                 for kk, vv in _leaves(v, k):
                     set_path(tree, kk, copy.deepcopy(vv))
             else:
                 set_path(tree, k, copy.deepcopy(v))
-    if gain is not None:
-        set_path(tree, d["methods"][method].tune[0], gain)
-    set_path(tree, "link.delay", float(delay))
+    if varied["gain"] is not None:
+        set_path(tree, varied["gain_key"], varied["gain"])
+    set_path(tree, "link.delay", float(varied["delay"]))
     tree["seed"] = seed
     tree["mode"] = "in-process"
     return tree
@@ -205,8 +208,7 @@ def _leaves(node: dict, prefix: str):
 
 
 def _point(bench: Bench, varied: dict, seed: int) -> Point:
-    tree = tree_of(bench, varied["method"], varied["path"], varied["disturbance"], varied["link"], varied["delay"],
-                   seed, varied["gain"])
+    tree = tree_of(bench, varied, seed)
     try:
         build(tree)
     except OptionError as exc:
@@ -223,8 +225,8 @@ def tuning_points(bench: Bench) -> list[Point]:
         if m.tune is None:
             continue
         for delay, gain in itertools.product(bench.delays, m.tune[1]):
-            varied = {"phase": "tune", "method": name, "path": t["path"], "disturbance": t["disturbance"],
-                      "link": t["link"], "delay": delay, "gain_key": m.tune[0], "gain": gain}
+            varied = {"phase": "tune", "method": name, **{k: t[k] for k in SCENARIO}, "delay": delay,
+                      "gain_key": m.tune[0], "gain": gain}
             out.append(_point(bench, varied, t["seed"]))
     return out
 
@@ -255,21 +257,20 @@ def cells(bench: Bench, tuned: dict | None = None) -> list[Point]:
     """Every cell of the matrix; a tuned method's cells only at the delays whose gain is known (`tuned`)."""
     tuned = tuned or {}
     out = []
-    for (name, m), path, dist, link, delay in itertools.product(bench.methods.items(), bench.paths,
-                                                                 bench.disturbances, bench.links, bench.delays):
+    scenario = [bench.dimension(dim) for dim, key in DIMENSIONS.items() if key in SCENARIO]
+    for (name, m), *where, delay in itertools.product(bench.methods.items(), *scenario, bench.delays):
         if m.tune is not None and (name, delay) not in tuned:
             continue
         gain = tuned.get((name, delay)) if m.tune is not None else None
-        varied = {"phase": "bench", "method": name, "path": path, "disturbance": dist, "link": link,
-                  "delay": delay, "gain_key": m.tune[0] if m.tune else None, "gain": gain}
+        varied = {"phase": "bench", "method": name, **dict(zip(SCENARIO, where)), "delay": delay,
+                  "gain_key": m.tune[0] if m.tune else None, "gain": gain}
         for seed in bench.seeds:
             out.append(_point(bench, varied, seed))
     return out
 
 
 def n_cells(bench: Bench) -> int:
-    return (len(bench.methods) * len(bench.paths) * len(bench.disturbances) * len(bench.links) * len(bench.delays)
-            * len(bench.seeds))
+    return math.prod(len(bench.dimension(dim)) for dim in DIMENSIONS) * len(bench.delays) * len(bench.seeds)
 
 
 # ----------------------------------------------------------------------------------------------- one run's command

@@ -1,10 +1,11 @@
 """The benchmark's figures: the error against the one-way delay per method and disturbance (one figure per
-link, a panel per path and disturbance), and the error per lap on the repeated paths (a panel per delay)."""
+link and sensors, a panel per path and disturbance), and the error per lap on the repeated paths (a panel per delay)."""
 from __future__ import annotations
 
 import os
 
-from services.benchmark.tables import lap_worst
+from services.benchmark import SCENARIO
+from services.benchmark.tables import lap_worst, title_of
 
 
 def draw(cells, out: str) -> list[str]:
@@ -21,7 +22,7 @@ def draw(cells, out: str) -> list[str]:
     paths, dists = list(dict.fromkeys(ok.path)), list(dict.fromkeys(ok.disturbance))
     methods = list(dict.fromkeys(ok.method))
     files = []
-    for link, g in ok.groupby("link", sort=False):
+    for (link, sensing), g in ok.groupby(["link", "sensing"], sort=False):
         fig, axes = plt.subplots(len(dists), len(paths), figsize=(3.2 * len(paths), 2.6 * len(dists)),
                                  squeeze=False, sharex=True)
         for (i, dist), (j, path) in ((a, b) for a in enumerate(dists) for b in enumerate(paths)):
@@ -39,11 +40,11 @@ def draw(cells, out: str) -> list[str]:
             if i == len(dists) - 1:
                 ax.set_xlabel("one-way delay, s")
         axes[0][0].legend(fontsize=7)
-        fig.suptitle(f"larger of x and y max error, median over seeds ({link} link)")
+        fig.suptitle(f"larger of x and y max error, median over seeds ({link} link, {sensing} sensors)")
         fig.tight_layout()
-        files.append(_save(fig, out, f"error_vs_delay_{link}.png"))
+        files.append(_save(fig, out, f"error_vs_delay_{link}_{sensing}.png"))
     laps = ok[ok.lap_x_max.map(len) > 1]
-    for (path, dist, link), g in laps.groupby(["path", "disturbance", "link"], sort=False):
+    for where, g in laps.groupby(list(SCENARIO), sort=False):
         delays = sorted(set(g.delay))
         fig, axes = plt.subplots(1, len(delays), figsize=(3.2 * len(delays), 3.0), squeeze=False, sharey=True)
         for ax, d in zip(axes[0], delays):
@@ -58,9 +59,9 @@ def draw(cells, out: str) -> list[str]:
             ax.grid(alpha=0.3, which="both")
         axes[0][0].set_ylabel("max error per lap, cm")
         axes[0][0].legend(fontsize=7)
-        fig.suptitle(f"error per lap: {path} / {dist} / {link} link (larger of x and y, worst seed)")
+        fig.suptitle(f"error per lap: {title_of(where)} (larger of x and y, worst seed)")
         fig.tight_layout()
-        files.append(_save(fig, out, f"laps_{path}_{dist}_{link}.png"))
+        files.append(_save(fig, out, "laps_" + "_".join(where).replace("+", "-") + ".png"))
     plt.close("all")
     return files
 

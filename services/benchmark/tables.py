@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import os
 
-from services.benchmark import VARIED, command, n_cells
+from services.benchmark import SCENARIO, VARIED, command, n_cells
 
 METRICS = ("error_x_rms", "error_x_max", "error_y_rms", "error_y_max")  # cm
 LAPS = ("lap_x_max", "lap_x_rms", "lap_y_max", "lap_y_rms")  # cm, a list per run
@@ -43,10 +43,10 @@ def summary(bench_df):
     the worst seed and its command, the seeds flown."""
     rows = []
     ok = bench_df[bench_df.status == "ok"]
-    for key, g in ok.groupby(["path", "disturbance", "link", "delay", "method"], sort=False):
+    for key, g in ok.groupby([*SCENARIO, "delay", "method"], sort=False):
         w = g[["error_x_max", "error_y_max"]].max(axis=1)
         at = g.loc[w.idxmax()]
-        rows.append({**dict(zip(["path", "disturbance", "link", "delay", "method"], key)),
+        rows.append({**dict(zip([*SCENARIO, "delay", "method"], key)),
                      "gain_key": at.gain_key, "gain": at.gain, "x_rms": g.error_x_rms.mean(),
                      "x_max": g.error_x_max.max(), "y_rms": g.error_y_rms.mean(), "y_max": g.error_y_max.max(),
                      "worst": float(w.max()), "worst_seed": int(at.seed), "command": at.command, "seeds": len(g)})
@@ -81,9 +81,9 @@ def leaderboard(bench, df, out: str, title: str, workers: int) -> str:
                          + " | ".join("" if v is None or math.isnan(v) else f"{v:g}" for v in vals) + " |")
     groups = {}
     for r in rows:
-        groups.setdefault((r["path"], r["disturbance"], r["link"]), []).append(r)
-    for (path, dist, link), rs in groups.items():
-        lines += ["", f"## {path} / {dist} / {link} link", "",
+        groups.setdefault(tuple(r[k] for k in SCENARIO), []).append(r)
+    for where, rs in groups.items():
+        lines += ["", f"## {title_of(where)}", "",
                   "| delay | method | gain | x rms | x max | y rms | y max | rank | seeds |",
                   "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
         reproduce = []
@@ -115,8 +115,14 @@ def estimate(bench, cells) -> float:
     by_mp = ok.groupby(["method", "path"]).wall_s.mean().to_dict()
     by_p = ok.groupby("path").wall_s.mean().to_dict()
     mean = ok.wall_s.mean() if len(ok) else 0.0
-    per = len(bench.disturbances) * len(bench.links) * len(bench.delays) * len(bench.seeds)
+    per = len(bench.disturbances) * len(bench.links) * len(bench.sensors) * len(bench.delays) * len(bench.seeds)
     return sum(per * by_mp.get((m, p), by_p.get(p, mean)) for m in bench.methods for p in bench.paths)
+
+
+def title_of(where) -> str:
+    """A scenario's heading: path / disturbance / link / sensors."""
+    path, dist, link, sensing = where
+    return f"{path} / {dist} / {link} link / {sensing} sensors"
 
 
 def _minutes(s: float) -> str:
@@ -131,9 +137,9 @@ def _laps(cells) -> list[str]:
     """The error per lap on the repeated paths: the larger of x and y max per lap, worst seed."""
     ok = cells[(cells.status == "ok") & (cells.lap_x_max.map(len) > 1)]
     lines = []
-    for (path, dist, link), g in ok.groupby(["path", "disturbance", "link"], sort=False):
+    for where, g in ok.groupby(list(SCENARIO), sort=False):
         n = max(g.lap_x_max.map(len))
-        lines += ["", f"## Error per lap: {path} / {dist} / {link} link", "",
+        lines += ["", f"## Error per lap: {title_of(where)}", "",
                   "The larger of x and y max per lap (cm), worst seed.", "",
                   "| delay | method | " + " | ".join(f"lap {i + 1}" for i in range(n)) + " |",
                   "|---:|---|" + "---:|" * n]
@@ -154,7 +160,7 @@ def lap_worst(runs) -> list[float]:
 def worse_than_pd(cells):
     """The cells (one seed each) where rct-da's max error on either axis is above PD's in the same cell."""
     ok = cells[cells.status == "ok"]
-    key = ["path", "disturbance", "link", "delay", "seed"]
+    key = [*SCENARIO, "delay", "seed"]
     both = ok[ok.method == "rct-da"].merge(ok[ok.method == "pd"], on=key, suffixes=("", "_pd"))
     return both[(both.error_x_max > both.error_x_max_pd) | (both.error_y_max > both.error_y_max_pd)]
 
@@ -167,10 +173,10 @@ def _worse_than_pd(cells) -> list[str]:
              f"Cells (one seed each) where rct-da's max error on x or y, over the whole run, is above PD's: "
              f"{len(bad)}.", ""]
     if len(bad):
-        lines += ["| path | disturbance | link | delay | seed | rct-da x / y max | PD x / y max |",
-                  "|---|---|---|---:|---:|---:|---:|"]
+        lines += ["| path | disturbance | link | sensors | delay | seed | rct-da x / y max | PD x / y max |",
+                  "|---|---|---|---|---:|---:|---:|---:|"]
         for _, r in bad.iterrows():
-            lines.append(f"| {r.path} | {r.disturbance} | {r.link} | {r.delay:g} s | {r.seed} | "
+            lines.append(f"| {r.path} | {r.disturbance} | {r.link} | {r.sensing} | {r.delay:g} s | {r.seed} | "
                          f"{r.error_x_max:.2f} / {r.error_y_max:.2f} | {r.error_x_max_pd:.2f} / "
                          f"{r.error_y_max_pd:.2f} |")
     return lines
