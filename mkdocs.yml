@@ -22,9 +22,10 @@ validation:
     anchors: warn
     absolute_links: warn
     unrecognized_links: warn
-# docs/results/*.md are generated tables included into pages, not pages of their own.
+# docs/results/*.md and docs/benchmark/*.md are generated tables included into pages, not pages of their own.
 exclude_docs: |
   results/*.md
+  benchmark/*.md
 nav:
   - Home: index.md
   - Getting started: getting-started.md
@@ -34,6 +35,7 @@ nav:
       - The wireless link: link.md
       - Plug-in parts: plugins.md
       - Studies: studies.md
+      - Benchmark: benchmark.md
       - Logger, replay and analysis: logging.md
       - Live view: live-view.md
       - Foxglove and Lichtblick: viewer.md

@@ -114,7 +114,6 @@ def test_a_pending_part_is_skipped_with_its_message_and_an_unknown_one_fails(tmp
      r"^methods\.rct\.tune\.values: a gain must be a non-negative number, got -0\.1"),
     ("delays = [-1.0]", r"^delays: must be a list of one-way delays"),
     ("colour = 1", r"^unknown key\(s\) colour"),
-    ('[paths]\nstep = {scenario = "step", laps = 1.5}', r"^paths\.step\.laps: must be a whole number"),
     ('[links]\nslow = {"link.delay" = 1.0}', r"^links\.slow\.link\.delay: set by the benchmark"),
     ('[methods]\nrct = {controller = "rct", tune = {key = "rct.lrr", values = [0.1]}}',
      r"^cell \(method = 'rct', .*seed 0\): rct: unknown key\(s\) lrr"),

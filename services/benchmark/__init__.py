@@ -4,8 +4,7 @@ A spec (TOML) declares each dimension as data, an entry per line: a name and the
 (services/benchmark/default.toml is the full matrix, quick.toml the test suite's dozen cells). A user's SPEC
 replaces the default's top-level keys it gives (`delays = [1.0]` alone flies the default matrix at 1 s). The
 entries' own keys: `tune = {key, values}` (a method's main gain, picked per delay on the [tuning] scenario by the
-larger of x and y max, then flown on the benchmark's seeds), `laps = N` (a repeated path: the error per lap is
-reported too) and `pending = "why"` (a part not built yet: skipped, with that message, until it is registered).
+larger of x and y max, then flown on the benchmark's seeds) and `pending = "why"` (a part not built yet: skipped, with that message, until it is registered).
 
 Every cell is a sweep Point (services/sweep), so its id names its options and --resume skips what is done.
 """
@@ -29,7 +28,7 @@ DIMENSIONS = {"methods": "method", "paths": "path", "disturbances": "disturbance
               "sensors": "sensing"}  # a spec's table -> the column of a row
 SCENARIO = ("path", "disturbance", "link", "sensing")  # what a leaderboard table is per
 SPEC_KEYS = ("seeds", "delays", "tuning", *DIMENSIONS)
-ENTRY_KEYS = ("tune", "laps", "pending")  # an entry's keys that are not run options
+ENTRY_KEYS = ("tune", "pending")  # an entry's keys that are not run options
 TUNING_KEYS = (*SCENARIO, "seed")
 VARIED = ("phase", "method", *SCENARIO, "delay", "gain_key", "gain")  # a row's own columns
 
@@ -39,7 +38,6 @@ class Entry:
     name: str
     options: dict  # dotted run option -> value
     tune: tuple | None = None  # (option, candidate values)
-    laps: int = 0
     pending: str = ""
 
 
@@ -146,8 +144,6 @@ def _entry(dim: str, name: str, value) -> Entry:
             raise SpecError(f"{where}.{k}: set by the benchmark (seeds, delays), not by an entry")
     if dim != "methods" and "tune" in value:
         raise SpecError(f"{where}.tune: only a method has a tuned gain")
-    if dim != "paths" and "laps" in value:
-        raise SpecError(f"{where}.laps: only a path is repeated")
     tune = value.get("tune")
     if tune is not None:
         if not isinstance(tune, dict) or sorted(tune) != ["key", "values"] or not isinstance(tune["key"], str) \
@@ -157,13 +153,10 @@ def _entry(dim: str, name: str, value) -> Entry:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise SpecError(f"{where}.tune.values: a gain must be a non-negative number, got {v!r}")
         tune = (tune["key"], tuple(tune["values"]))
-    laps = value.get("laps", 0)
-    if isinstance(laps, bool) or not isinstance(laps, int) or laps < 0:
-        raise SpecError(f"{where}.laps: must be a whole number of laps, got {laps!r}")
     pending = value.get("pending", "")
     if not isinstance(pending, str):
         raise SpecError(f"{where}.pending: must be a sentence, got {pending!r}")
-    return Entry(name, options, tune, laps, pending)
+    return Entry(name, options, tune, pending)
 
 
 def _unavailable(e: Entry) -> str:
