@@ -16,7 +16,7 @@ velocity at their stamp with the track's own noise (track_std, track_vel_std; st
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from services.plant.model import world_velocity
 from services.plant.params import check_numbers
@@ -28,9 +28,7 @@ from services.state import state_of
 class SensorConfig:
     """gps_std (m, per axis), gps_vel_std (m/s, per axis), gps_latency (s, rounded to control ticks),
     gps_dropout (% of fixes the receiver misses), att_std (rad, per Euler angle), rate_std (rad/s, per rate).
-    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move.
-    ground_track: what the fixes sent to the ground hold: "gps" (the receiver's fix) or "rtk" (a precise track of
-    the true state, noise track_std m and track_vel_std m/s per axis; needs a non-ideal sensor)."""
+    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move."""
 
     gps_std: float = 0.0
     gps_vel_std: float = 0.0
@@ -39,9 +37,9 @@ class SensorConfig:
     att_std: float = 0.0
     rate_std: float = 0.0
     pos_walk: float = 0.5
-    ground_track: str = "gps"
-    track_std: float = 0.005
-    track_vel_std: float = 0.005
+    ground_track: str = "gps"  # the fixes the ground gets: "gps" (the receiver's), "rtk" (a precise track of the truth)
+    track_std: float = 0.005  # m per axis, the track's position noise (ground_track = "rtk")
+    track_vel_std: float = 0.005  # m/s per axis, the track's velocity noise (ground_track = "rtk")
 
     def __post_init__(self):
         if self.ground_track not in TRACKS:
@@ -103,21 +101,22 @@ class Sensors:
             self.dropouts += 1
             return (*self._last, False)
         t_ns, p, v = self._past[0]
-        ps, vs = c.gps_std, c.gps_vel_std
-        fix = (t_ns, (p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
-               (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
+        fix = (t_ns, *_noisy(p, v, c.gps_std, c.gps_vel_std, n))
         self._last = fix
         return (*fix, True)
 
     def track(self) -> tuple[tuple, tuple]:
         """The ground's precise track of this tick (ground_track = "rtk"): true position and velocity plus the
         track's own noise, from a stream of its own (the GPS's draws stay as they were)."""
-        c = self.config
         n = self._track_rng.standard_normal(6).tolist()
         _, p, v = self._past[-1]
-        ps, vs = c.track_std, c.track_vel_std
-        return ((p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
-                (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
+        return _noisy(p, v, self.config.track_std, self.config.track_vel_std, n)
+
+
+def _noisy(p, v, ps: float, vs: float, n: list) -> tuple[tuple, tuple]:
+    """Position p (m) and velocity v (m/s) with noise of std ps and vs per axis from six standard normals n."""
+    return ((p[0] + ps * n[0], p[1] + ps * n[1], p[2] + ps * n[2]),
+            (v[0] + vs * n[3], v[1] + vs * n[4], v[2] + vs * n[5]))
 
 
 class Sensing:
