@@ -123,10 +123,10 @@ def test_a_pending_part_is_skipped_with_its_message_and_an_unknown_one_fails(tmp
 def test_bad_spec_names_the_key(tmp_path, text, message):
     import re
 
-    from services.benchmark import tuning_points
+    from services.benchmark import check, tuning_points
 
     with pytest.raises(SpecError) as exc:
-        tuning_points(load(spec(tmp_path, text), quick=True))
+        check(tuning_points(load(spec(tmp_path, text), quick=True)))
     assert re.search(message, str(exc.value)) and "\n" not in str(exc.value)
 
 

@@ -201,13 +201,18 @@ def _leaves(node: dict, prefix: str):
 
 
 def _point(bench: Bench, varied: dict, seed: int) -> Point:
-    tree = tree_of(bench, varied, seed)
-    try:
-        build(tree)
-    except OptionError as exc:
-        where = ", ".join(f"{k} = {varied[k]!r}" for k in VARIED[1:] if varied.get(k) is not None)
-        raise SpecError(f"cell ({where}, seed {seed}): {exc}") from None
-    return Point(dict(varied), seed, tree)
+    return Point(dict(varied), seed, tree_of(bench, varied, seed))
+
+
+def check(points: list) -> None:
+    """Build every point's options (some parts check much at start: done only for the runs to fly); SpecError
+    names the first bad cell and its option."""
+    for p in points:
+        try:
+            build(p.tree)
+        except OptionError as exc:
+            where = ", ".join(f"{k} = {p.varied[k]!r}" for k in VARIED[1:] if p.varied.get(k) is not None)
+            raise SpecError(f"cell ({where}, seed {p.seed}): {exc}") from None
 
 
 def tuning_points(bench: Bench) -> list[Point]:
@@ -260,6 +265,14 @@ def cells(bench: Bench, tuned: dict | None = None) -> list[Point]:
         for seed in bench.seeds:
             out.append(_point(bench, varied, seed))
     return out
+
+
+def run_seconds(bench: Bench, path: str) -> float:
+    """Simulated seconds of a run of `path`: its own length, or its entry's duration."""
+    options = {}
+    for k, v in bench.declared["paths"][path].options.items():
+        set_path(options, k, v)
+    return build(options).run_seconds
 
 
 def n_cells(bench: Bench) -> int:

@@ -15,7 +15,7 @@ import os
 import sys
 
 from services import usage
-from services.benchmark import DIMENSIONS, VARIED, cells, gains, load, tuning_points
+from services.benchmark import DIMENSIONS, VARIED, cells, check, gains, load, tuning_points
 from services.sweep import SpecError, row_of
 from services.sweep.__main__ import JSONL, connect, done_points, execute
 
@@ -57,6 +57,7 @@ def benchmark(argv=None) -> int:
         bench = load(args.spec, args.quick, only)
         full = load(args.spec, args.quick)
         tune = tuning_points(bench)
+        check(tune + cells(bench, {(m, d): 0.0 for m in bench.methods for d in bench.delays})[:: len(bench.seeds)])
     except SpecError as exc:
         raise usage.UsageError(str(exc) if args.spec is None or repr(args.spec) in str(exc)
                                else f"{args.spec}: {exc}") from None
@@ -77,6 +78,7 @@ def benchmark(argv=None) -> int:
             done = done_points(args.out)
             pts = tune if phase == "tune" else cells(bench, gains(bench, done))
             todo = [p for p in pts if done.get(p.id, {}).get("status") != "ok"]
+            check(todo)
             print(f"benchmark {phase}: {len(pts)} runs, {len(pts) - len(todo)} already done, {len(todo)} to run",
                   file=sys.stderr)
             if todo:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import os
 
-from services.benchmark import SCENARIO, VARIED, command, n_cells
+from services.benchmark import SCENARIO, VARIED, command, n_cells, run_seconds
 
 METRICS = ("error_x_rms", "error_x_max", "error_y_rms", "error_y_max")  # cm
 LAPS = ("lap_x_max", "lap_x_rms", "lap_y_max", "lap_y_rms")  # cm, a list per run
@@ -109,14 +109,15 @@ def leaderboard(bench, df, out: str, title: str, workers: int) -> str:
 
 
 def estimate(bench, cells) -> float:
-    """CPU-seconds of the whole matrix: each cell at the mean wall time of the flown cells of its method and path
-    (of its path alone where the method has none, of all where neither has)."""
+    """CPU-seconds of the whole matrix: each cell's simulated seconds at the wall time per simulated second of the
+    flown cells of its method (of all flown cells for a method not flown yet)."""
     ok = cells[cells.status == "ok"]
-    by_mp = ok.groupby(["method", "path"]).wall_s.mean().to_dict()
-    by_p = ok.groupby("path").wall_s.mean().to_dict()
-    mean = ok.wall_s.mean() if len(ok) else 0.0
+    seconds = {path: run_seconds(bench, path) for path in bench.paths}
+    flown = ok.assign(sim_s=ok.path.map(seconds))
+    rate = (flown.groupby("method").wall_s.sum() / flown.groupby("method").sim_s.sum()).to_dict()
+    every = flown.wall_s.sum() / flown.sim_s.sum() if len(flown) else 0.0
     per = len(bench.disturbances) * len(bench.links) * len(bench.sensors) * len(bench.delays) * len(bench.seeds)
-    return sum(per * by_mp.get((m, p), by_p.get(p, mean)) for m in bench.methods for p in bench.paths)
+    return sum(per * seconds[p] * rate.get(m, every) for m in bench.methods for p in bench.paths)
 
 
 def title_of(where) -> str:
