@@ -57,7 +57,8 @@ def benchmark(argv=None) -> int:
         bench = load(args.spec, args.quick, only)
         full = load(args.spec, args.quick)
         tune = tuning_points(bench)
-        check(tune + cells(bench, {(m, d): 0.0 for m in bench.methods for d in bench.delays})[:: len(bench.seeds)])
+        some = {(m, d): e.tune[1][0] for m, e in bench.methods.items() if e.tune for d in bench.delays}
+        check(tune + cells(bench, some)[:: len(bench.seeds)])  # a bad cell fails before the first run
     except SpecError as exc:
         raise usage.UsageError(str(exc) if args.spec is None or repr(args.spec) in str(exc)
                                else f"{args.spec}: {exc}") from None
