@@ -79,7 +79,10 @@ def benchmark(argv=None) -> int:
             done = done_points(args.out)
             pts = tune if phase == "tune" else cells(bench, gains(bench, done))
             todo = [p for p in pts if done.get(p.id, {}).get("status") != "ok"]
-            check(todo)
+            try:
+                check(todo)
+            except SpecError as exc:
+                raise usage.UsageError(str(exc)) from None
             print(f"benchmark {phase}: {len(pts)} runs, {len(pts) - len(todo)} already done, {len(todo)} to run",
                   file=sys.stderr)
             if todo:
