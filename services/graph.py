@@ -109,3 +109,50 @@ def published_by(service: str) -> list[str]:
 
 def read_by(service: str) -> list[str]:
     return [t.suffix for t in TOPICS.values() if service in t.readers]
+
+
+# The per-tick schedule, declared once (services/schedule.py): which node steps, in which order, reading which
+# keys and putting which. The in-process executor (services/inprocess.py) runs the steps of every node in this
+# order; the mesh executor (services/mesh/executor.py) runs one node's steps in this order and gets its inputs off
+# the mesh. A port's `wait` says which of a key's messages a step at tick k needs (in lockstep, what it awaits):
+TICK = "tick"  # the message of tick k (seq k)
+ACTUATION = "actuation"  # the command computed actuation_delay ticks earlier (seq k - actuation_delay)
+VISIBLE = "visible"  # every delivery that can be visible at tick k (the link's receiving end, its lookahead)
+
+
+@dataclass(frozen=True)
+class Port:
+    key: str
+    wait: str  # TICK, ACTUATION or VISIBLE
+
+
+@dataclass(frozen=True)
+class Step:
+    node: str  # the service whose node steps
+    name: str  # the node's method: name(k, {key: input}) -> [(key, message), ...]
+    inputs: tuple[Port, ...]
+    outputs: tuple[str, ...]
+    sampled: bool = False  # steps every gps_every ticks (the ground's sampling), else every tick
+
+
+# Tick k: the plant's pose at t_k; the ground's sample (its path message is never visible before t_{k+1}, so it
+# commutes with the onboard's step, docs/conventions.md); the onboard's command and GPS fix; the plant flies the
+# command that takes effect now.
+SCHEDULE: tuple[Step, ...] = (
+    Step("plant", "pose", (), (POSE,)),
+    Step("ground", "sample", (Port(GPS, VISIBLE),), (REF_SENT, DELAY, FAULTS_GROUND), sampled=True),
+    Step("onboard", "tick", (Port(POSE, TICK), Port(REF, VISIBLE)), (CMD, GPS_SENT, FAULTS_AIR)),
+    Step("plant", "fly", (Port(CMD, ACTUATION),), ()),
+)
+
+
+def steps_of(node: str) -> tuple[Step, ...]:
+    return tuple(s for s in SCHEDULE if s.node == node)
+
+
+def link_at(node: str) -> str | None:
+    """The link direction whose receiving end runs in `node` (its delivered side is the node's own key)."""
+    for direction, (_, delivered) in LINKS.items():
+        if TOPICS[delivered].owner == node:
+            return direction
+    return None

@@ -1,14 +1,11 @@
-"""The in-process loop: the plant, onboard, ground and link cores composed in one process.
+"""The in-process executor: every node of the schedule (graph.SCHEDULE, services/schedule.py) in one process.
 
 It is the correctness reference for the mesh (which must reproduce it to 1e-9 m) and its performance baseline.
-Per control tick k (t_k = k dt), in this order:
-  1. the plant's pose at t_k;
-  2. every link delivery that becomes visible at tick k is handed to its receiver (ground: GPS, onboard: path);
-  3. every gps_every ticks (the ground's sampling time) the ground sends its path sample + compensation for t_k
-     down the link;
-  4. the onboard computes the command from the pose and the freshest path it holds, and sends a GPS fix up;
-  5. the plant flies one tick with the command computed `actuation_delay` ticks earlier (trim before that).
-Steps 2-4 commute: a message sent at t_k is never visible before t_{k+1} (docs/conventions.md).
+Per control tick k it runs the schedule's steps in order, each with its inputs from the steps before it: the
+plant's pose at t_k; every gps_every ticks the ground's sample (the path message goes down the link); the onboard's
+command and GPS fix (up the link); the plant flies the command of tick k - actuation_delay (trim before that). A
+message sent over the link goes through its receiving end (schedule.LinkNode) at once, and is the reader's input
+from the tick it becomes visible (docs/schedule.md).
 """
 from __future__ import annotations
 
@@ -16,10 +13,10 @@ import numpy as np
 
 from services import compose, graph, messages, parts, reports
 from services.clock import to_ns, wall_seconds
-from services.link.delivery import LinkReceiver
 from services.metrics import tracking_error
 from services.options import RunOptions
 from services.plant.model import world_velocity
+from services.schedule import GroundNode, LinkNode, OnboardNode, PlantNode
 from services.state import N_STATE, SERIES
 
 def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:
@@ -43,83 +40,83 @@ class Observer:
         pass
 
 
-def _through(rx: LinkReceiver, msg, tap: Observer | None) -> None:
-    """One message over one link direction, as the mesh's receiving end (services/mesh/linkend.py) handles it."""
-    sent, delivered = graph.LINKS[rx.direction]
-    copies = rx.arrive(msg, len(messages.encode(msg)))
-    if tap is not None:
-        tap.on(sent, msg, msg.stamp_ns)
-        for t_d_ns in copies:
-            tap.on(delivered, msg, t_d_ns)
-        if not copies:
-            tap.on(graph.LOST[rx.direction], rx.lost_notice(msg), msg.stamp_ns)
-        if rx.stats_due():
-            tap.on(graph.STATS[rx.direction], rx.stats_message(msg.stamp_ns), msg.stamp_ns)
-
-
-def _faults(new: list, suffix: str, faults: list, tap: Observer | None) -> None:
-    faults += new
-    if tap is not None:
-        for f in new:
-            tap.on(suffix, f, f.stamp_ns)
-
-
 def fault_list(faults) -> list[dict]:
     """summary.json's `faults`: every change of fault state, in time order (Fault messages in)."""
     rows = [{"t": round(f.stamp_ns * 1e-9, 6), "source": f.source, "what": f.what} for f in faults]
     return sorted(rows, key=lambda r: r["t"])
 
 
-def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
-    """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
+def make_nodes(opts):
+    """The run's nodes by service, and its two link ends by direction (services.schedule)."""
     plant, onboard, ground = compose.make_cores(opts)
     link_up, link_down = compose.make_links(opts)
     up, down = compose.make_receivers(opts, link_up, link_down)
-    n = opts.n_ticks
-    rows = np.empty((n, reports.PLANT_ROW))
-    cn = np.empty((n, 2))
+    nodes = {"plant": PlantNode(plant, opts), "onboard": OnboardNode(onboard, opts), "ground": GroundNode(ground, opts)}
+    return nodes, {"up": LinkNode(up, opts), "down": LinkNode(down, opts)}
+
+
+def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
+    """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
+    nodes, links = make_nodes(opts)
+    sent = {end.sent: end for end in links.values()}
+    delivered = {end.delivered: end for end in links.values()}
+    latest: dict = {}  # TICK inputs: the message of this tick
+    mail: dict = {}  # ACTUATION inputs: what arrived since the reader's last step
+    ports = [p for step in graph.SCHEDULE for p in step.inputs]
+    mail.update((p.key, []) for p in ports if p.wait == graph.ACTUATION)
+    ticked = {p.key for p in ports if p.wait == graph.TICK}
+    plan = [(step.sampled, getattr(nodes[step.node], step.name), [(p.key, p.wait) for p in step.inputs])
+            for step in graph.SCHEDULE]
     faults: list = []
-    dt = opts.dt
-    in_flight = [plant.hold_command()] * opts.actuation_delay  # trim until the first command takes effect
+    n, dt, every = opts.n_ticks, opts.dt, opts.gps_every
+    TICK, VISIBLE = graph.TICK, graph.VISIBLE
     t0 = wall_seconds()
     for k in range(n):
-        t = k * dt
-        pose = plant.pose()
-        if tap is not None:
-            tap.on(graph.POSE, pose, pose.stamp_ns)
-        for msg, t_d_ns in up.due_timed(k):
-            ground.on_gps(msg, t_d_ns)
-        for msg, t_d_ns in down.due_timed(k):
-            onboard.on_ref(msg, k, t_d_ns)
-        if k % opts.gps_every == 0:  # the ground samples at the GPS rate
-            _through(down, ground.tick(k), tap)
-            _faults(ground.take_faults(), graph.FAULTS_GROUND, faults, tap)
-            if tap is not None and ground.estimate is not None:
-                tap.on(graph.DELAY, ground.estimate, to_ns(t))
-        cmd, gps = onboard.tick(k, pose)
-        if onboard.faults:
-            _faults(onboard.take_faults(), graph.FAULTS_AIR, faults, tap)
-        if tap is not None:
-            tap.on(graph.CMD, cmd, cmd.stamp_ns)
-        if gps is not None:
-            _through(up, gps, tap)
-        in_flight.append(cmd)
-        cmd = in_flight.pop(0)  # the command that takes effect now
-        rows[k] = (t, *plant.state, cmd.lat, cmd.lon, cmd.col, cmd.ped)
-        cn[k] = (onboard.ref.cn_x, onboard.ref.cn_y)
-        plant.advance(cmd)
+        for sampled, step, ports in plan:
+            if sampled and k % every:
+                continue
+            inputs = {}
+            for key, wait in ports:
+                if wait is VISIBLE:
+                    inputs[key] = delivered[key].due(k)
+                elif wait is TICK:
+                    inputs[key] = latest[key]
+                else:
+                    inputs[key], mail[key] = mail[key], []
+            for key, msg in step(k, inputs):
+                end = sent.get(key)
+                if end is not None:  # over the link, as the mesh's receiving end (services/mesh/linkend.py) has it
+                    if tap is not None:
+                        tap.on(key, msg, msg.stamp_ns)
+                    for suffix, out, t_ns in end.arrive(msg, len(messages.encode(msg))):
+                        if tap is not None:
+                            tap.on(suffix, out, t_ns)
+                    continue
+                if key in mail:
+                    mail[key].append(msg)
+                elif key in ticked:
+                    latest[key] = msg
+                if key in graph.FAULTS:
+                    faults.append(msg)
+                    if tap is not None:
+                        tap.on(key, msg, msg.stamp_ns)
+                elif tap is not None:
+                    tap.on(key, msg, to_ns(k * dt))
     wall = wall_seconds() - t0
     if tap is not None:  # the receiving ends' final reports, as the mesh services send them
-        for rx in (up, down):
-            tap.on(graph.STATS[rx.direction], rx.stats_message(rx.last_stamp_ns), rx.last_stamp_ns)
+        for end in links.values():
+            tap.on(*end.final())
         t_end = to_ns((n - 1) * dt)
-        for service, columns, data in (("plant", reports.PLANT_COLUMNS, rows), ("onboard", reports.ONBOARD_COLUMNS, cn)):
-            for part in reports.split(service, columns, data, t_end):
-                tap.on(graph.report(service), part, t_end)
-    series = to_series(opts, rows, cn)
+        for node in nodes.values():
+            if node.report() is not None:
+                suffix, columns, data = node.report()
+                for part in reports.split(node.name, columns, data, t_end):
+                    tap.on(suffix, part, t_end)
+    series = to_series(opts, nodes["plant"].rows, nodes["onboard"].cn)
     summary = make_summary(opts, series, wall, "in-process")
-    summary["link"] = {"up": link_up.stats_dict(), "down": link_down.stats_dict()}
+    summary["link"] = {d: end.receiver.link.stats_dict() for d, end in links.items()}
     summary["faults"] = fault_list(faults)
+    ground = nodes["ground"].core
     if ground.rct is not None:
         summary["rct"] = {"fixes_used": ground.fixes_used, **parts.report(ground.rct)}  # the compensator's
     summary.update(ground.report())

@@ -43,6 +43,40 @@ class PlantCore:
         self.k += 1
 
 
+class ActuationDelay:
+    """The actuation delay, one FIFO for both executors: commands by the tick they were computed for (seq), each
+    taking effect `delay` ticks later (trim before the first). In lockstep the command of tick k - delay is always
+    there; in wall clock the rule is the newest command computed for a tick <= k - delay that has arrived (a late
+    one is replaced by the one before it, held over), and later ones wait for their turn."""
+
+    def __init__(self, delay: int, hold: Cmd):
+        self.delay = delay
+        self._hold = hold
+        self._pending: dict[int, Cmd] = {}
+        self.newest: Cmd | None = None
+
+    def add(self, cmd: Cmd) -> None:
+        if self.newest is None or cmd.seq > self.newest.seq:
+            self._pending[cmd.seq] = cmd
+
+    def take(self, k: int) -> tuple[Cmd, bool]:
+        """The command that takes effect at tick k, and whether it is the one computed for tick k - delay."""
+        j = k - self.delay
+        if j < 0:
+            return self._hold, True
+        pending = self._pending
+        if pending:
+            ready = [s for s in pending if s <= j]
+            if ready:
+                self.newest = pending[max(ready)]
+                for s in ready:
+                    del pending[s]
+        cmd = self.newest
+        if cmd is None:
+            return self._hold, False
+        return cmd, cmd.seq == j
+
+
 def make_plant(opts) -> PlantCore:
     """The plant of the run (services.options.RunOptions), with the disturbance part the options name."""
     plant = PlantCore(Helicopter(opts.plant, opts.plant_dt), opts.disturbance, opts.seed, opts.dt)
