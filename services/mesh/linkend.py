@@ -1,4 +1,4 @@
-"""The receiving end of one link direction on the mesh: the pure LinkReceiver plus what the recorder sees.
+"""The receiving end of one link direction on the mesh: the schedule's LinkNode, fed off the mesh.
 
 Every arriving message goes through the link model in the order it was sent. Each delivered copy is published on
 the delivered-side key (payload byte for byte, attachment = delivery time), a lost one as a Lost notice, and
@@ -15,6 +15,7 @@ import logging
 from services import graph
 from services.clock import to_ns
 from services.link.delivery import lookahead_ticks, make_receiver
+from services.schedule import LinkNode
 from services.rejects import Rejected
 
 LEAD_SLACK_S = 1.0  # beyond the lockstep's bound on how far the sender may run ahead of this end
@@ -31,40 +32,40 @@ log = logging.getLogger("rotorlink.link")
 
 
 class LinkEnd:
+    """The mesh's side of a receiving end (schedule.LinkNode, the same node the in-process executor uses): takes
+    the sender's messages off the mesh and publishes what the node puts out."""
+
     def __init__(self, shell, direction: str):
         opts = shell.opts
         self.shell = shell
         self.direction = direction
-        self.receiver = make_receiver(opts, direction, strict_seq=shell.lockstep, max_lead_ns=max_lead_ns(opts))
-        self.lookahead = lookahead_ticks(getattr(opts.link, direction), opts.dt)
+        receiver = make_receiver(opts, direction, strict_seq=shell.lockstep, max_lead_ns=max_lead_ns(opts))
+        self.node = LinkNode(receiver, opts)
+        self.receiver = receiver
         self._tick = 0  # lockstep: the tick this end is at (its clock for the future-stamp check)
-        src, dst = graph.LINKS[direction]
-        self.src_key = shell.key(src)
-        self.inp = shell.subscribe(src)
-        self.out = shell.publisher(dst, required=False)
-        self.lost_pub = shell.publisher(graph.LOST[direction], required=False)
+        self.src_key = shell.key(self.node.sent)
+        self.inp = shell.subscribe(self.node.sent)
+        self.pubs = {key: shell.publisher(key, required=False)
+                     for key in (self.node.delivered, self.node.lost, self.node.stats)}
         self._scheduled: set[asyncio.TimerHandle] = set()
-        self.stats_pub = shell.publisher(graph.STATS[direction], required=False)
 
     def take(self, item) -> None:
-        msg = item.msg
-        now_ns = to_ns(self._tick * self.shell.opts.dt) if self.shell.lockstep else to_ns(self.shell.clock.now())
+        lockstep = self.shell.lockstep
+        now_ns = to_ns(self._tick * self.shell.opts.dt) if lockstep else to_ns(self.shell.clock.now())
         try:
-            copies = self.receiver.arrive(msg, len(item.raw), now_ns, None if self.shell.lockstep else item.t_ns)
+            out = self.node.arrive(item.msg, len(item.raw), now_ns, None if lockstep else item.t_ns)
         except Rejected as exc:  # the message's fault: dropped, counted, the run goes on
             self.shell.rejections.reject(self.src_key, exc)
             return
-        if not copies:
-            self.lost_pub.put(self.receiver.lost_notice(msg), msg.stamp_ns)
-        for t_d_ns in copies:
-            if self.shell.lockstep:
-                self.out.put_raw(item.raw, t_d_ns)
+        for key, msg, t_ns in out:
+            if key != self.node.delivered:
+                self.pubs[key].put(msg, t_ns)
+            elif lockstep:
+                self.pubs[key].put_raw(item.raw, t_ns)  # the payload byte for byte, at its delivery time
             else:
-                delay = t_d_ns * 1e-9 - self.shell.clock.now()
-                handle = asyncio.get_running_loop().call_later(max(0.0, delay), self._deliver, item.raw, t_d_ns)
+                delay = t_ns * 1e-9 - self.shell.clock.now()
+                handle = asyncio.get_running_loop().call_later(max(0.0, delay), self._deliver, item.raw, t_ns)
                 self._scheduled.add(handle)
-        if self.receiver.stats_due():
-            self.publish_stats()
 
     def _deliver(self, raw: bytes, t_d_ns: int) -> None:
         """Wall clock: a delivered copy whose time has come (never raises: it runs as a loop callback)."""
@@ -72,7 +73,7 @@ class LinkEnd:
             now = asyncio.get_running_loop().time()
             self._scheduled = {h for h in self._scheduled if h.when() > now}
         try:
-            self.out.put_raw(raw, t_d_ns)
+            self.pubs[self.node.delivered].put_raw(raw, t_d_ns)
         except Exception as exc:  # the session closing at the end of the run
             log.debug("%s link: delivery not published: %s", self.direction, exc)
 
@@ -85,32 +86,22 @@ class LinkEnd:
         while self.receiver.arrived_through < seq:
             self.take(await recv(self.inp, f"{self.direction}-link message {seq}"))
 
-    async def wait_visible(self, k: int, every: int, recv) -> None:
-        """Lockstep: block until every message that could be visible at tick k has arrived. The sender sends one
-        every `every` ticks (seq = tick // every), and none sent less than `lookahead` ticks ago can be visible."""
-        self._tick = max(self._tick, k)
-        sent_by = k - self.lookahead
-        if sent_by >= 0:
-            await self.wait_through(sent_by // every, recv)
+    async def visible(self, k: int, recv) -> list:
+        """The reader's input at tick k: (message, delivery time ns) visible then. Lockstep: first block until
+        every message that can be visible at k has arrived (LinkNode.needed)."""
+        if self.shell.lockstep:
+            self._tick = max(self._tick, k)
+            await self.wait_through(self.node.needed(k), recv)
+        self.drain()
+        return self.node.due(k)
 
-    async def finish(self, total: int, recv) -> None:
+    async def finish(self, recv) -> None:
         """End of run: every message the sender sent goes through the link (so its statistics are complete),
         then the final statistics report."""
         if self.shell.lockstep:
-            await self.wait_through(total - 1, recv)
+            await self.wait_through(self.node.total - 1, recv)
         self.drain()
         for handle in self._scheduled:  # wall clock: copies due after the end of the run are not delivered
             handle.cancel()
-        self.publish_stats()
-
-    def due(self, k: int) -> list:
-        self._tick = max(self._tick, k)
-        return self.receiver.due(k)
-
-    def due_timed(self, k: int) -> list:
-        """(message, delivery time ns) visible at tick k."""
-        return self.receiver.due_timed(k)
-
-    def publish_stats(self) -> None:
-        t_ns = self.receiver.last_stamp_ns
-        self.stats_pub.put(self.receiver.stats_message(t_ns), t_ns)
+        key, msg, t_ns = self.node.final()
+        self.pubs[key].put(msg, t_ns)
