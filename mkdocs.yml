@@ -44,6 +44,7 @@ nav:
       - Delay-aware compensation: rct-da.md
       - Delay compensation methods: delay-compensation.md
       - The mesh: mesh.md
+      - One schedule, two executors: schedule.md
       - Faults and failsafes: faults.md
       - Security: security.md
       - Performance: performance.md
