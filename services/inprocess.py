@@ -77,9 +77,9 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
                 continue
             inputs = {}
             for key, wait in ports:
-                if wait is VISIBLE:
+                if wait == VISIBLE:
                     inputs[key] = delivered[key].due(k)
-                elif wait is TICK:
+                elif wait == TICK:
                     inputs[key] = latest[key]
                 else:
                     inputs[key], mail[key] = mail[key], []

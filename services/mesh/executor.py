@@ -128,7 +128,7 @@ async def _read(shell, sub, port, k: int, delay: int):
     if shell.lockstep:
         return [(await recv_valid(shell, sub, f"{what} {j}", cls, j)).msg]
     if delay == 0:
-        await shell.clock.sleep_until((k + 0.5) * shell.opts.dt)
+        await shell.clock.sleep_until(k * shell.opts.dt + 0.5 * shell.opts.dt)
     valid = []
     for item in sub.drain():
         try:
