@@ -5,6 +5,8 @@ Lockstep: before tick k it waits for every GPS fix that could be visible at tick
 it may run up to L ticks ahead of the helicopter (conservative lookahead). Wall clock: it samples at its own
 ticks (a tick started a whole period late is a deadline miss), checkpoints the network every CHECKPOINT_S to the
 run dir, and a ground respawned by the launcher (--rejoin) restores it and starts at the next sample.
+The tick loop is the mesh executor (services/mesh/executor.py) driving services.schedule.GroundNode; this module
+adds only what the ground does beyond the schedule.
 """
 import math
 

@@ -6,6 +6,8 @@ for every path message that could be visible at tick k, i.e. those sent `lookahe
 clock: it acts on each pose as it comes; a pose handled after its command was due at the plant is a deadline miss.
 Changes of failsafe state go out on air/fault, and so does its watchdog's trip (wall clock: its deadline misses
 over the run's budget, services/watchdog.py); at the end the compensation applied per tick goes to the launcher.
+The tick loop is the mesh executor (services/mesh/executor.py) driving services.schedule.OnboardNode; this module
+adds only what the onboard does beyond the schedule.
 """
 from services import graph
 from services.mesh.executor import Extras, drive

@@ -9,6 +9,8 @@ is its tick time; its attachment the time it was actually published. At the end 
 rows (time, state, applied command) to the launcher. In wall clock its watchdog (services/watchdog.py) judges the
 plant's deadline misses (a command missing, or a tick started a whole period late) and the flight envelope; a trip
 is a fault on heli/fault.
+The tick loop is the mesh executor (services/mesh/executor.py) driving services.schedule.PlantNode; this module
+adds only what the plant does beyond the schedule.
 """
 import json
 
