@@ -46,6 +46,10 @@ def fault_list(faults) -> list[dict]:
     return sorted(rows, key=lambda r: r["t"])
 
 
+_LATEST, _MAIL, _VISIBLE, _FAULT, _TAP = "latest", "mail", "visible", "fault", "tap"  # in-process routes
+_WAITS = {graph.TICK: _LATEST, graph.ACTUATION: _MAIL, graph.VISIBLE: _VISIBLE}
+
+
 def make_nodes(opts):
     """The run's nodes by service, and its two link ends by direction (services.schedule)."""
     plant, onboard, ground = compose.make_cores(opts)
@@ -58,49 +62,53 @@ def make_nodes(opts):
 def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     nodes, links = make_nodes(opts)
-    sent = {end.sent: end for end in links.values()}
-    delivered = {end.delivered: end for end in links.values()}
+    delivered = {end.delivered: end.due for end in links.values()}
     latest: dict = {}  # TICK inputs: the message of this tick
     mail: dict = {}  # ACTUATION inputs: what arrived since the reader's last step
     ports = [p for step in graph.SCHEDULE for p in step.inputs]
     mail.update((p.key, []) for p in ports if p.wait == graph.ACTUATION)
-    ticked = {p.key for p in ports if p.wait == graph.TICK}
-    plan = [(step.sampled, getattr(nodes[step.node], step.name), [(p.key, p.wait) for p in step.inputs])
-            for step in graph.SCHEDULE]
+    # Where each output goes: over a link (its receiving end), to a reader's mailbox or latest, else only the tap.
+    route = {key: _LATEST if any(p.key == key and p.wait == graph.TICK for p in ports) else _TAP
+             for step in graph.SCHEDULE for key in step.outputs}
+    route.update((key, _MAIL) for key in mail)
+    route.update((key, _FAULT) for key in graph.FAULTS)
+    route.update((end.sent, end) for end in links.values())
+    plan = [(step.sampled, getattr(nodes[step.node], step.name),
+             [(p.key, _WAITS[p.wait]) for p in step.inputs]) for step in graph.SCHEDULE]
     faults: list = []
     n, dt, every = opts.n_ticks, opts.dt, opts.gps_every
-    TICK, VISIBLE = graph.TICK, graph.VISIBLE
     t0 = wall_seconds()
     for k in range(n):
-        for sampled, step, ports in plan:
+        for sampled, step, ins in plan:
             if sampled and k % every:
                 continue
             inputs = {}
-            for key, wait in ports:
-                if wait == VISIBLE:
-                    inputs[key] = delivered[key].due(k)
-                elif wait == TICK:
+            for key, wait in ins:
+                if wait is _VISIBLE:
+                    inputs[key] = delivered[key](k)
+                elif wait is _LATEST:
                     inputs[key] = latest[key]
                 else:
                     inputs[key], mail[key] = mail[key], []
             for key, msg in step(k, inputs):
-                end = sent.get(key)
-                if end is not None:  # over the link, as the mesh's receiving end (services/mesh/linkend.py) has it
-                    if tap is not None:
-                        tap.on(key, msg, msg.stamp_ns)
-                    for suffix, out, t_ns in end.arrive(msg, len(messages.encode(msg))):
-                        if tap is not None:
-                            tap.on(suffix, out, t_ns)
-                    continue
-                if key in mail:
-                    mail[key].append(msg)
-                elif key in ticked:
+                how = route[key]
+                if how is _LATEST:
                     latest[key] = msg
-                if key in graph.FAULTS:
+                elif how is _MAIL:
+                    mail[key].append(msg)
+                elif how is _FAULT:
                     faults.append(msg)
                     if tap is not None:
                         tap.on(key, msg, msg.stamp_ns)
-                elif tap is not None:
+                    continue
+                elif how is not _TAP:  # over the link, as the mesh's receiving end (services/mesh/linkend.py) has it
+                    if tap is not None:
+                        tap.on(key, msg, msg.stamp_ns)
+                    for suffix, out, t_ns in how.arrive(msg, len(messages.encode(msg))):
+                        if tap is not None:
+                            tap.on(suffix, out, t_ns)
+                    continue
+                if tap is not None:
                     tap.on(key, msg, to_ns(k * dt))
     wall = wall_seconds() - t0
     if tap is not None:  # the receiving ends' final reports, as the mesh services send them

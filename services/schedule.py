@@ -133,6 +133,7 @@ class LinkNode:
         self.lookahead = lookahead_ticks(getattr(opts.link, d), opts.dt)
         self.every = opts.gps_every  # the sender puts one message every gps_every ticks (seq = tick // every)
         self.total = opts.n_samples  # messages the sender puts in the run
+        self.due = receiver.due_timed  # the reader's VISIBLE input at tick k: [(message, delivery time ns), ...]
 
     def arrive(self, msg, nbytes: int, now_ns: int | None = None, put_ns: int | None = None) -> list:
         """[(key, message, t_ns), ...]; raises Rejected (counted) for a message the link must not take."""
@@ -155,6 +156,3 @@ class LinkNode:
         ago can be (lockstep: what the reader awaits before its step at k)."""
         sent_by = k - self.lookahead
         return sent_by // self.every if sent_by >= 0 else -1
-
-    def due(self, k: int) -> list:
-        return self.receiver.due_timed(k)

@@ -65,6 +65,9 @@ class ActuationDelay:
         if j < 0:
             return self._hold, True
         pending = self._pending
+        if j in pending and min(pending) == j:  # its own, nothing older waiting (always so in lockstep)
+            self.newest = cmd = pending.pop(j)
+            return cmd, True
         if pending:
             ready = [s for s in pending if s <= j]
             if ready:
