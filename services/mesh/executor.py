@@ -67,8 +67,8 @@ async def drive(shell, node, extras: Extras | None = None) -> None:
     stride = every if all(s.sampled for s in steps) else 1
     paced = not any(p.wait == graph.TICK for s in steps for p in s.inputs)
     due_after = max(delay, 0.5) * dt  # when the plant flies a tick's command
-    plan = [(s.sampled, getattr(node, s.name), [(p, subs.get(p.key)) for p in s.inputs], graph.CMD in s.outputs,
-             any(p.wait == graph.ACTUATION for p in s.inputs)) for s in steps]
+    plan = [(s.sampled, getattr(node, s.name), [(p, subs.get(p.key), *_kind(p.key)) for p in s.inputs],
+             graph.CMD in s.outputs, any(p.wait == graph.ACTUATION for p in s.inputs)) for s in steps]
     k0 = extras.first_tick(shell, node)
     loop_start = wall_seconds()
     for k in range(k0, n, stride):
@@ -82,11 +82,11 @@ async def drive(shell, node, extras: Extras | None = None) -> None:
             if sampled and k % every:
                 continue
             inputs = {}
-            for port, sub in ports:
+            for port, sub, cls, what in ports:
                 if sub is None:  # VISIBLE
                     inputs[port.key] = await link.visible(k, recv)
                 else:
-                    inputs[port.key] = await _read(shell, sub, port, k, delay)
+                    inputs[port.key] = await _read(shell, sub, port.wait, k, delay, cls, what)
             out = run(k, inputs)
             if lockstep:
                 t_ns = to_ns(t)
@@ -116,11 +116,15 @@ async def drive(shell, node, extras: Extras | None = None) -> None:
     shell.done({**extra, **extras.done(loop_wall)})
 
 
-async def _read(shell, sub, port, k: int, delay: int):
+def _kind(key: str):
+    """A key's message class, and how a lockstep wait names it."""
+    kind = graph.TOPICS[key].kind
+    return KINDS[kind], WHAT.get(kind, kind)
+
+
+async def _read(shell, sub, wait: str, k: int, delay: int, cls, what: str):
     """A TICK or ACTUATION input of the step at tick k, off the mesh."""
-    kind = graph.TOPICS[port.key].kind
-    cls, what = KINDS[kind], WHAT.get(kind, kind)
-    if port.wait == graph.TICK:  # one per tick, in order, both clocks
+    if wait == graph.TICK:  # one per tick, in order, both clocks
         return (await recv_valid(shell, sub, f"{what} {k}", cls, k)).msg
     j = k - delay  # ACTUATION: the command that takes effect now was computed at tick j
     if j < 0:
