@@ -51,6 +51,7 @@ nav:
       - Onboard baselines: baselines.md
       - Ground baselines and the ground's track: baselines-ground.md
       - The mesh: mesh.md
+      - One schedule, two executors: schedule.md
       - Faults and failsafes: faults.md
       - Security: security.md
       - Performance: performance.md
