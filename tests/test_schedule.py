@@ -18,7 +18,8 @@ from services.options import build
 from services.plant.core import ActuationDelay, make_plant
 from services.rejects import Rejections
 
-TREE = {"scenario": "step", "controller": "rct", "duration": 3.0, "actuation_delay": 1,
+# kernels: the in-process run would compile RCT's step, the mesh's does not (services/jit.py): the same code here.
+TREE = {"scenario": "step", "controller": "rct", "duration": 3.0, "actuation_delay": 1, "kernels": "python",
         "link": {"up": {"delay": 0.1, "loss": 20.0}, "down": {"delay": 0.06, "duplicate": 20.0}}}
 NODES = {"plant": schedule.PlantNode, "onboard": schedule.OnboardNode, "ground": schedule.GroundNode}
 
