@@ -45,7 +45,7 @@ def test_a_placed_run_flies_on_the_planned_cores_as_the_reference(tmp_path, mode
     tree = {"scenario": "circle", "controller": "rct", "duration": 3.0}
     out = str(tmp_path)
     summary, _ = run_mesh(build({**tree, "mode": "mesh", "out": out, "placement": mode}), out, quiet=True)
-    ref, _ = run_inprocess(build(tree))
+    ref, _ = run_inprocess(build({**tree, "kernels": "python"}))  # the mesh's code: no compiled RCT step
     assert summary["error_cm"] == ref["error_cm"]
     cpus = placement.available()
     _, plan = placement.plan(NAMES, cpus)
