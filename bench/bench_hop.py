@@ -158,6 +158,7 @@ def bridge_only(bridge: str, n: int) -> tuple[float, int]:
     async def run():
         stub = _Stub()
         stub._loop = asyncio.get_running_loop()
+        stub._kinds = {}  # Node's cache of key -> message kind
         if bridge == "deque":
             sub = Subscription(stub, PING, True)
             feed = sub._on_sample
