@@ -13,7 +13,12 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from services.plant.params import check_numbers
+
 LEAD_MAX_S = 2.0  # the longest lead the automatic choice tries
+
+
+_NON_NEGATIVE = ("q_sigma", "blend_s", "settle_s", "diverge_floor", "residual_share", "k_after")
 
 
 @dataclass(frozen=True)
@@ -51,22 +56,19 @@ class ILCConfig:
     max_output: float = 1.0
 
     def __post_init__(self):
+        if self.on_diverge not in ("stop", "leak"):
+            raise ValueError(f"on_diverge must be stop or leak, got {self.on_diverge!r}")
+        check_numbers(self, skip=("on_diverge",))
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "on_diverge":
-                if v not in ("stop", "leak"):
-                    raise ValueError(f"on_diverge must be stop or leak, got {v!r}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
             if f.name == "lead":
-                if v < 0 and v != -1:
-                    raise ValueError(f"lead must be >= 0 s or -1 (chosen from the loop model), got {v!r}")
-            elif f.name in ("q_sigma", "blend_s", "settle_s", "diverge_floor", "residual_share", "k_after"):
-                if v < 0:
-                    raise ValueError(f"{f.name} must be >= 0, got {v!r}")
-            elif v <= 0:
-                raise ValueError(f"{f.name} must be > 0, got {v!r}")
+                ok, need = v >= 0 or v == -1, ">= 0 s or -1 (chosen from the loop model)"
+            elif f.name in _NON_NEGATIVE:
+                ok, need = v >= 0, ">= 0"
+            else:
+                ok, need = f.name == "on_diverge" or v > 0, "> 0"
+            if not ok:
+                raise ValueError(f"{f.name} must be {need}, got {v!r}")
         if self.k_after > 100:
             raise ValueError(f"k_after must be <= 100 passes, got {self.k_after!r}")
         if self.map_gain > 1:
