@@ -190,6 +190,10 @@ def fly(args) -> int:
         if opts.mavlink.endpoint or opts.mode != "mesh":
             raise usage.UsageError("--vehicle: the ground flies an external vehicle alone (no --mavlink, "
                                    "no --in-process)")
+        if opts.part("compensator").ground:  # rct-da, pi-smith, ilc: a preview played out by rotorlink's onboard
+            raise usage.UsageError(f"--vehicle: controller {opts.controller!r} sends a preview that only "
+                                   "rotorlink's onboard plays out at its time; an external vehicle flies pd, rct, pi "
+                                   "or a compensator plug-in")
         prepare_out(out, False)
         summary, series = fly_vehicle(opts, args.vehicle, out, quiet=args.quiet)
         problems = outputs.write_run(out, summary, series)

@@ -259,6 +259,7 @@ def test_a_forged_signature_does_not_lock_out_the_gcs():
     (["--mavlink", "udpout:127.0.0.1:14550", "--set", "mavlink.home_lat=95"], "mavlink: home_lat"),
     (["--mavlink", "serial:/dev/ttyS0"], "mavlink: endpoint"),
     (["--vehicle", "px4:udpin:127.0.0.1:14550"], "--vehicle 'px4:udpin:127.0.0.1:14550'"),
+    (["--vehicle", "mavlink:udpin:127.0.0.1:14550", "--controller", "rct-da"], "controller 'rct-da' sends a preview"),
 ])
 def test_bad_input_one_line(tmp_path, flags, names):
     r = launch("circle", *flags, "--out", str(tmp_path / "run"), timeout=60)
