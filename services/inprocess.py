@@ -131,17 +131,19 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
     return summary, series
 
 
-def make_summary(opts: RunOptions, series: dict, wall_s: float, mode: str) -> dict:
+def make_summary(opts: RunOptions, series: dict, wall_s: float, mode: str, sim_s: float | None = None,
+                 clock: str | None = None) -> dict:
+    """The summary's head. sim_s defaults to one control tick per row of `series`, clock to the options'."""
     desired = np.column_stack([series["x_d"], series["y_d"]])
     actual = np.column_stack([series["x"], series["y"]])
-    sim_s = len(series["t"]) * opts.dt
+    sim_s = len(series["t"]) * opts.dt if sim_s is None else sim_s
     return {
         "scenario": opts.scenario,
         "controller": opts.controller,
         "delay_s": delay_s(opts),
         "seed": opts.seed,
         "mode": mode,
-        "clock": opts.clock,
+        "clock": opts.clock if clock is None else clock,
         "sim_s": sim_s,
         "wall_s": wall_s,
         "speed_factor": sim_s / wall_s if wall_s > 0 else None,

@@ -32,7 +32,6 @@ from services.mavlink import key as mavlink_key
 from services.mavlink.core import POS_VEL_MASK, time_boot_ms
 from services.mavlink.port import Port, PortError
 from services.mavlink.wire import Wire, mavlink
-from services.metrics import tracking_error
 from services.rejects import Rejected
 from services.usage import UsageError
 
@@ -187,17 +186,16 @@ class GroundSide:
         desired = np.array([opts.path.sample(t)[0] for t in fx[:, 0]]).reshape(-1, 3)
         series = {"t": fx[:, 0], "x": fx[:, 1], "y": fx[:, 2], "z": fx[:, 3],
                   "x_d": desired[:, 0], "y_d": desired[:, 1], "z_d": desired[:, 2]}
-        from services.inprocess import delay_s
+        from services.inprocess import make_summary
 
-        summary = {"scenario": opts.scenario, "controller": opts.controller, "delay_s": delay_s(opts),
-                   "seed": opts.seed, "mode": "mavlink", "clock": "wall", "sim_s": opts.run_seconds, "wall_s": wall,
-                   "speed_factor": opts.run_seconds / wall if wall > 0 else None, "run_id": self.run,
-                   "error_cm": tracking_error(desired[:, :2], fx[:, 1:3]), "status": "completed",
-                   "vehicle": {"endpoint": self.port.endpoint, "fixes": len(self.fixes), "targets_sent": self.sent,
-                               "received": self.wire.received, "rejected": dict(self.wire.rejected)},
-                   "link": {"up": self.link_up.stats_dict(), "down": self.link_down.stats_dict()},
-                   "link_rejected": {"up": dict(self.up.rejected), "down": dict(self.down.rejected)},
-                   "faults": fault_list(self.faults), "options": opts.to_tree()}
+        summary = make_summary(opts, series, wall, "mavlink", sim_s=opts.run_seconds, clock="wall")  # fixes at 10 Hz
+        summary.update({
+            "run_id": self.run, "status": "completed",
+            "vehicle": {"endpoint": self.port.endpoint, "fixes": len(self.fixes), "targets_sent": self.sent,
+                        "received": self.wire.received, "rejected": dict(self.wire.rejected)},
+            "link": {"up": self.link_up.stats_dict(), "down": self.link_down.stats_dict()},
+            "link_rejected": {"up": dict(self.up.rejected), "down": dict(self.down.rejected)},
+            "faults": fault_list(self.faults)})
         if self.ground.rct is not None:
             from services import parts
 
