@@ -328,6 +328,11 @@ def test_end_to_end_agrees_with_the_zenoh_run(tmp_path):
     (sv, tv), (sg, _), (sz, tz) = load(veh), load(gnd), load(ref)
     assert sg["vehicle"]["targets_sent"] >= E2E_S * 10 - 5 and sv["services"]["ground"]["forwarded"] > 0
     assert sg["link"]["down"]["sent"] >= E2E_S * 10 - 5
+    # rotorlink's gateway took the ground's stream request and heard its signed heartbeat, about once a second
+    assert sg["vehicle"]["stream"]["acks"] == {"MAV_RESULT_ACCEPTED": sg["vehicle"]["stream"]["requests"]}
+    gcs = sv["services"]["mavlink"]["mavlink"]["gcs"]
+    assert gcs["system"] == [255, mavlink.MAV_COMP_ID_MISSIONPLANNER] and gcs["heartbeats"] >= E2E_S - 1
+    assert sg["vehicle"]["handover"]["offset_m"] == pytest.approx([0, 0, 0], abs=1e-3)  # it starts on the path
     from services.logger.reader import iter_records
 
     topics = collections.Counter(t.split("/", 2)[2] for t, *_ in iter_records(os.path.join(gnd, "run.mcap")))
@@ -340,3 +345,187 @@ def test_end_to_end_agrees_with_the_zenoh_run(tmp_path):
     assert diff < E2E_TOL_M
     for axis in "xy":
         assert abs(sv["error_cm"][axis]["rms"] - sz["error_cm"][axis]["rms"]) < 100 * E2E_TOL_M
+
+
+def test_the_gateway_honours_set_message_interval():
+    """A GCS's MAV_CMD_SET_MESSAGE_INTERVAL sets a stream's rate, ACKed honestly: faster than its data comes, or
+    the HEARTBEAT's 1 Hz, is not accepted."""
+    from services.messages import Gps
+
+    core = VehicleCore(MavlinkConfig(endpoint="udpin:127.0.0.1:1"), None, fix_ms=100, tick_ms=10)
+    gcs = Wire(255, 190, None)
+    fix_id, status_id = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_SYS_STATUS
+
+    def ask(msg_id, interval_us):
+        gcs.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
+                                                      interval_us, 0, 0, 0, 0, 0))
+        core.feed(b"".join(gcs.take()), 0.0)
+        return [m.result for m in gcs.parse(b"".join(core.wire.take())) if m.get_type() == "COMMAND_ACK"]
+
+    def stream(t0_ms):  # 2 s of fixes and ticks: the stamps of what was sent
+        for k in range(0, 2000, 10):
+            if k % 100 == 0:
+                core.on_fix(Gps(stamp_ns=(t0_ms + k) * 1_000_000 - 1, seq=k, x=0, y=0, z=0, vx=0, vy=0, vz=0))
+            core.tick((t0_ms + k) / 1000)
+        got = collections.defaultdict(list)
+        for m in gcs.parse(b"".join(core.wire.take())):
+            got[m.get_type()].append(getattr(m, "time_boot_ms", t0_ms))
+        return got
+
+    A, D, U = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED
+    assert ask(fix_id, 200_000) + ask(status_id, 500_000) == [A, A]
+    assert ask(fix_id, 50_000) + ask(fix_id, math.nan) + ask(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1e5) \
+        + ask(999_999, 1e6) == [D, D, U, U]
+    got = stream(0)
+    # fix stamps a ns early (floored to 199 ms, ...) still count for their period
+    assert got["LOCAL_POSITION_NED"] == [max(0, k - 1) for k in range(0, 2000, 200)] and len(got["SYS_STATUS"]) == 4
+    assert ask(fix_id, -1) == [A] and not stream(2000)["LOCAL_POSITION_NED"]
+    assert ask(fix_id, 0) == [A] and len(stream(4000)["LOCAL_POSITION_NED"]) == 20  # the default: every fix
+
+
+class HoverStub(threading.Thread):
+    """A vehicle written with pymavlink (tcpin, as ArduPilot SITL listens), signing with `key`: it boots at
+    BOOT_S, hovers at HOVER and streams LOCAL_POSITION_NED only once asked, at the interval asked for. It flies
+    each position target exactly. STOP_S after the first request it forgets the stream (as a reboot of its
+    telemetry would) until asked again; it accepts the first request and refuses (DENIED) the others, streaming
+    all the same."""
+
+    BOOT_S, HOVER, STOP_S = 50.0, (3.0, 0.0, -5.0), 1.5
+
+    def __init__(self, port: int, key: bytes):
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=1, source_component=1)
+        self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda *_: True)
+        self.heartbeats, self.requests, self.targets = [], [], []  # (wall, message) each
+        self.stop = False
+
+    def run(self):
+        w0, pos, vel = time.time(), self.HOVER, (0.0, 0.0, 0.0)
+        interval = forget_at = next_fix = None
+        while not self.stop:
+            wall = time.time()
+            boot_ms = int(1000 * (self.BOOT_S + wall - w0))
+            m = self.conn.recv_match(blocking=False)
+            while m is not None:
+                kind = m.get_type()
+                if kind == "HEARTBEAT":
+                    self.heartbeats.append((wall, m))
+                elif kind == "COMMAND_LONG":
+                    self.requests.append((wall, m))
+                    interval, next_fix = m.param2 / 1e6, wall
+                    forget_at = forget_at or wall + self.STOP_S
+                    result = mavlink.MAV_RESULT_ACCEPTED if len(self.requests) == 1 else mavlink.MAV_RESULT_DENIED
+                    self.conn.mav.command_ack_send(m.command, result)
+                elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                    self.targets.append((wall, m))
+                    pos, vel = (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
+                m = self.conn.recv_match(blocking=False)
+            if forget_at is not None and wall >= forget_at and len(self.requests) == 1:
+                interval = None
+            if interval and wall >= next_fix:
+                self.conn.mav.local_position_ned_send(boot_ms, *pos, *vel)
+                next_fix += interval
+            time.sleep(0.002)
+
+
+def fly_stub(tmp_path, **sets):
+    """The ground side (in this process, PD) against a HoverStub: (summary, series, stub); an error raised
+    carries the stub as `.stub`."""
+    from services.mavlink.ground import fly_vehicle
+    from services.options import build
+
+    out = str(tmp_path)
+    key_file = mavlink_key.ensure(out)
+    key = mavlink_key.load(out)
+    port = free_port()
+    stub = HoverStub(port, key)
+    stub.start()
+    tree = {"scenario": "circle", "duration": 4.0, "mode": "mesh", "clock": "wall", "circle": {"period": 16.0},
+            "mavlink": {"key_file": key_file, **sets}}
+    try:
+        return (*fly_vehicle(build(tree), f"mavlink:tcp:127.0.0.1:{port}", out, quiet=True), stub)
+    except Exception as exc:
+        exc.stub = stub
+        raise
+    finally:
+        stub.stop = True
+        stub.join(2)
+
+
+@pytest.fixture(scope="module")
+def handed_over(tmp_path_factory):
+    return fly_stub(tmp_path_factory.mktemp("stub"))
+
+
+@pytest.mark.wall
+def test_the_ground_asks_for_the_stream_and_again_when_it_goes_quiet(handed_over):
+    summary, _, stub = handed_over
+    asks = [m for _, m in stub.requests]
+    assert len(asks) >= 2 and {(m.command, m.param1, m.param2) for m in asks} == {
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000)}  # 10 Hz
+    quiet_from = stub.requests[0][0] + stub.STOP_S
+    assert stub.requests[1][0] - quiet_from == pytest.approx(1.0, abs=0.3)  # STREAM_QUIET_S after it stopped
+    stream = summary["vehicle"]["stream"]
+    assert stream["acks"]["MAV_RESULT_ACCEPTED"] == 1 and stream["acks"]["MAV_RESULT_DENIED"] == len(asks) - 1
+    said = [f for f in summary["faults"] if "refused SET_MESSAGE_INTERVAL" in f["what"]]
+    assert len(said) == 1 and said[0]["source"] == "vehicle"  # once, however often refused
+
+
+@pytest.mark.wall
+def test_the_ground_sends_a_signed_gcs_heartbeat_at_1_hz(handed_over):
+    summary, _, stub = handed_over
+    beats = [(w, m) for w, m in stub.heartbeats]
+    assert all(m.get_signed() and m.type == mavlink.MAV_TYPE_GCS and m.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+               for _, m in beats)
+    gaps = [b[0] - a[0] for a, b in zip(beats, beats[1:])]
+    assert len(beats) >= summary["sim_s"] and all(abs(g - 1.0) < 0.15 for g in gaps), gaps
+
+
+@pytest.mark.wall
+def test_the_path_starts_where_and_when_the_vehicle_is_handed_over(handed_over):
+    """The vehicle hovers at (3, 0, -5) m, 50 s after its boot: the circle is flown from there, and the run's time
+    starts at 0 at the hand-over."""
+    import numpy as np
+
+    from services.ground.trajectory import Circle
+
+    summary, series, stub = handed_over
+    h = summary["vehicle"]["handover"]
+    assert h["offset_m"] == pytest.approx(list(stub.HOVER)) and h["t_boot_s"] == pytest.approx(stub.BOOT_S, abs=0.5)
+    assert series["t"][0] == 0.0 and summary["sim_s"] == 4.0
+    circle = Circle(period=16.0)
+    for _, m in stub.targets:  # PD: the path itself, moved to the hover point, in the vehicle's time
+        t = m.time_boot_ms / 1000 - h["t_boot_s"]
+        want = np.add(circle.sample(t)[0], stub.HOVER)
+        assert np.abs(np.subtract((m.x, m.y, m.z), want)).max() < 2e-3, (t, m)
+    xs, ys = ([getattr(m, a) for _, m in stub.targets] for a in "xy")
+    assert len(stub.targets) > 30 and max(xs) > 3.7 and max(ys) > 0.65  # a quarter lap from the hover point
+    assert max(summary["error_cm"][a]["max"] for a in "xy") < 10  # a fix's lag at 0.3 m/s, not metres
+
+
+@pytest.mark.wall
+def test_an_unsafe_hand_over_is_refused_before_any_target(tmp_path):
+    """mavlink.path_origin = "local" flies the circle from the local origin: 5.8 m from the hovering vehicle."""
+    from services.usage import UsageError
+
+    with pytest.raises(UsageError, match=r"mavlink.max_handover_distance: .* 5.83 m from the vehicle") as refused:
+        fly_stub(tmp_path, path_origin="local")
+    assert refused.value.stub.requests and not refused.value.stub.targets
+
+
+def test_a_local_ned_waypoints_file_flies_where_it_says(tmp_path):
+    """path_origin = "local": a file in the vehicle's own frame is flown as given (in the run's time from the
+    hand-over); flown from the hand-over point instead it would start 5.8 m away, and is refused."""
+    from services.ground.trajectory import Waypoints
+    from services.mavlink.handover import hand_over
+
+    csv = tmp_path / "abs.csv"
+    csv.write_text("t,x,y,z\n0,3,0,-5\n10,4,0,-5\n")
+    path, hover, still = Waypoints(file=str(csv)), (3.05, 0.0, -5.0), (0.0, 0.0, 0.0)
+    h = hand_over(MavlinkConfig(path_origin="local"), path, 50.0, hover, still)
+    assert h.to_vehicle(2.0, *path.sample(2.0)[0]) == pytest.approx((52.0, 3.2, 0.0, -5.0))
+    assert h.to_path(52.0, 3.2, 0.0, -5.0) == pytest.approx((2.0, 3.2, 0.0, -5.0))
+    with pytest.raises(ValueError, match=r"max_handover_distance: .* 5.83 m .*path_origin = handover"):
+        hand_over(MavlinkConfig(), path, 50.0, hover, still)
+    with pytest.raises(ValueError, match=r"max_handover_speed: .* 1.00 m/s from the path's start"):
+        hand_over(MavlinkConfig(path_origin="local"), path, 50.0, hover, (1.0, 0.0, 0.0))

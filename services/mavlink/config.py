@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 SCHEMES = ("udpout", "udpin", "tcp", "tcpin")
 MISSIONS = ("none", "wait")
+PATH_ORIGINS = ("handover", "local")
 
 
 def parse_endpoint(text: str, field: str = "endpoint") -> tuple[str, str, int]:
@@ -41,6 +42,9 @@ class MavlinkConfig:
     speed: float = 0.5  # m/s, the uploaded mission's ground speed between waypoints
     targets: str = "ground"  # what the onboard flies: "ground" (rotorlink's) or "mavlink" (SET_POSITION_TARGET)
     key_file: str = ""  # --vehicle: the vehicle's signing key, hex (a rotorlink vehicle's <out>/auth/mavlink.key)
+    path_origin: str = "handover"  # --vehicle: the path's (0, 0, 0) is "handover" (the vehicle then) or "local" (NED)
+    max_handover_distance: float = 1.0  # m, --vehicle: furthest the path may start from the vehicle at hand-over
+    max_handover_speed: float = 0.5  # m/s, --vehicle: largest vehicle - path velocity at hand-over
 
     def __post_init__(self):
         if self.endpoint:
@@ -56,5 +60,9 @@ class MavlinkConfig:
             raise ValueError(f"mission must be one of {', '.join(MISSIONS)}, got {self.mission!r}")
         _number("mission_timeout", self.mission_timeout, 0.1, 86_400.0)
         _number("speed", self.speed, 0.05, 20.0)
+        if self.path_origin not in PATH_ORIGINS:
+            raise ValueError(f"path_origin must be one of {', '.join(PATH_ORIGINS)}, got {self.path_origin!r}")
+        _number("max_handover_distance", self.max_handover_distance, 0.0, 100.0)
+        _number("max_handover_speed", self.max_handover_speed, 0.0, 20.0)
         if self.targets not in ("ground", "mavlink"):
             raise ValueError(f"targets must be ground or mavlink, got {self.targets!r}")

@@ -3,7 +3,8 @@
 The gateway's shell hands it what the mesh carries (`on_pose`, `on_fix`, `on_ref`, `on_fault`) and the bytes a
 GCS sent (`feed`); it sends each stream at its rate in the run's time (`tick`), answers the mission protocol, and
 turns a GCS's SET_POSITION_TARGET_LOCAL_NED into a path message for the onboard (`targets`, when the options say
-the onboard flies MAVLink's targets). Times are the run's (s from t = 0); `time_boot_ms` is that time.
+the onboard flies MAVLink's targets). A GCS may set a stream's rate with MAV_CMD_SET_MESSAGE_INTERVAL, and its
+HEARTBEAT says whether it is there (`gcs_report`). Times are the run's (s from t = 0); `time_boot_ms` is that time.
 """
 from __future__ import annotations
 
@@ -19,6 +20,10 @@ COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 # with every GPS fix instead (the fix rate, 10 Hz by default): it is what a ground station flies on.
 PERIOD_MS = {"HEARTBEAT": 1000, "SYS_STATUS": 1000, "ATTITUDE": 100, "GLOBAL_POSITION_INT": 200,
              "POSITION_TARGET_LOCAL_NED": 200, "MISSION_CURRENT": 1000}
+FIX = "LOCAL_POSITION_NED"
+# What SET_MESSAGE_INTERVAL may change: every stream but HEARTBEAT, whose 1 Hz tells a GCS the link is alive.
+ADJUSTABLE = {getattr(mavlink, "MAVLINK_MSG_ID_" + name): name for name in (*PERIOD_MS, FIX) if name != "HEARTBEAT"}
+GCS_TIMEOUT_S = 5.0  # no GCS HEARTBEAT for this long (wall) is a lost GCS: ArduPilot's FS_GCS_TIMEOUT default
 POS_VEL_MASK = 0x0DC0  # type_mask: position and velocity used; acceleration, yaw and yaw rate ignored
 POS_MASK = 0x0DF8  # position only
 USE_POS = 0x0007  # the bits that must be clear in a target's type_mask: it must carry a position
@@ -30,19 +35,28 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
 
 
 class Rates:
-    """When each stream is next due, in integer ms of run time (no drift over hours)."""
+    """When each stream is next due, in integer ms of run time (no drift over hours). A period of None: off."""
 
     def __init__(self, periods: dict[str, int]):
-        self.periods = dict(periods)
+        self.default = dict(periods)
+        self.periods: dict[str, int | None] = dict(periods)
         self.next = {name: 0 for name in periods}
 
-    def due(self, t_ms: int) -> list[str]:
-        out = []
-        for name, period in self.periods.items():
-            if t_ms >= self.next[name]:
-                out.append(name)
-                self.next[name] = (t_ms // period + 1) * period  # on the period's multiples; a gap is skipped
-        return out
+    def set(self, name: str, period_ms: int | None) -> None:
+        """A new period (ms; 0 = the default, None = off), in force from now: the stream is due at once."""
+        self.periods[name] = self.default[name] if period_ms == 0 else period_ms
+        self.next[name] = 0
+
+    def is_due(self, name: str, t_ms: int, slack_ms: int = 0) -> bool:
+        """`slack_ms`: how early a sample may come and still count for its period (fix stamps are floored ms)."""
+        period = self.periods[name]
+        if period is None or t_ms + slack_ms < self.next[name]:
+            return False
+        self.next[name] = ((t_ms + slack_ms) // period + 1) * period  # on the period's multiples; a gap is skipped
+        return True
+
+    def due(self, t_ms: int, names) -> list[str]:
+        return [name for name in names if self.is_due(name, t_ms)]
 
 
 def statustext_chunks(text: str, ident: int) -> list:
@@ -56,13 +70,16 @@ def statustext_chunks(text: str, ident: int) -> list:
 
 class VehicleCore:
     """`cfg`: services.mavlink.config.MavlinkConfig; `key`: the signing key (None: unsigned); `mission_times`: the
-    flown path's waypoint times (s, for MISSION_CURRENT), if it is a mission."""
+    flown path's waypoint times (s, for MISSION_CURRENT), if it is a mission; `fix_ms`, `tick_ms`: how often a GPS
+    fix and a pose come (ms), the fastest a GCS may ask for LOCAL_POSITION_NED and for the other streams."""
 
-    def __init__(self, cfg, key: bytes | None, mission_times=(), unix_s: float | None = None):
+    def __init__(self, cfg, key: bytes | None, mission_times=(), unix_s: float | None = None, fix_ms: int = 100,
+                 tick_ms: int = 10):
         self.cfg = cfg
         self.home = (cfg.home_lat, cfg.home_lon, cfg.home_alt)
         self.wire = Wire(cfg.system_id, COMPONENT, key, unix_s)
-        self.rates = Rates(PERIOD_MS)
+        self.fix_ms, self.tick_ms = fix_ms, tick_ms
+        self.rates = Rates({**PERIOD_MS, FIX: fix_ms})
         self.mission = MissionUpload(self.home, (255, 0), accepting=False)  # before take-off: preflight.py
         self.mission_times = tuple(mission_times)
         self.pose = None
@@ -74,6 +91,9 @@ class VehicleCore:
         self.flying = False
         self.failsafe = False
         self.gcs: tuple[int, int] | None = None  # the last GCS heard
+        self.gcs_heartbeats = 0
+        self.gcs_lost = 0  # times its heartbeat stopped for GCS_TIMEOUT_S
+        self._gcs_seen: float | None = None  # wall s of its last heartbeat; None: not there
 
     # --- from the mesh ------------------------------------------------------------------------------------------
     def on_pose(self, pose) -> None:
@@ -84,9 +104,12 @@ class VehicleCore:
         self.ref = ref
 
     def on_fix(self, fix) -> None:
-        """A GPS fix (services.messages.Gps): LOCAL_POSITION_NED at the fix's own time."""
-        self.wire.send(mavlink.MAVLink_local_position_ned_message(
-            time_boot_ms(fix.stamp_ns), fix.x, fix.y, fix.z, fix.vx, fix.vy, fix.vz))
+        """A GPS fix (services.messages.Gps): LOCAL_POSITION_NED at the fix's own time, every fix unless a GCS
+        asked for fewer."""
+        t_ms = time_boot_ms(fix.stamp_ns)
+        if self.rates.is_due(FIX, t_ms, slack_ms=self.fix_ms // 2):
+            self.wire.send(mavlink.MAVLink_local_position_ned_message(
+                t_ms, fix.x, fix.y, fix.z, fix.vx, fix.vy, fix.vz))
 
     def on_fault(self, fault) -> None:
         """Every fault as STATUSTEXT (severity WARNING), `source: what`."""
@@ -101,7 +124,7 @@ class VehicleCore:
     # --- the streams --------------------------------------------------------------------------------------------
     def tick(self, t: float) -> None:
         t_ms = int(round(t * 1000))
-        for name in self.rates.due(t_ms):
+        for name in self.rates.due(t_ms, PERIOD_MS):
             msg = getattr(self, "_" + name.lower())(t_ms)
             if msg is not None:
                 self.wire.send(msg)
@@ -152,11 +175,12 @@ class VehicleCore:
         return mavlink.MAVLink_mission_current_message(min(seq, len(self.mission_times) - 1))
 
     # --- from the GCS -------------------------------------------------------------------------------------------
-    def feed(self, data: bytes, t: float, whole: bool = False) -> None:
+    def feed(self, data: bytes, t: float, whole: bool = False, wall: float = 0.0) -> None:
+        """`wall`: the wall clock (s), which a GCS's heartbeat keeps whatever the run's clock."""
         for msg in self.wire.parse(data, whole):
             kind = msg.get_type()
-            if kind == "HEARTBEAT":
-                self.gcs = (msg.get_srcSystem(), msg.get_srcComponent())
+            if kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
+                self._on_gcs(msg, wall)
             elif kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM"):
                 for reply in self.mission.handle(msg):
                     self.wire.send(reply)
@@ -167,8 +191,45 @@ class VehicleCore:
             elif kind == "MISSION_REQUEST_LIST":
                 self.wire.send(mavlink.MAVLink_mission_count_message(
                     msg.get_srcSystem(), msg.get_srcComponent(), 0, mavlink.MAV_MISSION_TYPE_MISSION))
-            elif kind == "COMMAND_LONG":
-                self.wire.send(mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_UNSUPPORTED))
+            elif kind == "COMMAND_LONG" and msg.target_system in (0, self.cfg.system_id):
+                result = mavlink.MAV_RESULT_UNSUPPORTED
+                if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    result = self._set_interval(msg.param1, msg.param2)
+                self.wire.send(mavlink.MAVLink_command_ack_message(msg.command, result))
+
+    def _set_interval(self, msg_id: float, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (param1 the message id, param2 the interval in us, 0 the default, -1 off):
+        the result the COMMAND_ACK carries. Faster than its data comes (a fix, a pose) is refused (DENIED), not
+        accepted and quietly slower."""
+        name = ADJUSTABLE.get(int(msg_id)) if math.isfinite(msg_id) and msg_id == int(msg_id) else None
+        if name is None:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if not math.isfinite(interval_us) or interval_us < -1:
+            return mavlink.MAV_RESULT_DENIED
+        period = None if interval_us == -1 else int(round(interval_us / 1000.0))
+        if interval_us > 0 and period < (self.fix_ms if name == FIX else self.tick_ms):
+            return mavlink.MAV_RESULT_DENIED
+        self.rates.set(name, period)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _on_gcs(self, msg, wall: float) -> None:
+        self.gcs = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.gcs_heartbeats += 1
+        if self._gcs_seen is None and self.gcs_lost:
+            self.on_text("GCS heartbeat back")
+        self._gcs_seen = wall
+
+    def check_gcs(self, wall: float) -> None:
+        """A GCS whose heartbeat stopped for GCS_TIMEOUT_S is lost: counted and said (to any other listener).
+        rotorlink's aircraft needs no GCS to fly: the down link's failsafe covers a lost ground."""
+        if self._gcs_seen is not None and wall - self._gcs_seen > GCS_TIMEOUT_S:
+            self._gcs_seen = None
+            self.gcs_lost += 1
+            self.on_text(f"GCS heartbeat lost: none for {GCS_TIMEOUT_S:g} s")
+
+    def gcs_report(self) -> dict:
+        return {"present": self._gcs_seen is not None, "system": self.gcs, "heartbeats": self.gcs_heartbeats,
+                "lost": self.gcs_lost}
 
     def on_text(self, text: str) -> None:
         self._text_id = self._text_id % 65535 + 1

@@ -10,6 +10,7 @@ It is in every service's --expect, so it hears the flight from its first tick; t
 from __future__ import annotations
 
 import asyncio
+import time
 
 from services import graph
 from services.ground.trajectory import Waypoints
@@ -37,7 +38,8 @@ async def body(shell):
         port = Port(cfg.endpoint)
     except PortError as exc:
         raise OptionError(str(exc)) from None
-    core = VehicleCore(cfg, key, mission_times(opts.path))
+    core = VehicleCore(cfg, key, mission_times(opts.path), fix_ms=round(1000 * opts.dt * opts.gps_every),
+                       tick_ms=max(1, round(1000 * opts.dt)))
     subs = {suffix: shell.node.subscribe(shell.key(suffix)) for suffix in (graph.POSE, graph.GPS_SENT, graph.REF)}
     faults = [shell.node.subscribe(shell.key(s)) for s in graph.FAULTS]
     plant = shell.node.subscribe(shell.key(graph.ctl("plant")))
@@ -72,7 +74,8 @@ async def body(shell):
             t = max(t, shell.clock.now())
             core.tick(t)
         for data in port.recv():
-            core.feed(data, t, port.datagrams)
+            core.feed(data, t, port.datagrams, time.monotonic())
+        core.check_gcs(time.monotonic())
         for ref in core.take_targets():
             target_pub.put(ref, ref.stamp_ns)
         for data in core.wire.take():
@@ -84,7 +87,7 @@ async def body(shell):
     rejected.update(core.rejected())
     shell.done({"mavlink": {"endpoint": cfg.endpoint, "signed": key is not None, "received": core.wire.received,
                             "sent": core.wire.mav.total_packets_sent, "statustexts": core.faults_sent,
-                            "rejected": dict(rejected)}})
+                            "gcs": core.gcs_report(), "rejected": dict(rejected)}})
 
 
 async def _serve_until_started(shell, core: VehicleCore, port: Port) -> None:
@@ -92,7 +95,7 @@ async def _serve_until_started(shell, core: VehicleCore, port: Port) -> None:
     while True:
         core.tick(0.0)
         for data in port.recv():
-            core.feed(data, 0.0, port.datagrams)
+            core.feed(data, 0.0, port.datagrams, time.monotonic())
         for data in core.wire.take():
             port.send(data)
         await asyncio.sleep(0.05)

@@ -55,6 +55,11 @@ class Port:
         """Each chunk recv gives is whole messages (UDP): a broken one must not spill into the next."""
         return self.scheme in ("udpin", "udpout")
 
+    @property
+    def can_send(self) -> bool:
+        """There is a peer to send to (udpin: once it spoke; tcpin: once a client connected)."""
+        return self.sock is not None and (self.peer is not None or self.scheme in ("tcp", "tcpin"))
+
     def recv(self) -> list[bytes]:
         """What has arrived, per datagram or read ([] if nothing); never raises on a peer's failure."""
         if self._listen is not None and self.sock is None:
