@@ -527,5 +527,5 @@ def test_a_local_ned_waypoints_file_flies_where_it_says(tmp_path):
     assert h.to_path(52.0, 3.2, 0.0, -5.0) == pytest.approx((2.0, 3.2, 0.0, -5.0))
     with pytest.raises(ValueError, match=r"max_handover_distance: .* 5.83 m .*path_origin = handover"):
         hand_over(MavlinkConfig(), path, 50.0, hover, still)
-    with pytest.raises(ValueError, match=r"max_handover_speed: .* 1.00 m/s from the path's start"):
-        hand_over(MavlinkConfig(path_origin="local"), path, 50.0, hover, (1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match=r"max_handover_speed: .* 1.50 m/s from the path's start"):
+        hand_over(MavlinkConfig(path_origin="local"), path, 50.0, hover, (0.0, 0.0, 1.5))

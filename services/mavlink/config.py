@@ -44,7 +44,7 @@ class MavlinkConfig:
     key_file: str = ""  # --vehicle: the vehicle's signing key, hex (a rotorlink vehicle's <out>/auth/mavlink.key)
     path_origin: str = "handover"  # --vehicle: the path's (0, 0, 0) is "handover" (the vehicle then) or "local" (NED)
     max_handover_distance: float = 1.0  # m, --vehicle: furthest the path may start from the vehicle at hand-over
-    max_handover_speed: float = 0.5  # m/s, --vehicle: largest vehicle - path velocity at hand-over
+    max_handover_speed: float = 1.0  # m/s, --vehicle: largest vehicle - path velocity at hand-over
 
     def __post_init__(self):
         if self.endpoint:

@@ -130,7 +130,9 @@ class VehicleCore:
                 self.wire.send(msg)
 
     def _heartbeat(self, t_ms: int):
-        mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        # No custom mode: with the flag set and custom_mode 0, MAVProxy read a helicopter's mode as ArduCopter's
+        # STABILIZE; without it a GCS shows the base mode (guided, armed).
+        mode = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.flying:
             mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         state = mavlink.MAV_STATE_CRITICAL if self.failsafe else (
