@@ -374,8 +374,8 @@ def test_the_gateway_honours_set_message_interval():
 
     A, D, U = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED
     assert ask(fix_id, 200_000) + ask(status_id, 500_000) == [A, A]
-    assert ask(fix_id, 50_000) + ask(fix_id, math.nan) + ask(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1e5) \
-        + ask(999_999, 1e6) == [D, D, U, U]
+    assert ask(fix_id, 50_000) + ask(fix_id, math.nan) + ask(fix_id, -0.5) + ask(fix_id, math.inf) \
+        + ask(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1e5) + ask(999_999, 1e6) + ask(math.nan, 1e6) == [D, D, D, D, U, U, U]
     got = stream(0)
     # fix stamps a ns early (floored to 199 ms, ...) still count for their period
     assert got["LOCAL_POSITION_NED"] == [max(0, k - 1) for k in range(0, 2000, 200)] and len(got["SYS_STATUS"]) == 4

@@ -206,7 +206,7 @@ class VehicleCore:
         name = ADJUSTABLE.get(int(msg_id)) if math.isfinite(msg_id) and msg_id == int(msg_id) else None
         if name is None:
             return mavlink.MAV_RESULT_UNSUPPORTED
-        if not math.isfinite(interval_us) or interval_us < -1:
+        if not (interval_us in (-1, 0) or 0 < interval_us < 1e12):  # NaN, infinite, or another negative
             return mavlink.MAV_RESULT_DENIED
         period = None if interval_us == -1 else int(round(interval_us / 1000.0))
         if interval_us > 0 and period < (self.fix_ms if name == FIX else self.tick_ms):
