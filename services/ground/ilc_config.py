@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from services.plant.params import check_numbers
+from services.plant.params import check_limits, check_numbers
 
 LEAD_MAX_S = 2.0  # the longest lead the automatic choice tries
 
@@ -69,12 +69,8 @@ class ILCConfig:
                 ok, need = f.name == "on_diverge" or v > 0, "> 0"
             if not ok:
                 raise ValueError(f"{f.name} must be {need}, got {v!r}")
-        if self.k_after > 100:
-            raise ValueError(f"k_after must be <= 100 passes, got {self.k_after!r}")
-        if self.map_gain > 1:
-            raise ValueError(f"map_gain must be <= 1, got {self.map_gain!r}")
-        if self.diverge_ratio <= 1:
-            raise ValueError(f"diverge_ratio must be > 1, got {self.diverge_ratio!r}")
+        check_limits(self, {"k_after": ("<=", 100, " passes"), "map_gain": ("<=", 1, ""),
+                            "diverge_ratio": (">", 1, "")})
 
 
 def kernel(q_sigma: float, bin_s: float) -> np.ndarray:

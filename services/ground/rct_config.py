@@ -29,13 +29,8 @@ class RCTConfig:
     update_every: update the weights on every N-th `step` call (calls 0, N, 2N, ...); other calls only predict.
     pos_scale (m), vel_scale (m/s): input normalisation; 1 m and 0.1 m/s fit the paper's 1.5 m circle and
         0.1 m/s step.
-    kp (1/s): onboard position-loop gain (the onboard's value must be passed in); kd: weight of ė in v (1, so v is
-        the velocity-command error in m/s).
-    max_output (m): clamp on |C_N| per axis; max_rate (m/s): clamp on |Ċ_N| per axis.
     init_scale: hidden-layer weights ~ U(-1,1)·init_scale/sqrt(fan_in), biases ~ U(-1,1)·init_scale; the output
         layer starts at zero so the compensation starts at exactly zero (no kick to the reference at switch-on).
-    max_input: inputs (xd, vd, ad, e, ė) with |value| above this (or non-finite) are rejected.
-    diverge_factor: raw |C_N| > diverge_factor·max_output (or |Ċ_N| > diverge_factor·max_rate) counts as divergence.
     forget_tau (s): while the ground is blind (the up link silent, or fixes flown in the onboard's failsafe) the
         output layer leaks with this time constant: a compensation nobody is checking goes stale, and fading it
         towards plain PD keeps it from returning out of date (docs/faults.md).
@@ -52,13 +47,13 @@ class RCTConfig:
     update_every: int = 1
     pos_scale: float = 1.0
     vel_scale: float = 0.1
-    kp: float = 1.0
-    kd: float = 1.0
-    max_output: float = 1.0
-    max_rate: float = 0.5
+    kp: float = 1.0  # 1/s; onboard position-loop gain (the onboard's value must be passed in)
+    kd: float = 1.0  # weight of ė in v (1, so v is the velocity-command error in m/s).
+    max_output: float = 1.0  # m; clamp on |C_N| per axis
+    max_rate: float = 0.5  # m/s; clamp on |Ċ_N| per axis.
     init_scale: float = 1.0
-    max_input: float = 1e4
-    diverge_factor: float = 10.0
+    max_input: float = 1e4  # inputs (xd, vd, ad, e, ė) with |value| above this (or non-finite) are rejected.
+    diverge_factor: float = 10.0  # divergence: raw |C_N| > diverge_factor·max_output (or |Ċ_N| > it·max_rate)
     forget_tau: float = 20.0
     on_diverge: str = "zero"
 

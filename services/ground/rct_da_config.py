@@ -36,10 +36,10 @@ class RCTDAConfig:
     preview: bool = True
     predict: bool = True
     path_model: bool = True
-    predict_max: float = 4.0
+    predict_max: float = 4.0  # s; the longest the rebuilt error is extrapolated over (predict)
     playout_sigmas: float = 4.0
-    playout_margin: float = 0.05
-    playout_max: float = 10.0
+    playout_margin: float = 0.05  # s; playout delay = estimated down delay + sigmas x its jitter + margin
+    playout_max: float = 10.0  # s; the longest playout delay
     rate_tau: float = 2.0
     rate_share: float = 0.3
     rate_from_velocity: bool = True

@@ -55,19 +55,17 @@ def table_value(distribution: str, v: float) -> float:
 
 @dataclass
 class LinkStatsCounter:
-    """Cumulative counters. Message-level: sent, dropped (no copy delivered), duplicated (two copies delivered),
-    reordered (first copy delivered before the first copy of some earlier-sent message). Copy-level: delivered,
-    and the drop reasons loss_drops, queue_drops, outage_drops. So delivered == sent - dropped + duplicated."""
+    """Cumulative counters, of messages or of their copies: delivered == sent - dropped + duplicated."""
 
-    sent: int = 0
-    delivered: int = 0
-    dropped: int = 0
-    duplicated: int = 0
-    reordered: int = 0
-    loss_drops: int = 0
-    queue_drops: int = 0
-    outage_drops: int = 0
-    delay_sum_s: float = 0.0
+    sent: int = 0  # messages
+    delivered: int = 0  # copies delivered
+    dropped: int = 0  # messages with no copy delivered
+    duplicated: int = 0  # messages with two copies delivered
+    reordered: int = 0  # messages whose first copy came before the first copy of one sent earlier
+    loss_drops: int = 0  # copies dropped by random loss,
+    queue_drops: int = 0  # by a full queue,
+    outage_drops: int = 0  # by an outage
+    delay_sum_s: float = 0.0  # s, over the copies delivered (mean_delay_s)
     hist_counts: list[int] = field(default_factory=lambda: [0] * len(HIST_EDGES_S))
 
     @property

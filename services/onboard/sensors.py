@@ -19,24 +19,22 @@ from collections import deque
 from dataclasses import dataclass
 
 from services.plant.model import world_velocity
-from services.plant.params import check_numbers
+from services.plant.params import check_limits, check_numbers
 from services.seeding import rng
 from services.state import state_of
 
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """gps_std (m, per axis), gps_vel_std (m/s, per axis), gps_latency (s, rounded to control ticks),
-    gps_dropout (% of fixes the receiver misses), att_std (rad, per Euler angle), rate_std (rad/s, per rate).
-    pos_walk (m/s^2 per sqrt(s)): how fast the estimator lets the unmodelled acceleration (the disturbance) move."""
+    """The receivers' errors (all 0: the paper's ideal sensors) and the estimator's one tuning, each unit beside it."""
 
-    gps_std: float = 0.0
-    gps_vel_std: float = 0.0
-    gps_latency: float = 0.0
-    gps_dropout: float = 0.0
-    att_std: float = 0.0
-    rate_std: float = 0.0
-    pos_walk: float = 0.5
+    gps_std: float = 0.0  # m per axis, the GPS fix's position noise (standard deviation)
+    gps_vel_std: float = 0.0  # m/s per axis, the GPS fix's velocity noise
+    gps_latency: float = 0.0  # s, rounded to control ticks: how old a fix's position is when the receiver gives it
+    gps_dropout: float = 0.0  # % of fixes the receiver misses (0..100)
+    att_std: float = 0.0  # rad per Euler angle, the IMU's attitude noise
+    rate_std: float = 0.0  # rad/s per rate, the IMU's rate noise
+    pos_walk: float = 0.5  # m/s^2 per sqrt(s); how fast the estimator lets the unmodelled acceleration move
     ground_track: str = "gps"  # the fixes the ground gets: "gps" (the receiver's), "rtk" (a precise track of the truth)
     track_std: float = 0.005  # m per axis, the track's position noise (ground_track = "rtk")
     track_vel_std: float = 0.005  # m/s per axis, the track's velocity noise (ground_track = "rtk")
@@ -45,12 +43,8 @@ class SensorConfig:
         if self.ground_track not in TRACKS:
             raise ValueError(f"ground_track: unknown {self.ground_track!r}; choose one of {', '.join(TRACKS)}")
         check_numbers(self, nonnegative=True, skip=("ground_track",))
-        if self.gps_dropout > 100:
-            raise ValueError(f"gps_dropout must be a percentage in 0..100, got {self.gps_dropout!r}")
-        if self.gps_latency > 2.0:
-            raise ValueError(f"gps_latency must be <= 2 s, got {self.gps_latency!r}")
-        if self.pos_walk <= 0:
-            raise ValueError(f"pos_walk must be > 0, got {self.pos_walk!r}")
+        check_limits(self, {"gps_dropout": ("<=", 100, " %"), "gps_latency": ("<=", 2.0, " s"),
+                            "pos_walk": (">", 0, "")})
         if self.ground_track != "gps" and self.ideal:
             raise ValueError(f"ground_track: {self.ground_track!r} replaces the GPS fix the ground gets, but the "
                              "sensors are ideal (the ground already gets the true state); set gps_std")

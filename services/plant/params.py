@@ -9,6 +9,7 @@ Sources (see docs/model.md §1):
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import asdict, dataclass, fields
 
 
@@ -108,3 +109,15 @@ def check_numbers(config, prefix: str = "", positive: bool = False, nonnegative:
             raise ValueError(f"{prefix}{f.name} must be a finite number, got {v!r}")
         if positive and v <= 0:
             raise ValueError(f"{prefix}{f.name} must be positive, got {v!r}")
+
+
+_LIMITS = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
+
+
+def check_limits(config, limits: dict[str, tuple[str, float, str]], prefix: str = "") -> None:
+    """Each field named in `limits` within its bound, `name: (op, bound, unit)` with op one of <, <=, >, >= (the
+    fields already numbers: check_numbers); the ValueError names the first that is not, its bound and unit."""
+    for name, (op, bound, unit) in limits.items():
+        v = getattr(config, name)
+        if not _LIMITS[op](v, bound):
+            raise ValueError(f"{prefix}{name} must be {op} {bound:g}{unit}, got {v!r}")
