@@ -46,8 +46,8 @@ def fault_list(faults) -> list[dict]:
     return sorted(rows, key=lambda r: r["t"])
 
 
-_LATEST, _MAIL, _VISIBLE, _FAULT, _TAP = "latest", "mail", "visible", "fault", "tap"  # in-process routes
-_WAITS = {graph.TICK: _LATEST, graph.ACTUATION: _MAIL, graph.VISIBLE: _VISIBLE}
+_LATEST, _MAIL, _FAULT, _LINK = "latest", "mail", "fault", "link"  # where an output goes in process
+_TAP = ("tap", None)  # read by no step in process: only the tap sees it
 
 
 def make_nodes(opts):
@@ -59,54 +59,66 @@ def make_nodes(opts):
     return nodes, {"up": LinkNode(up, opts), "down": LinkNode(down, opts)}
 
 
+def _wiring(nodes: dict, links: dict, faults: list):
+    """Each step's inputs, one dict for the whole run, and where each output goes. A TICK input is set in its
+    reader's dict by the step that puts it; an ACTUATION input is a list its producer appends to, emptied after
+    the reader's step; a VISIBLE input is read off its link end before the step. Nothing is built per tick."""
+    route: dict = {key: (_FAULT, faults) for key in graph.FAULTS}
+    route.update((end.sent, (_LINK, end)) for end in links.values())
+    due = {end.delivered: end.due for end in links.values()}
+    plan = []
+    for step in graph.SCHEDULE:
+        inputs: dict = {}
+        visible, mail = [], []
+        for p in step.inputs:
+            if p.key in route and p.wait != graph.VISIBLE:
+                raise ValueError(f"graph.SCHEDULE: {p.key} is read by two steps (one reader per key in process)")
+            if p.wait == graph.TICK:
+                route[p.key] = (_LATEST, inputs)
+            elif p.wait == graph.ACTUATION:
+                inputs[p.key] = box = []
+                route[p.key] = (_MAIL, box)
+                mail.append(box)
+            else:
+                visible.append((p.key, due[p.key]))
+        plan.append((step.sampled, getattr(nodes[step.node], step.name), inputs, visible, mail))
+    return plan, route
+
+
 def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
     """Fly the run; returns (summary, time series as a dict of numpy arrays)."""
     nodes, links = make_nodes(opts)
-    delivered = {end.delivered: end.due for end in links.values()}
-    latest: dict = {}  # TICK inputs: the message of this tick
-    mail: dict = {}  # ACTUATION inputs: what arrived since the reader's last step
-    ports = [p for step in graph.SCHEDULE for p in step.inputs]
-    mail.update((p.key, []) for p in ports if p.wait == graph.ACTUATION)
-    # Where each output goes: over a link (its receiving end), to a reader's mailbox or latest, else only the tap.
-    route = {key: _LATEST if any(p.key == key and p.wait == graph.TICK for p in ports) else _TAP
-             for step in graph.SCHEDULE for key in step.outputs}
-    route.update((key, _MAIL) for key in mail)
-    route.update((key, _FAULT) for key in graph.FAULTS)
-    route.update((end.sent, end) for end in links.values())
-    plan = [(step.sampled, getattr(nodes[step.node], step.name),
-             [(p.key, _WAITS[p.wait]) for p in step.inputs]) for step in graph.SCHEDULE]
     faults: list = []
+    plan, route = _wiring(nodes, links, faults)
+    get = route.get
     n, dt, every = opts.n_ticks, opts.dt, opts.gps_every
     t0 = wall_seconds()
     for k in range(n):
-        for sampled, step, ins in plan:
+        for sampled, step, inputs, visible, mail in plan:
             if sampled and k % every:
                 continue
-            inputs = {}
-            for key, wait in ins:
-                if wait is _VISIBLE:
-                    inputs[key] = delivered[key](k)
-                elif wait is _LATEST:
-                    inputs[key] = latest[key]
-                else:
-                    inputs[key], mail[key] = mail[key], []
-            for key, msg in step(k, inputs):
-                how = route[key]
+            for key, due in visible:
+                inputs[key] = due(k)
+            out = step(k, inputs)
+            for box in mail:
+                box.clear()
+            for key, msg in out:
+                how, where = get(key, _TAP)
                 if how is _LATEST:
-                    latest[key] = msg
+                    where[key] = msg
                 elif how is _MAIL:
-                    mail[key].append(msg)
+                    where.append(msg)
                 elif how is _FAULT:
-                    faults.append(msg)
+                    where.append(msg)
                     if tap is not None:
                         tap.on(key, msg, msg.stamp_ns)
                     continue
-                elif how is not _TAP:  # over the link, as the mesh's receiving end (services/mesh/linkend.py) has it
+                elif how is _LINK:  # over the link, as the mesh's receiving end (services/mesh/linkend.py) has it
                     if tap is not None:
                         tap.on(key, msg, msg.stamp_ns)
-                    for suffix, out, t_ns in how.arrive(msg, len(messages.encode(msg))):
+                    for suffix, copy, t_ns in where.arrive(msg, len(messages.encode(msg))):
                         if tap is not None:
-                            tap.on(suffix, out, t_ns)
+                            tap.on(suffix, copy, t_ns)
                     continue
                 if tap is not None:
                     tap.on(key, msg, to_ns(k * dt))

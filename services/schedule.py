@@ -133,7 +133,7 @@ class LinkNode:
         self.lookahead = lookahead_ticks(getattr(opts.link, d), opts.dt)
         self.every = opts.gps_every  # the sender puts one message every gps_every ticks (seq = tick // every)
         self.total = opts.n_samples  # messages the sender puts in the run
-        self.due = receiver.due_timed  # the reader's VISIBLE input at tick k: [(message, delivery time ns), ...]
+        self.due = receiver.deliveries.due_timed  # the reader's VISIBLE input at tick k: [(msg, delivery ns), ...]
 
     def arrive(self, msg, nbytes: int, now_ns: int | None = None, put_ns: int | None = None) -> list:
         """[(key, message, t_ns), ...]; raises Rejected (counted) for a message the link must not take."""

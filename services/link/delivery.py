@@ -26,6 +26,9 @@ from .config import LinkConfig
 from .netem import Link, make_link
 
 
+_NONE: tuple = ()
+
+
 class Deliveries:
     """Delivered copies waiting for the tick at which they become visible."""
 
@@ -47,8 +50,10 @@ class Deliveries:
 
     def due_timed(self, k: int) -> list:
         """(message, delivery time in ns of the run's clock) visible at tick k, in delivery order."""
-        out = []
         h = self._heap
+        if not h or h[0][0] > k:
+            return _NONE  # most ticks: nothing new (read every tick, by both executors)
+        out = []
         while h and h[0][0] <= k:
             item = heapq.heappop(h)
             out.append((item[3], item[1]))

@@ -59,16 +59,16 @@ class Helicopter:
     def step(self, state, controls, dist=(0.0, 0.0, 0.0), n: int = 1):
         """Advance `n` RK4 steps of `dt` with saturated controls and the disturbance held over the interval."""
         u = self.saturate(controls)
-        f = self._deriv
+        f, c = deriv, self.constants  # not self._deriv: one call fewer per stage
         h = self.dt
         h2 = 0.5 * h
         h6 = h / 6.0
         s = list(state)
         for _ in range(n):
-            k1 = f(s, u, dist)
-            k2 = f([a + h2 * b for a, b in zip(s, k1)], u, dist)
-            k3 = f([a + h2 * b for a, b in zip(s, k2)], u, dist)
-            k4 = f([a + h * b for a, b in zip(s, k3)], u, dist)
+            k1 = f(s, u, dist, c)
+            k2 = f([a + h2 * b for a, b in zip(s, k1)], u, dist, c)
+            k3 = f([a + h2 * b for a, b in zip(s, k2)], u, dist, c)
+            k4 = f([a + h * b for a, b in zip(s, k3)], u, dist, c)
             s = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
         return State._make(s)
 
