@@ -36,6 +36,10 @@ class Observer:
     """Sees every message the mesh would carry, with the time it would appear there (`on(suffix, msg, t_ns)`):
     how services.analysis.synth writes an MCAP log of an in-process run. The base class ignores them."""
 
+    def start(self, nodes: dict) -> None:
+        """Once, before the first tick: the run's nodes by service (services.schedule), for a tap that must see a
+        core's own state as the run goes (a test, a benchmark), not only its messages."""
+
     def on(self, suffix: str, msg, t_ns: int) -> None:
         pass
 
@@ -92,6 +96,8 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
     plan, route = _wiring(nodes, links, faults)
     get = route.get
     n, dt, every = opts.n_ticks, opts.dt, opts.gps_every
+    if tap is not None:
+        tap.start(nodes)
     t0 = wall_seconds()
     for k in range(n):
         for sampled, step, inputs, visible, mail in plan:

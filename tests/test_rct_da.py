@@ -3,7 +3,8 @@ delay estimator, options. In-process runs (the mesh equals them: tests/test_mesh
 import numpy as np
 import pytest
 
-from services.inprocess import run
+from services import graph
+from services.inprocess import Observer, run
 from services.options import OptionError, build
 
 pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
@@ -56,27 +57,34 @@ def test_gps_noise_and_latency_at_1s_cut_pd_to_a_third_on_the_circle():
         assert da[axis]["max"] <= pd[axis]["max"] / 3, (axis, da[axis]["max"], pd[axis]["max"])
 
 
-def test_onboard_estimate_beats_the_raw_gps():
-    from services import compose
+class EstimateAndFixErrors(Observer):
+    """Per tick, the onboard's estimate against the true pose (read once the onboard's step has put its command);
+    per fresh fix (age = the latency), the fix against the true pose at the time it measured."""
 
-    opts = build({"scenario": "circle", "sensors": {"gps_std": 0.02, "gps_latency": 0.1, "gps_dropout": 10.0,
-                                                    "att_std": 0.002, "rate_std": 0.01}})
-    plant, onboard, _ = compose.make_cores(opts)
-    in_flight = [plant.hold_command()] * opts.actuation_delay
-    est_err, gps_err = [], []
-    for k in range(1500):
-        pose = plant.pose()
-        cmd, gps = onboard.tick(k, pose)
-        s = onboard.sensing.estimator.x
-        est_err.append(np.hypot(s[0][0] - pose.x, s[1][0] - pose.y))
-        if gps is not None and gps.age_ns == 100_000_000:
-            true = onboard.sensing.sensors._past[0][1]
-            gps_err.append(np.hypot(gps.x - true[0], gps.y - true[1]))
-        in_flight.append(cmd)
-        plant.advance(in_flight.pop(0))
-    assert onboard.sensing.sensors.dropouts > 0
+    def start(self, nodes):
+        self.onboard = nodes["onboard"].core
+        self.poses, self.est_err, self.gps_err = {}, [], []
+
+    def on(self, suffix, msg, t_ns):
+        if suffix == graph.POSE:
+            self.poses[msg.stamp_ns] = msg
+        elif suffix == graph.CMD:
+            pose, s = self.poses[msg.stamp_ns], self.onboard.sensing.estimator.x
+            self.est_err.append(np.hypot(s[0][0] - pose.x, s[1][0] - pose.y))
+        elif suffix == graph.GPS_SENT and msg.age_ns == 100_000_000:
+            true = self.poses[msg.stamp_ns - msg.age_ns]
+            self.gps_err.append(np.hypot(msg.x - true.x, msg.y - true.y))
+
+
+def test_onboard_estimate_beats_the_raw_gps():
+    opts = build({"scenario": "circle", "duration": 30.0,
+                  "sensors": {"gps_std": 0.02, "gps_latency": 0.1, "gps_dropout": 10.0, "att_std": 0.002,
+                              "rate_std": 0.01}})
+    errors = EstimateAndFixErrors()
+    run(opts, errors)
+    assert errors.onboard.sensing.sensors.dropouts > 0 and len(errors.est_err) == 1500
     rms = lambda a: float(np.sqrt(np.mean(np.square(a[len(a) // 5:]))))  # noqa: E731
-    assert rms(est_err) < 0.5 * rms(gps_err), (rms(est_err), rms(gps_err))
+    assert rms(errors.est_err) < 0.5 * rms(errors.gps_err), (rms(errors.est_err), rms(errors.gps_err))
 
 
 def test_circle_5s_each_way_never_worse_than_pd():
