@@ -128,6 +128,7 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
                     continue
                 if tap is not None:
                     tap.on(key, msg, to_ns(k * dt))
+    rows, cn = nodes["plant"].rows, nodes["onboard"].cn  # the per-tick records as arrays: in the loop's time
     wall = wall_seconds() - t0
     if tap is not None:  # the receiving ends' final reports, as the mesh services send them
         for end in links.values():
@@ -138,7 +139,7 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
                 suffix, columns, data = node.report()
                 for part in reports.split(node.name, columns, data, t_end):
                     tap.on(suffix, part, t_end)
-    series = to_series(opts, nodes["plant"].rows, nodes["onboard"].cn)
+    series = to_series(opts, rows, cn)
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {d: end.receiver.link.stats_dict() for d, end in links.items()}
     summary["faults"] = fault_list(faults)

@@ -28,7 +28,7 @@ class PlantNode:
         self.dt = opts.dt
         self.actuation = ActuationDelay(opts.actuation_delay, core.hold_command())
         self.outputs = (POSE,)
-        self.rows = np.empty((opts.n_ticks, PLANT_ROW))
+        self._rows: list[tuple] = []  # a tuple a tick (an array's row assignment costs more than the append)
         self.flown = core.state  # the state at the last tick flown, before the tick (what its row records)
         self.on_time = True  # that tick flew its own command (wall clock: else a deadline miss)
 
@@ -42,9 +42,14 @@ class PlantNode:
         cmd, self.on_time = actuation.take(k)
         core = self.core
         s = self.flown = core.state
-        self.rows[k] = (k * self.dt, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped)
+        self._rows.append((k * self.dt, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped))
         core.advance(cmd)
         return []
+
+    @property
+    def rows(self) -> np.ndarray:
+        """The ticks flown so far, one row each (reports.PLANT_COLUMNS)."""
+        return np.array(self._rows, dtype=float).reshape(-1, PLANT_ROW)
 
     def report(self):
         return graph.REPORT_PLANT, PLANT_COLUMNS, self.rows
@@ -63,7 +68,7 @@ class OnboardNode:
         self.core = core
         self.rejected = core.rejected
         self.outputs = (CMD, GPS_SENT, FAULTS_AIR)
-        self.cn = np.empty((opts.n_ticks, 2))
+        self._cn: list[tuple] = []
 
     def tick(self, k: int, inputs: dict) -> list:
         core = self.core
@@ -76,8 +81,13 @@ class OnboardNode:
         if core.faults:
             out += [(FAULTS_AIR, f) for f in core.take_faults()]
         ref = core.ref
-        self.cn[k] = (ref.cn_x, ref.cn_y)
+        self._cn.append((ref.cn_x, ref.cn_y))
         return out
+
+    @property
+    def cn(self) -> np.ndarray:
+        """The compensation flown per tick so far (m, x and y)."""
+        return np.array(self._cn, dtype=float).reshape(-1, 2)
 
     def report(self):
         return graph.REPORT_ONBOARD, ONBOARD_COLUMNS, self.cn
