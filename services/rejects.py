@@ -41,10 +41,16 @@ class Rejections:
         self._logged: dict[tuple[str, str], float] = {}
         self._lock = threading.Lock()
 
-    def add(self, key: str, reason: str, detail: str = "") -> int:
+    def count(self, key: str, reason: str) -> int:
+        """One more refusal on `key` for `reason`, not logged (for a caller that logs its own way); the count."""
         with self._lock:
             per_key = self.counts.setdefault(key, {})
             n = per_key[reason] = per_key.get(reason, 0) + 1
+        return n
+
+    def add(self, key: str, reason: str, detail: str = "") -> int:
+        n = self.count(key, reason)
+        with self._lock:
             now = wall_seconds()
             last = self._logged.get((key, reason))
             if last is not None and now - last < LOG_PERIOD_S:

@@ -29,7 +29,6 @@ import argparse
 import asyncio
 import json
 import os
-import resource
 import sys
 
 from services import graph
@@ -56,13 +55,6 @@ def run_record(tree: dict, run: str) -> dict[str, str]:
     return run_metadata({**head, "run": run, "options_json": json.dumps(tree, sort_keys=True)})
 
 
-def max_announced(tree: dict) -> int:
-    from services.mesh.statuses import max_announced as most
-    from services.options import build
-
-    return most(build(tree))
-
-
 class Drain:
     """End-of-run bookkeeping: who is done, what they announced, what is still missing.
 
@@ -70,14 +62,15 @@ class Drain:
     messages per key (the run's ticks, twice over for link duplicates): a forged or broken announcement cannot make
     the logger wait for its drain timeout. Refused statuses are counted in `rejected` (key -> reason -> n)."""
 
-    def __init__(self, expected, run: str | None = None, max_count: int | None = None):
+    def __init__(self, expected, run: str | None = None, max_count: int | None = None,
+                 rejected: Rejections | None = None):
         self.expected = set(expected) - {ME}
         self.done: set[str] = set()
         self.announced: dict[str, int] = {}
         self.stop = False
         self.run = run
         self.max_count = max_count
-        self.rejected = Rejections(ME)
+        self.rejected = rejected if rejected is not None else Rejections(ME)
 
     def on_status(self, st, key: str | None = None) -> None:
         """One Status from ctl/<service> (`key`, the full key it came on, when known)."""
@@ -113,113 +106,105 @@ class Drain:
         return {k: [counts.get(k, 0), n] for k, n in sorted(self.announced.items()) if counts.get(k, 0) < n}
 
 
-async def record(args, tree: dict) -> int:
-    from services.mesh import Node, config_from_args, placement
-    from services.options import build
+async def record(shell) -> int:
+    """The logger's body on its shell (services/mesh/shell.py): the node, options, barrier and done report are the
+    shell's; the recording, the drain and the losses are the logger's."""
+    from services.mesh.statuses import max_announced
+    from services.usage import UsageError
 
-    cpus = getattr(args, "cpus", None)  # parsed by _cmd_record
-    os.makedirs(args.out, exist_ok=True)
+    args, tree, opts, node = shell.args, shell.tree, shell.opts, shell.node
     path = os.path.join(args.out, args.file)
     prefix = messages.key(args.run, "")
     ctl = prefix + graph.ctl("")
     counts: dict[str, int] = {}
-    drain = Drain((s for s in args.expect.split(",") if s), args.run, max_announced(tree))
+    drain = Drain(shell.expected, args.run, max_announced(opts), shell.rejections)
     gaps = Gaps(prefix, drain.max_count, drain.rejected)
     reason = "drained"
-    rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
-    opts = build(tree)
+    try:
+        os.makedirs(args.out, exist_ok=True)
+        rec = Recorder(path, metadata={"run": run_record(tree, args.run)}, flush_period_s=FLUSH_PERIOD_S)
+    except OSError as exc:
+        raise UsageError(f"--out {exc.filename or path}: {exc.strerror or exc}") from None
     # The live view's /view/* channels, so one layout opens a log and the live server; the per-tick ones at
     # VIEW_HZ (each costs the logger an MCAP write; the raw keys keep every tick).
     view = ViewCore(opts.path, opts.run_seconds, tick_every=max(1, round(1.0 / (VIEW_HZ * opts.dt))))
-    phases = {"main": getattr(args, "t_main", None)}
     try:
-        async with Node(config_from_args(args, ME), name=ME) as node:
-            phases["session"] = wall_seconds()
-            acks = node.subscribe(messages.key(args.run, graph.ctl("launcher"))) if args.ack_reports else None
-            # Before the barrier: nothing published after it is missed. Taken in batches (see _poll) rather than
-            # one thread hand-off per message: the logger receives every message of the run.
-            sub = _inputs(node, prefix, lockstep=opts.clock == "sim")
-            write, flush, write_view, feed_view = rec.record, rec.flush_if_due, rec.record_extra, view.feed
-            skip = len(prefix)
-            taps = {prefix + k for k in graph.TAP_KEYS}
+        # Before the barrier: nothing published after it is missed. Taken in batches (see _poll) rather than
+        # one thread hand-off per message: the logger receives every message of the run.
+        sub = _inputs(node, prefix, lockstep=shell.lockstep)
+        write, flush, write_view, feed_view = rec.record, rec.flush_if_due, rec.record_extra, view.feed
+        skip = len(prefix)
+        taps = {prefix + k for k in graph.TAP_KEYS}
 
-            def consume(items) -> None:
-                for item in items:
-                    if item.key in taps:
-                        consume(untap(item, prefix, drain.rejected))
-                        continue
-                    key, msg = item.key, item.msg
-                    if not (0 <= item.t_ns <= MAX_STAMP_NS and 0 <= msg.stamp_ns <= MAX_STAMP_NS):
-                        drain.rejected.add(key, "bad stamp", f"{item.t_ns} / {msg.stamp_ns}")  # MCAP times are u64
-                        continue
-                    write(key, item.raw, item.t_ns, msg.stamp_ns, msg.seq)
-                    counts[key] = counts.get(key, 0) + 1
-                    gaps.see(key, msg.seq)
-                    for topic, data in feed_view(key[skip:], msg, item.t_ns):
-                        write_view(topic, VIEW_CHANNELS[topic], data, item.t_ns)
-                    if key.startswith(ctl):
-                        drain.on_status(msg, key)
+        def consume(items) -> None:
+            for item in items:
+                if item.key in taps:
+                    consume(untap(item, prefix, drain.rejected))
+                    continue
+                key, msg = item.key, item.msg
+                if not (0 <= item.t_ns <= MAX_STAMP_NS and 0 <= msg.stamp_ns <= MAX_STAMP_NS):
+                    drain.rejected.add(key, "bad stamp", f"{item.t_ns} / {msg.stamp_ns}")  # MCAP times are u64
+                    continue
+                write(key, item.raw, item.t_ns, msg.stamp_ns, msg.seq)
+                counts[key] = counts.get(key, 0) + 1
+                gaps.see(key, msg.seq)
+                for topic, data in feed_view(key[skip:], msg, item.t_ns):
+                    write_view(topic, VIEW_CHANNELS[topic], data, item.t_ns)
+                if key.startswith(ctl):
+                    drain.on_status(msg, key)
 
-            try:
-                await node.barrier(args.run, ME, drain.expected, args.barrier_timeout)
-                phases["ready"] = wall_seconds()
-                placement.pin(cpus)
-                deadline = None
-                last_item = wall_seconds()
-                while True:
-                    items = await _poll(sub, IDLE_S)
-                    consume(items)
-                    if items:
-                        last_item = wall_seconds()
-                    flush(wall_seconds())
-                    if drain.stop:
-                        await _settle(sub, consume)
-                        reason = "stopped by launcher"
+        try:
+            await shell.start()
+            deadline = None
+            last_item = wall_seconds()
+            while True:
+                items = await _poll(sub, IDLE_S)
+                consume(items)
+                if items:
+                    last_item = wall_seconds()
+                flush(wall_seconds())
+                if drain.stop:
+                    await _settle(sub, consume)
+                    reason = "stopped by launcher"
+                    break
+                if drain.all_done:
+                    if not drain.short(counts):
                         break
-                    if drain.all_done:
-                        if not drain.short(counts):
-                            break
-                        now = wall_seconds()
-                        if gaps.any and now - last_item >= QUIET_S:
-                            reason = "drained, with losses"
-                            break
-                        deadline = deadline or now + args.drain_timeout
-                        if now >= deadline:
-                            reason = "drain timeout"
-                            break
-            except asyncio.CancelledError:
-                consume(sub.drain())
-                reason = "cancelled (SIGTERM/Ctrl-C)"
-            finally:
-                missing = gaps.missing(drain.announced)
-                if missing:
-                    _mark_incomplete(rec, missing)
-                rec.close()
-            phases["done"] = wall_seconds()
-            short = drain.short(counts)
-            bad = sum(node.bad_counts.values())
-            if rec.error:  # the flight went on; what was written before stays recoverable
-                reason = f"{reason}; recording stopped at t = {rec.stopped_at_ns * 1e-9:.2f} s: {rec.error}"
-            if short:
-                print(f"logger: {reason}; short keys [received, announced]: {short}", file=sys.stderr)
+                    now = wall_seconds()
+                    if gaps.any and now - last_item >= QUIET_S:
+                        reason = "drained, with losses"
+                        break
+                    deadline = deadline or now + args.drain_timeout
+                    if now >= deadline:
+                        reason = "drain timeout"
+                        break
+        except asyncio.CancelledError:
+            consume(sub.drain())
+            reason = "cancelled (SIGTERM/Ctrl-C)"
+        finally:
+            missing = gaps.missing(drain.announced)
             if missing:
-                print(f"logger: {path} is incomplete: lost {sum(missing.values())} messages: {missing}",
-                      file=sys.stderr)
-            if bad:
-                print(f"logger: dropped {bad} invalid payloads: {node.bad_counts}", file=sys.stderr)
-            print(f"logger: wrote {path}: {sum(counts.values())} messages ({reason})", file=sys.stderr)
-            if reason.startswith("cancelled"):
-                return 143
-            use = resource.getrusage(resource.RUSAGE_SELF)
-            report = {"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
-                      "stopped": rec.error and {"why": rec.error, "t": rec.stopped_at_ns * 1e-9},
-                      "lost": missing, "complete": not missing,
-                      "rejected": drain.rejected.merge(node.rejected),
-                      "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": phases,
-                      "cpus": placement.current()}
-            node.status(args.run, ME, "done", json.dumps(report))
-            await _confirmed(acks)
-            return 0
+                _mark_incomplete(rec, missing)
+            rec.close()
+        short = drain.short(counts)
+        bad = sum(node.bad_counts.values())
+        if rec.error:  # the flight went on; what was written before stays recoverable
+            reason = f"{reason}; recording stopped at t = {rec.stopped_at_ns * 1e-9:.2f} s: {rec.error}"
+        if short:
+            print(f"logger: {reason}; short keys [received, announced]: {short}", file=sys.stderr)
+        if missing:
+            print(f"logger: {path} is incomplete: lost {sum(missing.values())} messages: {missing}",
+                  file=sys.stderr)
+        if bad:
+            print(f"logger: dropped {bad} invalid payloads: {node.bad_counts}", file=sys.stderr)
+        print(f"logger: wrote {path}: {sum(counts.values())} messages ({reason})", file=sys.stderr)
+        if reason.startswith("cancelled"):
+            return 143
+        shell.done({"recorded": counts, "bad": bad, "short": short, "reason": reason, "file": path,
+                    "stopped": rec.error and {"why": rec.error, "t": rec.stopped_at_ns * 1e-9},
+                    "lost": missing, "complete": not missing})
+        await shell.confirmed()
+        return 0
     finally:
         rec.close()
 
@@ -239,19 +224,6 @@ def _inputs(node, prefix: str, lockstep: bool):
         return node.subscribe(prefix + "**", blocking=True)
     keys = [k for k in graph.TOPICS if k not in graph.TAPPED] + [graph.ctl("*")]
     return node.subscribe_many([prefix + k for k in keys])
-
-
-async def _confirmed(acks) -> None:
-    """Close once the launcher has the done report (--ack-reports, up to ACK_S), else after a pause long enough
-    for the put to leave."""
-    if acks is None:
-        await asyncio.sleep(0.1)
-        return
-    deadline = wall_seconds() + ACK_S
-    while (left := deadline - wall_seconds()) > 0:
-        item = await acks.recv_timeout(left)
-        if item is not None and item.msg.state == "received" and item.msg.message == ME:
-            return
 
 
 async def _poll(sub, timeout: float) -> list:
@@ -276,51 +248,22 @@ async def _settle(sub, consume, quiet_s: float = 0.2) -> None:
 
 
 def _cmd_record(args) -> int:
-    args.t_main = wall_seconds()
-    from services.mesh import run_service
-    from services.options import OptionError, build
+    from services.mesh.shell import run
 
-    try:
-        with open(args.options) as f:
-            tree = json.load(f)
-        build(tree)  # refuse a bad options file before recording anything
-    except (OSError, ValueError, OptionError) as exc:
-        print(f"logger: error: --options {args.options!r}: {exc}", file=sys.stderr)
-        return 2
-    from services.mesh import placement
-
-    try:
-        args.cpus = placement.parse(args.cpus)
-    except ValueError as exc:
-        print(f"logger: error: {exc}", file=sys.stderr)
-        return 2
-    from services.mesh.security import SecurityError
-
-    try:
-        return run_service(lambda: record(args, tree))
-    except KeyboardInterrupt:
-        return 130
-    except SecurityError as exc:
-        print(f"logger: error: {exc}", file=sys.stderr)
-        return 2
+    run(ME, args, record, observer=True)  # ends the process with the body's code (services/mesh/shell.py)
+    return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from services.mesh.zconfig import add_zenoh_args
+    from services.mesh.shell import add_run_args
 
     p = sub.add_parser("record", help="logger service: record every message of a run on the mesh to MCAP")
-    p.add_argument("--run", required=True, help="run id (records rotorlink/<run>/**)")
-    p.add_argument("--out", required=True, help="run directory; the log is DIR/run.mcap")
+    add_run_args(p, expect=",".join(n for n in graph.SERVICES if n != ME))  # --run, --options, --out, --expect, ...
     p.add_argument("--file", default="run.mcap", help="file name inside --out (default run.mcap)")
-    p.add_argument("--options", required=True, help="JSON file of the run's options tree (for the metadata)")
-    p.add_argument("--expect", default=",".join(n for n in graph.SERVICES if n != ME),
-                   help="comma-separated services to wait for at start and to drain at the end")
-    p.add_argument("--barrier-timeout", type=float, default=30.0, help="start-up barrier timeout, s")
     p.add_argument("--drain-timeout", type=float, default=10.0,
                    help="after every service is done, wait at most this long for announced messages, s")
     p.add_argument("--cpus", default=None, metavar="N+M",
                    help="run on these CPUs once the run has started (the launcher's placement)")
     p.add_argument("--ack-reports", action="store_true",
                    help="at the end, wait (up to 3 s) for the launcher to confirm the done report")
-    add_zenoh_args(p)
     p.set_defaults(func=_cmd_record)

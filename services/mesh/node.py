@@ -179,6 +179,29 @@ class BlockingSubscription:
         return out
 
 
+class RingSubscription:
+    """The newest `capacity` samples of a key expression in zenoh's ring buffer: a reader that falls behind loses
+    the oldest, and never pushes back on a publisher (the live view). Read with `drain()`."""
+
+    def __init__(self, node: "Node", key_expr: str, capacity: int):
+        self._node = node
+        self.key_expr = key_expr
+        self._z = node.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
+
+    def drain(self) -> list[Received]:
+        """What the ring holds, oldest first, decoded (bad payloads are counted by the node and left out)."""
+        out = []
+        convert, z = self._node._convert, self._z
+        while (sample := z.try_recv()) is not None:
+            item = convert(sample, True)
+            if item is not None:
+                out.append(item)
+        return out
+
+    def undeclare(self) -> None:
+        self._z.undeclare()
+
+
 class MergedSubscription:
     """Several key expressions as one queue in arrival order: per link, the order the messages were put (the
     logger's view of a run depends on it; one FIFO per key would lose it). Zenoh's own thread queues each sample
@@ -276,6 +299,10 @@ class Node:
         sub._z = self.session.declare_subscriber(key_expr, sub._on_sample)
         return sub
 
+    def ring(self, key_expr: str, capacity: int) -> RingSubscription:
+        """A subscriber that keeps only the newest `capacity` samples (see RingSubscription)."""
+        return RingSubscription(self, key_expr, capacity)
+
     def subscribe_many(self, key_exprs: Iterable[str], *, decode: bool = True) -> "MergedSubscription":
         """Several key expressions read as one FIFO, in arrival order (see MergedSubscription)."""
         return MergedSubscription(self, list(key_exprs), decode)
@@ -357,9 +384,7 @@ class Node:
 
     # --- error accounting (any thread) --------------------------------------------------------------------
     def _bad(self, key: str, reason: str, category: str = "undecodable") -> None:
-        with self.rejected._lock:
-            per_key = self.rejected.counts.setdefault(key, {})
-            per_key[category] = per_key.get(category, 0) + 1
+        self.rejected.count(key, category)
         with self._lock:
             n = self.bad_counts[key] = self.bad_counts.get(key, 0) + 1
             now = wall_seconds()

@@ -6,6 +6,11 @@ started by hand on another machine. At the end each service publishes
 Status(state="done", message={"published": {key: count}, "bad": {key: count}, "rejected": {key: {reason: n}}})
 on ctl/<name>: the logger drains until it has recorded that many messages per key (believed only for keys the
 service owns, services/graph.py); `rejected` counts the inputs it refused (services/rejects.py).
+
+The observers (the logger and the viewer) run on the same shell: the same options, node,
+credentials, barrier, rejection counting, done report and exit codes. They parse their own command line (the
+logger's `record`, the viewer's `--live`) with `add_run_args`, start with `run`, and keep what they must write at
+a stop: SIGTERM cancels their body (it closes its file) instead of ending the process at once.
 """
 from __future__ import annotations
 
@@ -31,6 +36,7 @@ from services.mesh.tap import TapSender
 from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
+from services.usage import UsageError
 from services.rejects import Rejected, Rejections, check_message
 
 SERVICES = graph.SERVICES
@@ -43,14 +49,19 @@ class Stalled(RuntimeError):
     pass
 
 
-def parser(name: str, doc: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"python -m services.{name}", description=doc)
+def add_run_args(p: argparse.ArgumentParser, expect: str = ",".join(SERVICES)) -> argparse.ArgumentParser:
+    """The arguments every service takes: the run, its options, the output directory, the peers, the zenoh ones."""
     p.add_argument("--run", required=True, help="run id: the key prefix rotorlink/<run>/")
     p.add_argument("--options", required=True, help="JSON options tree written by the launcher")
     p.add_argument("--out", default=".", help="run directory for this service's output files")
-    p.add_argument("--expect", default=",".join(SERVICES),
-                   help="comma-separated services to wait for at start-up (default: all)")
-    p.add_argument("--barrier-timeout", type=float, default=30.0)
+    p.add_argument("--expect", default=expect, help="comma-separated services to wait for at start-up")
+    p.add_argument("--barrier-timeout", type=float, default=30.0, help="start-up barrier timeout, s")
+    add_zenoh_args(p)
+    return p
+
+
+def parser(name: str, doc: str) -> argparse.ArgumentParser:
+    p = add_run_args(argparse.ArgumentParser(prog=f"python -m services.{name}", description=doc))
     p.add_argument("--epoch", type=float, default=None,
                    help="wall clock: the run's t = 0 in Unix time (a service respawned mid-run; else the plant's)")
     p.add_argument("--ack-reports", action="store_true",
@@ -59,17 +70,21 @@ def parser(name: str, doc: str) -> argparse.ArgumentParser:
                    help="wall clock: join a run in flight (respawned by the launcher): restore state, start now")
     p.add_argument("--cpus", default=None, metavar="N+M",
                    help="sim clock: run the lockstep loop on these CPUs (the launcher's placement)")
-    add_zenoh_args(p)
     return p
 
 
-def load_options(path: str):
+def read_options(path: str):
+    """(the options tree as written, RunOptions built from it); OptionError names the file or the field."""
     try:
         with open(path) as f:
             tree = json.load(f)
     except (OSError, ValueError) as exc:
         raise OptionError(f"--options {path!r}: {exc}") from None
-    return build(tree)
+    return tree, build(tree)
+
+
+def load_options(path: str):
+    return read_options(path)[1]
 
 
 class CountingPub:
@@ -77,7 +92,7 @@ class CountingPub:
     copy of each message (in sim clock the logger is not subscribed to the key itself)."""
 
     def __init__(self, pub: Pub, counts: dict, tap: TapSender | None = None, suffix: str = ""):
-        self._pub = pub
+        self.pub = pub
         self.key = pub.key
         self._suffix = suffix
         self._counts = counts
@@ -86,17 +101,17 @@ class CountingPub:
 
     def put(self, msg, t_ns: int) -> int:
         if self._tap is None:
-            n = self._pub.put(msg, t_ns)
+            n = self.pub.put(msg, t_ns)
         else:
             data = messages.encode(msg)
-            self._pub.put_raw(data, t_ns)
+            self.pub.put_raw(data, t_ns)
             self._tap.add(self._suffix, t_ns, data)
             n = len(data)
         self._counts[self.key] += 1
         return n
 
     def put_raw(self, data: bytes, t_ns: int) -> None:
-        self._pub.put_raw(data, t_ns)
+        self.pub.put_raw(data, t_ns)
         if self._tap is not None:
             self._tap.add(self._suffix, t_ns, data)
         self._counts[self.key] += 1
@@ -105,12 +120,13 @@ class CountingPub:
 class Shell:
     """One service's connection to the run: node, options, clock and bookkeeping."""
 
-    def __init__(self, name: str, args, node: Node):
+    def __init__(self, name: str, args, node: Node, observer: bool = False):
         self.name = name
         self.args = args
         self.node = node
         self.run = args.run
-        self.opts = load_options(args.options)
+        self.observer = observer  # the logger, the viewer: outside the schedule, they record or show the flight
+        self.tree, self.opts = read_options(args.options)
         try:
             self.cpus = placement.parse(getattr(args, "cpus", None))
         except ValueError as exc:
@@ -123,18 +139,23 @@ class Shell:
         self._tracked: list[tuple[str, dict]] = []
         self._required: list[Pub] = []  # publishers the barrier waits to see matched
         self._tap: TapSender | None = None
+        self._acks = None
         self.expected = [s for s in args.expect.split(",") if s]
         if not self.lockstep and name in graph.AIRCRAFT:
             _raise_priority()
-        if not self.lockstep and getattr(args, "lowlatency", False):
+        if not self.lockstep and getattr(args, "lowlatency", False) and not self.observer:
             logging.getLogger(name).warning("wall clock on the low-latency transport: a reader that stops reading "
                                             "can hold this service's puts (start it with --no-lowlatency)")
         # Wall times of the start-up phases and the end, for the run's timeline (bench_mesh prints it).
         self.phases = {"main": getattr(args, "t_main", None), "session": wall_seconds()}
         # A lockstep read blocks inside zenoh, and the start-up work (the LQR design, torch) runs outside the
-        # event loop: no Python signal handler would run there. A service keeps nothing it must write at a stop,
-        # so SIGTERM ends the process at once (the launcher removes the sockets) and a stop never waits.
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        # event loop: no Python signal handler would run there. A flight service keeps nothing it must write at a
+        # stop, so SIGTERM ends the process at once (the launcher removes the sockets) and a stop never waits. An
+        # observer keeps run_service's handler: SIGTERM cancels its body, which closes its file first.
+        if not self.observer:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if getattr(args, "ack_reports", False):
+            self._acks = node.subscribe(self.key(graph.ctl("launcher")))
 
     def key(self, suffix: str) -> str:
         return messages.key(self.run, suffix)
@@ -151,7 +172,7 @@ class Shell:
         cc = BLOCK if self.lockstep or block else DROP
         pub = CountingPub(self.node.publisher(self.key(suffix), congestion_control=cc), self.published, tap, suffix)
         if required:
-            self._required.append(pub._pub)
+            self._required.append(pub.pub)
         return pub
 
     def flush_taps(self) -> None:
@@ -163,18 +184,16 @@ class Shell:
         return self.node.subscribe(self.key(suffix), blocking=self.lockstep)
 
     async def start(self) -> None:
-        """Start-up barrier; on the wall clock also a common t = 0, announced by the plant (the pace-maker)."""
+        """Start-up barrier; on the wall clock also a common t = 0, announced by the plant (the pace-maker). An
+        observer joins the barrier (so it misses nothing the flight puts) but keeps no clock of the run."""
         self.phases["built"] = wall_seconds()
-        expected = self.expected
-        if self.args.ack_reports:
-            self._acks = self.node.subscribe(self.key(graph.ctl("launcher")))
         starts = None
-        if not self.lockstep and self.name != "plant":
+        if not self.lockstep and not self.observer and self.name != "plant":
             starts = self.node.subscribe(self.key(graph.ctl("plant")))
-        await self.node.barrier(self.run, self.name, expected, self.args.barrier_timeout,
+        await self.node.barrier(self.run, self.name, self.expected, self.args.barrier_timeout,
                                 publishers=self._required)
         self.phases["ready"] = wall_seconds()
-        if self.lockstep:
+        if self.lockstep or self.observer:
             placement.pin(self.cpus)
             return
         if self.args.epoch is not None:
@@ -182,7 +201,7 @@ class Shell:
             return
         if self.name == "plant":
             epoch = epoch_in(START_DELAY_S)
-            self.node.status(self.run, self.name, "start", repr(epoch))
+            self.status("start", repr(epoch))
         else:
             epoch = None
             while epoch is None:
@@ -218,6 +237,10 @@ class Shell:
                 per[reason] = per.get(reason, 0) + n
         return {k: v for k, v in out.items() if v}
 
+    def status(self, state: str, message: str = "", t: float = 0.0) -> None:
+        """A Status on ctl/<name> (start, serving, ...; `done` says the end-of-run report)."""
+        self.node.status(self.run, self.name, state, message, t=t)
+
     def progress(self, t: float, message: str = "") -> None:
         self.node.status(self.run, self.name, "running", message, t=t, stamp_ns=0, drop=not self.lockstep)
 
@@ -230,14 +253,21 @@ class Shell:
         t_ns = to_ns(self.clock.now())
         for part in reports.split(self.name, columns, rows, t_ns):
             pub.put(part, t_ns)
-        if not self.args.ack_reports:
-            return
+        if self._acks is not None and not await self.confirmed():
+            logging.getLogger(self.name).warning("the launcher did not confirm the %s report", suffix)
+
+    async def confirmed(self) -> bool:
+        """With --ack-reports: wait up to REPORT_ACK_S for the launcher to say it has this service's last report
+        (a session closed right after a put may not have sent it). Without: a pause for the put to leave."""
+        if self._acks is None:
+            await asyncio.sleep(0.1)
+            return True
         deadline = wall_seconds() + REPORT_ACK_S
         while (left := deadline - wall_seconds()) > 0:
             item = await self._acks.recv_timeout(left)
             if item is not None and item.msg.state == "received" and item.msg.message == self.name:
-                return
-        logging.getLogger(self.name).warning("the launcher did not confirm the %s report", suffix)
+                return True
+        return False
 
     def put_faults(self, pub: CountingPub, faults: list) -> None:
         for f in faults:
@@ -245,17 +275,17 @@ class Shell:
             pub.put(f, f.stamp_ns)
 
     def done(self, extra: dict | None = None) -> None:
+        """The done status: what this service published, refused and used; `extra` adds or overrides entries."""
         use = resource.getrusage(resource.RUSAGE_SELF)  # all threads, zenoh's included
         self.phases.setdefault("loop_end", wall_seconds())
         self.flush_taps()
         self.phases["done"] = wall_seconds()
         body = {"published": self.published, "bad": self.node.bad_counts,
                 "rejected": self.rejected(),
-                "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": self.phases, "cpus": placement.current(),
-                **(extra or {})}
-        if not self.lockstep:
+                "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": self.phases, "cpus": placement.current()}
+        if not self.lockstep and not self.observer:
             body["deadline_misses"] = self.deadline_misses
-        self.node.status(self.run, self.name, "done", json.dumps(body), t=self.clock.now())
+        self.status("done", json.dumps({**body, **(extra or {})}), t=self.clock.now())
 
 
 def _raise_priority() -> None:
@@ -330,26 +360,35 @@ async def recv_valid(shell: Shell, sub: Subscription, what: str, cls, seq: int |
 
 
 def main_for(name: str, doc: str, body) -> None:
-    """Entry point of a service: parse, open the node, run `body(shell)`, report errors as one line."""
-    args = parser(name, doc).parse_args()
+    """Entry point of a flight service: parse its command line, then `run`."""
+    run(name, parser(name, doc).parse_args(), body)
+
+
+def run(name: str, args, body, observer: bool = False) -> None:
+    """Open the node, run `body(shell)` and end the process: exit with the code `body` returns (0 for None); a bad
+    option, address or credential is one line and exit 2, a stalled peer exit 3, a stop 143 (Ctrl-C: 130 for an
+    observer, as every command)."""
     args.t_main = wall_seconds()  # this service's modules are imported
     logging.basicConfig(level=logging.INFO, format=f"{name}: %(levelname)s %(message)s")
 
     async def amain():
         async with Node(config_from_args(args, name), name=name) as node:
-            shell = Shell(name, args, node)
+            shell = Shell(name, args, node, observer)
             try:
-                await body(shell)
+                return await body(shell)
             except Exception as exc:
                 node.status(args.run, name, "error", f"{type(exc).__name__}: {exc}")
                 raise
 
     try:
-        run_service(amain)
-    except (asyncio.CancelledError, KeyboardInterrupt):  # SIGTERM or Ctrl-C: the session is closed; go now
+        code = run_service(amain)
+    except asyncio.CancelledError:  # SIGTERM: the session is closed; go now
         sys.stderr.flush()
         os._exit(143)
-    except (OptionError, SecurityError) as exc:
+    except KeyboardInterrupt:
+        sys.stderr.flush()
+        os._exit(130 if observer else 143)
+    except (UsageError, SecurityError) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         raise SystemExit(2)
     except Stalled as exc:
@@ -359,7 +398,7 @@ def main_for(name: str, doc: str, body) -> None:
     # threads take up to a second to wind down, the run's critical path at the end).
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(0)
+    os._exit(code or 0)
 
 
-__all__ = ["Shell", "main_for", "recv", "recv_valid", "wall_seconds", "SERVICES"]
+__all__ = ["Shell", "main_for", "run", "add_run_args", "recv", "recv_valid", "wall_seconds", "SERVICES"]

@@ -10,12 +10,13 @@ import threading
 
 import foxglove
 
+from services.usage import UsageError
 from services.viewer.schemas import schema_bytes
 
 BACKLOG = 1024  # messages per client (foxglove-sdk's default)
 
 
-class AddressError(ValueError):
+class AddressError(UsageError, ValueError):
     """A bad --live value; the message names the option."""
 
 

@@ -23,24 +23,17 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
-import logging
 import os
-import resource
 import sys
-
-import zenoh
 
 from services import graph
 from services import messages
 from services.clock import wall_seconds
-from services.mesh.node import Node, run_service
-from services.mesh.shell import load_options
+from services.mesh.node import Node
+from services.mesh.shell import add_run_args, run
 from services.mesh.tap import untap
-from services.mesh.zconfig import add_zenoh_args, config_from_args
-from services.options import OptionError
 from services.viewer.core import CHANNELS, ViewCore
-from services.viewer.server import AddressError, LiveServer, parse_address
+from services.viewer.server import LiveServer, parse_address
 
 ME = "viewer"
 SERVING = "serving"
@@ -64,12 +57,13 @@ NICE = 10  # on a busy machine the flight's processes go first; the view may lag
 class Feed:
     """Ring-buffer subscribers on the core's keys, declared only while wanted."""
 
-    def __init__(self, node: Node, run: str, suffixes: list[str], ring: int):
+    def __init__(self, node: Node, run: str, suffixes: list[str], ring: int, rejected):
         self.node = node
         self.ring = ring
         self.run = run
         self.prefix = messages.key(run, "")
         self.suffixes = suffixes
+        self.rejected = rejected  # a tap's refused entries (services/mesh/tap.py), in the viewer's done report
         self._subs: list[tuple[str, object]] = []
         self._last_seq: dict[str, int] = {}
         self.overwritten: dict[str, int] = {}
@@ -85,28 +79,23 @@ class Feed:
         self._last_seq.clear()  # a gap across an idle period is not a drop
         for s in self.suffixes:
             cap = RING_FAULTS if s in FAULT_KEYS else self.ring
-            z = self.node.session.declare_subscriber(messages.key(self.run, s), zenoh.handlers.RingChannel(cap))
-            self._subs.append((s, z))
+            self._subs.append((s, self.node.ring(messages.key(self.run, s), cap)))
 
     def undeclare(self) -> None:
         subs, self._subs = self._subs, []
-        for _s, z in subs:
-            z.undeclare()
+        for _s, sub in subs:
+            sub.undeclare()
 
     def drain(self):
         """(suffix, Received) of everything in the rings, key by key; bad payloads are counted by the node. A tap
         (sim clock) is unpacked into its keys, each thinned to the ring's size as if it had its own ring."""
         out = []
-        convert = self.node._convert
-        for suffix, z in self._subs:
+        for suffix, sub in self._subs:
             tap = suffix in TAP_KEYS
             got: dict[str, list] = {}
-            while (sample := z.try_recv()) is not None:
-                item = convert(sample, True)
-                if item is None:
-                    continue
+            for item in sub.drain():
                 if tap:
-                    for it in untap(item, self.prefix, self.node.rejected):
+                    for it in untap(item, self.prefix, self.rejected):
                         got.setdefault(it.key[len(self.prefix):], []).append(it)
                 else:
                     got.setdefault(suffix, []).append(item)
@@ -174,63 +163,79 @@ class EndOfRun:
         return None
 
 
-async def serve(args, server: LiveServer, core: ViewCore, clock: str, tapped: bool = False) -> dict:
-    """`tapped`: the flight sends the logger its data keys in Tap batches (sim clock with a logger); the view
-    reads those rather than add a subscriber on the lockstep's critical path."""
-    run = args.run
-    async with Node(config_from_args(args, ME), name=ME) as node:
-        keys = core.keys()
-        faults = Feed(node, run, [k for k in keys if k in FAULT_KEYS], RING_FAULTS)
-        data = [k for k in keys if k not in FAULT_KEYS and not (tapped and k in graph.TAPPED)]
-        feed = Feed(node, run, data + (list(TAP_KEYS) if tapped else []), RING_SIM if clock == "sim" else RING_WALL)
-        duty = Duty(clock == "sim")
-        ctl = node.subscribe(messages.key(run, graph.ctl("*")))
-        end = EndOfRun([s for s in args.expect.split(",") if s], wall_seconds())
-        url = f"ws://{server.host}:{server.port}"
-        next_ready = 0.0
-        idle_since = None
-        log = server.log
-        feed_core = core.feed
-        errors = 0
-        try:
-            while True:
-                now = wall_seconds()
-                for item in ctl.drain():
-                    end.on_status(item.msg, now)
-                reason = end.over(now)
-                if reason:
-                    break
-                if not end.plant_heard and now >= next_ready:
-                    node.status(run, ME, SERVING, url)
-                    next_ready = now + READY_PERIOD_S
-                if server.subscribed:
-                    faults.declare()
-                    idle_since = None
-                    if duty.on(now):
-                        feed.declare()
-                    elif feed.declared:  # sim clock, off-phase: take what came, stop the traffic
-                        errors += _pass_on(feed.drain(), feed_core, log, errors)
-                        feed.undeclare()
-                elif faults.declared:
-                    idle_since = idle_since or now
-                    if now - idle_since > IDLE_S:
-                        faults.undeclare()
-                        feed.undeclare()
-                errors += _pass_on(faults.drain() + feed.drain(), feed_core, log, errors)
-                await asyncio.sleep(POLL_S)
-        except asyncio.CancelledError:
-            reason = "cancelled (SIGTERM/Ctrl-C)"
-        errors += _pass_on(faults.drain() + feed.drain(), feed_core, log, errors)  # the flight's last messages
-        faults.undeclare()
-        feed.undeclare()
-        use = resource.getrusage(resource.RUSAGE_SELF)
-        report = {**server.report(), "received": feed.received + faults.received,
-                  "overwritten": {**feed.overwritten, **faults.overwritten}, "sampled_s": round(duty.on_s, 3),
-                  "bad": dict(node.bad_counts), "errors": errors, "reason": reason, "url": url,
-                  "cpu_s": round(use.ru_utime + use.ru_stime, 3)}
-        node.status(run, ME, "done", json.dumps(report))
-        await asyncio.sleep(0.1)  # let the put leave before the session closes
-        return report
+async def serve(shell) -> int:
+    """The viewer's body on its shell (services/mesh/shell.py): the node, options and done report are the shell's;
+    the live server, the rings and the end of the view are the viewer's."""
+    args, opts = shell.args, shell.opts
+    host, port = parse_address(args.live)
+    core = ViewCore(opts.path, opts.run_seconds)
+    server = LiveServer(host, port, {t: (s["title"], s) for t, s in CHANNELS.items()})
+    print(f"{ME}: Foxglove live view on ws://{host}:{server.port}", file=sys.stderr, flush=True)
+    # In sim clock with a logger the flight sends the logger its data keys in Tap batches: the view reads those
+    # rather than add a subscriber on the lockstep's critical path.
+    tapped = shell.lockstep and opts.logger and "logger" in shell.expected
+    try:
+        report = await _view(shell, server, core, tapped)
+    finally:
+        server.close()
+    print(f"{ME}: served {sum(report['served'].values())} messages to {report['clients']} client(s); "
+          f"overwritten {sum(report['overwritten'].values())} ({report['reason']})", file=sys.stderr)
+    return 0
+
+
+async def _view(shell, server: LiveServer, core: ViewCore, tapped: bool) -> dict:
+    node, run = shell.node, shell.run
+    keys = core.keys()
+    faults = Feed(node, run, [k for k in keys if k in FAULT_KEYS], RING_FAULTS, shell.rejections)
+    data = [k for k in keys if k not in FAULT_KEYS and not (tapped and k in graph.TAPPED)]
+    feed = Feed(node, run, data + (list(TAP_KEYS) if tapped else []), RING_SIM if shell.lockstep else RING_WALL,
+                shell.rejections)
+    duty = Duty(shell.lockstep)
+    ctl = node.subscribe(messages.key(run, graph.ctl("*")))
+    end = EndOfRun(shell.expected, wall_seconds())
+    url = f"ws://{server.host}:{server.port}"
+    next_ready = 0.0
+    idle_since = None
+    log = server.log
+    feed_core = core.feed
+    errors = 0
+    try:
+        while True:
+            now = wall_seconds()
+            for item in ctl.drain():
+                end.on_status(item.msg, now)
+            reason = end.over(now)
+            if reason:
+                break
+            if not end.plant_heard and now >= next_ready:
+                shell.status(SERVING, url)
+                next_ready = now + READY_PERIOD_S
+            if server.subscribed:
+                faults.declare()
+                idle_since = None
+                if duty.on(now):
+                    feed.declare()
+                elif feed.declared:  # sim clock, off-phase: take what came, stop the traffic
+                    errors += _pass_on(feed.drain(), feed_core, log, errors)
+                    feed.undeclare()
+            elif faults.declared:
+                idle_since = idle_since or now
+                if now - idle_since > IDLE_S:
+                    faults.undeclare()
+                    feed.undeclare()
+            errors += _pass_on(faults.drain() + feed.drain(), feed_core, log, errors)
+            await asyncio.sleep(POLL_S)
+    except asyncio.CancelledError:
+        reason = "cancelled (SIGTERM/Ctrl-C)"
+    errors += _pass_on(faults.drain() + feed.drain(), feed_core, log, errors)  # the flight's last messages
+    faults.undeclare()
+    feed.undeclare()
+    report = {**server.report(), "received": feed.received + faults.received,
+              "overwritten": {**feed.overwritten, **faults.overwritten}, "sampled_s": round(duty.on_s, 3),
+              "bad": dict(node.bad_counts), "errors": errors, "reason": reason, "url": url}
+    shell.done(report)
+    await shell.confirmed()  # let the put leave before the session closes
+    return report
 
 
 def _pass_on(items, feed_core, log, errors_so_far: int) -> int:
@@ -250,13 +255,8 @@ def _pass_on(items, feed_core, log, errors_so_far: int) -> int:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m services.viewer", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--run", required=True, help="run id: the key prefix rotorlink/<run>/")
-    p.add_argument("--options", required=True, help="JSON options tree written by the launcher")
+    add_run_args(p)  # --run, --options, --out and --barrier-timeout (unused here), --expect, the zenoh ones
     p.add_argument("--live", required=True, metavar="[HOST:]PORT", help="serve Foxglove WebSocket here")
-    p.add_argument("--out", default=".", help="run directory (unused; accepted like every service)")
-    p.add_argument("--expect", default=",".join(graph.SERVICES), help="the flight services whose end ends the view")
-    p.add_argument("--barrier-timeout", type=float, default=30.0, help="accepted like every service; unused")
-    add_zenoh_args(p)
     return p
 
 
@@ -266,25 +266,5 @@ def main(argv=None) -> int:
         os.nice(NICE)
     except OSError:
         pass
-    logging.basicConfig(level=logging.INFO, format=f"{ME}: %(levelname)s %(message)s")
-    try:
-        opts = load_options(args.options)
-        host, port = parse_address(args.live)
-        core = ViewCore(opts.path, opts.run_seconds)
-        server = LiveServer(host, port, {t: (s["title"], s) for t, s in CHANNELS.items()})
-    except (OptionError, AddressError) as exc:
-        print(f"{ME}: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"{ME}: Foxglove live view on ws://{host}:{server.port}", file=sys.stderr, flush=True)
-    try:
-        tapped = opts.clock == "sim" and opts.logger and "logger" in args.expect.split(",")
-        report = run_service(lambda: serve(args, server, core, opts.clock, tapped))
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        server.close()
-    print(f"{ME}: served {sum(report['served'].values())} messages to {report['clients']} client(s); "
-          f"overwritten {sum(report['overwritten'].values())} ({report['reason']})", file=sys.stderr)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)  # as the other services: skip the interpreter's teardown of zenoh's and the server's threads
+    run(ME, args, serve, observer=True)  # ends the process (services/mesh/shell.py)
+    return 0
