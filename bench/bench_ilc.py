@@ -27,15 +27,25 @@ PERIOD = 100.0
 LAPS = 8
 WIND = "wind-field"
 PLUGIN = "tests.helpers.wind_plugin:PathWind"  # the stand-in used before wind-field was in
-LINKS = {"clean": {}, "lossy": {"jitter": 0.2, "loss": 10.0}}
+ORACLE = "turbulence"  # the oracle of wind-field+turbulence: the same gusts (their own seeded stream), no field
 
 
-def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturbance: str) -> dict:
+def links() -> dict:
+    """The benchmark's links (services/benchmark/default.toml): lossy is 0.2 s jitter and Gilbert-Elliott loss,
+    10 % of the time in the state that loses every message."""
+    import tomllib
+
+    with open(os.path.join(ROOT, "services", "benchmark", "default.toml"), "rb") as f:
+        return tomllib.load(f)["links"]
+
+
+def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturbance: str,
+             oracle: bool = False) -> dict:
     import services
 
     keywords = {"controller": method, "delay": delay, "seed": seed, "duration": PERIOD * laps,
-                "disturbance_model": disturbance, **LINKS[link]}
-    sets = {"circle.period": PERIOD}
+                "disturbance_model": disturbance}
+    sets = {"circle.period": PERIOD, **links()[link]}
     if disturbance == PLUGIN:
         sets["plugin.disturbance.period"] = PERIOD
     f = services.fly("circle", set=sets, **keywords)
@@ -48,11 +58,15 @@ def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturb
         per_lap.append([float(np.max(np.abs(ex[m]))) * 100, float(np.max(np.abs(ey[m]))) * 100])
     row = {"method": method, "delay": delay, "link": link, "seed": seed, "disturbance": disturbance,
            "lap_max_cm": per_lap}
+    if disturbance == ORACLE and oracle:
+        row["disturbance"] = "wind-field+turbulence oracle"
     ilc = f.summary.get("rct", {}).get("ilc")
     if ilc is not None:
         row["margin"] = ilc["margin"]
-        row["map"] = ilc["map"]
-    if method == "pd" and seed == 0:  # the error PD leaves along the last lap: the true rebuilt disturbance
+        row["rho"] = ilc["rho"]
+        if seed == 1:
+            row["map"] = ilc["map"]
+    if method == "pd" and seed == 1:  # the error PD leaves along the last lap: the true rebuilt disturbance
         m = t >= (laps - 1) * PERIOD
         row["pd_last_lap"] = {"phase_s": (t[m] - (laps - 1) * PERIOD)[::5].round(3).tolist(),
                               "e": np.column_stack([ex[m], ey[m]])[::5].round(6).tolist()}
@@ -79,7 +93,24 @@ def table(rows: list) -> str:
         name = {PLUGIN: "path wind (stand-in)"}.get(k[0], k[0])
         out.append(f"| {name} | {k[1]} | {k[2]:g} s | {k[3]} | {len(rs)} | {late[0]:.2f} / {late[1]:.2f} | "
                    f"{' '.join(f'{v:.2f}' for v in per_lap)} | {'yes' if mono else 'no'} |")
+    ratios = []
+    for k in sorted(cells):
+        o = cells.get(("wind-field+turbulence oracle", *k[1:]))
+        if k[0] != "wind-field+turbulence" or o is None:
+            continue
+        seeds = sorted({r["seed"] for r in cells[k]} & {r["seed"] for r in o})
+        late = {r["seed"]: np.array(r["lap_max_cm"])[3:].max() for r in cells[k]}
+        ref = {r["seed"]: np.array(r["lap_max_cm"])[3:].max() for r in o}
+        worst = max(late[s] / ref[s] for s in seeds)
+        ratios.append(f"| {k[1]} | {k[2]:g} s | {k[3]} | {len(seeds)} | {worst:.2f} |")
+    if ratios:
+        out += ["", "| wind-field+turbulence against its oracle: method | delay each way | link | seeds | "
+                "worst seed's max from lap 4 over the oracle's (worse axis) |", "|---|---:|---|---:|---:|", *ratios]
     return "\n".join(out)
+
+
+def _fly(args):
+    return fly_cell(*args)
 
 
 def figures(rows: list, out: str, disturbance: str) -> list:
@@ -137,10 +168,12 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default="ilc,rct-da,pd")
     ap.add_argument("--delays", default="0,1,3")
     ap.add_argument("--links", default="clean,lossy")
-    ap.add_argument("--seeds", default="0,1,2,3,4")
+    ap.add_argument("--seeds", default="1,2,3,4,5")
     ap.add_argument("--laps", type=int, default=LAPS)
     ap.add_argument("--disturbance", default=WIND)
     ap.add_argument("--vibration", action="store_true", help="the paper's vibration instead of the wind field")
+    ap.add_argument("--oracle", action="store_true", help="wind-field+turbulence's oracle: the turbulence alone")
+    ap.add_argument("-j", type=int, default=1, help="flights at a time (2 at most on this machine, under the lock)")
     ap.add_argument("--json", required=True, help="results file, added to by every piece")
     ap.add_argument("--report", action="store_true", help="only print the table from --json")
     ap.add_argument("--figures", default=None, help="write the two figures into this directory")
@@ -148,18 +181,20 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     rows = json.load(open(a.json)) if os.path.exists(a.json) else []
     if not a.report:
-        dist = "vibration" if a.vibration else a.disturbance
-        for method in a.methods.split(","):
-            for delay in (float(d) for d in a.delays.split(",")):
-                for link in a.links.split(","):
-                    for seed in (int(s) for s in a.seeds.split(",")):
-                        row = fly_cell(method, delay, link, seed, a.laps, dist)
-                        rows = [r for r in rows if (key(r), r["seed"]) != (key(row), seed)] + [row]
-                        late = np.array(row["lap_max_cm"])[3:].max(axis=0)
-                        print(f"{method} {delay:g} s {link} seed {seed}: from lap 4 {late[0]:.2f} / {late[1]:.2f} cm",
-                              flush=True)
-                        with open(a.json, "w") as f:
-                            json.dump(rows, f)
+        dist = "vibration" if a.vibration else ORACLE if a.oracle else a.disturbance
+        jobs = [(method, delay, link, seed, a.laps, dist, a.oracle) for method in a.methods.split(",")
+                for delay in (float(d) for d in a.delays.split(",")) for link in a.links.split(",")
+                for seed in (int(s) for s in a.seeds.split(","))]
+        from multiprocessing import Pool
+
+        with Pool(a.j) as pool:
+            for row in pool.imap(_fly, jobs):
+                rows = [r for r in rows if (key(r), r["seed"]) != (key(row), row["seed"])] + [row]
+                late = np.array(row["lap_max_cm"])[3:].max(axis=0)
+                print(f"{row['disturbance']} {row['method']} {row['delay']:g} s {row['link']} seed {row['seed']}: "
+                      f"from lap 4 {late[0]:.2f} / {late[1]:.2f} cm", flush=True)
+                with open(a.json, "w") as f:
+                    json.dump(rows, f)
     print(table(rows))
     if a.doc:
         text = open(a.doc).read()

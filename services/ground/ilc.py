@@ -1,21 +1,28 @@
-"""Iterative learning control across the delayed link (`--controller ilc`): rct-da's ground, plus what it learns
-along the path from every earlier pass. Arimoto, Kawamura & Miyazaki 1984; Bristow, Tharayil & Alleyne, IEEE
-Control Systems 26(3), 2006.
+"""Iterative learning control across the delayed link (`--controller ilc`): rct-da's ground, plus a compensation
+learnt along the path from every earlier pass. Arimoto, Kawamura & Miyazaki 1984; Bristow, Tharayil & Alleyne,
+IEEE Control Systems 26(3), 2006.
 
-A force that repeats at the same place is known a lap ahead, and against a lap a delay of seconds is short. Over
-the bins of the path's phase (t mod its period, one bin per ground sample) the ground keeps two maps:
-- M, the disturbance: the error PD alone would have had, d, rebuilt by rct-da's loop model from each fix and the
-  compensation it echoes; each pass takes map_gain of the new value. It is flown ahead, at the play time, in
-  rct-da's preview, so no prediction and no delay enter it; rct-da's network learns only d - M, what does not
-  repeat (the paper's vibration, turbulence).
-- K, the correction learnt from the true error e (path - fix), K_{j+1} = Q (K_j + L e_j), L = gain with a time
-  lead, Q a zero-phase Gaussian: it takes out what flying M as the compensation leaves (the loop's own lag of it,
-  the loop model's error). d does not depend on the compensation flown (superposition), so neither M nor the
-  network sees K: the lap-to-lap error falls monotonically when max |Q (1 - L G)| < 1 (ilc_config.condition).
-The output is network + M + K at the play time. Learning only from fixes flown with this ground's compensation
-(comp = 1) on its path; a pass whose error grows past diverge_ratio stops or leaks K; the maps are checkpointed
-(services/ground/checkpoint.py) and reported in the summary. A path without a period has no passes: only M is
-learnt, over a grid of position (a place visited again after REVISIT_S). Pure core: no I/O, no clock.
+A force that repeats at the same place is known a pass ahead, and against a pass a delay of seconds is short.
+Over the bins of the path's phase (t mod its period, one bin per ground sample) the ground learns K, the
+compensation to fly there, from the true error e = path - fix of the passes before:
+
+    K_{j+1} = C_j + gain Q L e_j
+
+C_j the compensation flown in pass j (K_j when K alone is flown), L the loop model's regularised inverse, Q a
+zero-phase Gaussian (the learnt band). K is flown ahead at its play time in rct-da's preview, so the loop from K
+to the error never passes through the link: a delay costs it nothing. What limits it is a force that depends on
+where the helicopter is: a wind field's gradient is as stiff as the position loop, so the loop the learning sees
+is up to about twice as stiff or 0.65 as stiff as the model's, bin by bin (docs/ilc.md).
+
+rct-da's network, the feedback across the round trip, learns what does not repeat: the rebuilt disturbance d less
+its map over the phase, M. A repeat test weighs the two: rho, the rms of d less the map of the passes before over
+the rms of d, over all passes (about 0.3 for the wind field, 1.15 or more for a force that does not repeat). K's
+share w is 1 at rho <= repeat_low and 0 at >= repeat_high; the output is (1 - w) N + w K at the play time, so where
+the disturbance does not repeat the ground is rct-da. Learning only from fixes flown with
+this ground's compensation (comp = 1) on its path; a pass whose error grows past diverge_ratio stops or leaks K;
+the maps are checkpointed (services/ground/checkpoint.py) and reported in the summary. A path without a period
+has no passes: M is learnt over a grid of position (a place visited again after REVISIT_S) and flown. Pure core:
+no I/O, no clock.
 """
 from __future__ import annotations
 
@@ -30,7 +37,8 @@ from .rct_da import RCTDA, GroundCoreDA
 
 GAP_BINS = 20  # fixes lost in a row up to this many: their bins of the map are filled by a line (a hole is a spike)
 REVISIT_S = 10.0  # a cell of the position map left this long ago is visited again (a new pass)
-STATE_VERSION = 1
+STATE_VERSION = 2
+DECIDE = 0.05  # the repeat test is first made this far into the first pass over the map
 
 
 class PhaseMap:
@@ -91,40 +99,62 @@ class ILC(RCTDA):
         self.period = period_of(path)
         if self.period is not None:
             self.phase = PhaseMap(self.period, sample_dt)
-            self.lead_s, self.condition, self.q = design_law(c, self.model, self.phase.bin_s, self.period)
-            self.lead_bins = int(round(self.lead_s / self.phase.bin_s))
+            self.lead_s, self.condition, self.taps = design_law(c, self.model, self.phase.bin_s, self.period)
             n = self.phase.n
-            self.M = np.zeros((n, 2))
-            self.K = np.zeros((n, 2))
-            self.Kp = np.zeros((n, 2))  # K as flown in the latest pass, bin by bin
-            self.E = np.zeros((n, 2))  # the error of the latest pass
-            self.ts = np.full(n, -np.inf)  # when each bin of E / Kp was taken
+            self.M = np.zeros((n, 2))  # the rebuilt disturbance d over the phase (m)
+            self.K = np.zeros((n, 2))  # the learnt compensation (m)
+            self.E, self.C = np.zeros((n, 2)), np.zeros((n, 2))  # this pass's error and compensation flown (m)
+            self.E0, self.C0 = np.zeros((n, 2)), np.zeros((n, 2))  # the pass before's
+            self.ts, self.ts0 = np.full(n, -np.inf), np.full(n, -np.inf)  # when each bin of them was taken
             self.seen = np.zeros(n, bool)
             self.space = None
         else:
-            self.phase, self.lead_s, self.condition, self.q, self.lead_bins = None, 0.0, 0.0, np.ones(1), 0
+            self.phase, self.lead_s, self.condition, self.taps = None, 0.0, 0.0, np.ones(1)
             self.space = SpaceMap(c.cell, c.map_gain)
-        self._t_map = None  # when the map enters the output (blend_s from then)
+        self.rho = math.inf  # the repeat test: rms change of d pass to pass over its rms (inf: not known yet)
+        self._t_map = None  # when the learnt part enters the output (blend_s from then)
         self._frontier = None  # K is updated up to this time of the latest pass
-        self.passes: dict[int, list] = {}  # pass -> [sum e^2 (2), fixes, max |e| (2)]
+        self.passes: dict[int, list] = {}  # pass -> [sum e^2 (2), fixes, max |e| (2), sum |d - M|^2, sum |d|^2]
         self.frozen = False
         self.leaking = False
         self.events: list[str] = []
         self._settle_until = -math.inf
         self._last = None  # (t, d) of the last fix learnt from
         self._t_at = 0.0  # when the output of this sample will be flown
+        self._ca = np.zeros(2)  # the compensation the fix being learnt from was flown with
         self._r, self._rv, self._r_prev = np.zeros(2), np.zeros(2), None  # the low-passed residual
         self._respawned = False
+        self._wk, self._wn = 0.0, 0.0  # K's and the network's share of the output, each moved over blend_s
 
     # -- the maps -------------------------------------------------------------------------------------------
 
+    def repeat_weight(self) -> float:
+        """K's share of the output from the repeat test: 1 at rho <= repeat_low (the disturbance repeats), 0 at
+        >= repeat_high; 1 until the test has been made (the first pass over the map)."""
+        c = self.ilc
+        if c.net_weight >= 0:
+            return 1.0 - c.net_weight
+        if self.rho == math.inf:
+            return 1.0
+        return min(max((c.repeat_high - self.rho) / (c.repeat_high - c.repeat_low), 0.0), 1.0)
+
+    def _targets(self, t: float) -> tuple[float, float]:
+        """(K's, the network's) share of the output at t. Before the first pass is in nothing is flown but PD
+        (the network learns meanwhile: d does not depend on what is flown), and the network only once the
+        repeat test has been made."""
+        if self._t_map is None or t < self._t_map:
+            return 0.0, 0.0
+        wk = self.repeat_weight()
+        known = self.rho != math.inf or self.ilc.net_weight >= 0
+        return wk, (1.0 - wk) if known else 0.0
+
     def _weight(self, t: float) -> float:
-        if self._t_map is None:
-            return 0.0
-        return 1.0 if self.ilc.blend_s == 0 else min(max((t - self._t_map) / self.ilc.blend_s, 0.0), 1.0)
+        """K's share as flown (what the network is not to learn, of the map M)."""
+        return self._wk
 
     def map_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The learnt disturbance M at t (m) and its rate (m/s), as flown (weighted in over blend_s)."""
+        """The learnt disturbance M at t (m) and its rate (m/s): over the phase (what the network is not to
+        learn) or, without a period, over position (flown)."""
         w = self._weight(t)
         if w == 0.0:
             return np.zeros(2), np.zeros(2)
@@ -148,7 +178,7 @@ class ILC(RCTDA):
     def _repeating_removed(self, t_fix: float, d, dv, e, learn: bool):
         m, rate = self.map_at(t_fix)
         r, rv = d - m, dv - rate
-        if self.ilc.residual_share > 0 and self._t_map is not None and learn:
+        if self.ilc.residual_share > 0 and self._weight(t_fix) > 0 and learn:
             # What does not repeat is slow or it cannot be fed back across the round trip: low-pass it over
             # residual_share x the horizon before the network predicts it over that horizon.
             tau = self.ilc.residual_share * max(self._t_at - t_fix, self.dt)
@@ -165,14 +195,17 @@ class ILC(RCTDA):
 
     def _learn(self, t: float, d: np.ndarray, e: np.ndarray) -> None:
         c = self.ilc
-        self._count(t, e)
         if self.phase is None:
+            self._count(t, e, 0.0, 0.0)
             (x, y, _), _, _ = self.path.sample(t)
             self.space.learn(self.space.key(x, y), d, t)
             if self._t_map is None:
                 self._t_map = t + REVISIT_S
             return
         b = self.phase.index(t)
+        # The repeat test: d against the map of the passes before, at this bin, before the map moves.
+        self._count(t, e, float(np.sum((d - self.M[b]) ** 2)) if self.seen[b] else 0.0,
+                    float(np.sum(d * d)) if self.seen[b] else 0.0)
         last, self._last = self._last, (t, d)
         gap = 0 if last is None else int(round((t - last[0]) / self.phase.bin_s))
         if not 1 < gap <= GAP_BINS:
@@ -186,14 +219,12 @@ class ILC(RCTDA):
             else:
                 self.M[bi], self.seen[bi] = v, True
         if self._t_map is None:
-            self._t_map = t + self.period
-        t_k = self._t_map + self.ilc.blend_s + self.ilc.k_after * self.period
-        if t < t_k:
-            return  # K learns once the map has settled over whole passes: the error then changes only with K
-        ramp = 1.0 if self.ilc.blend_s == 0 else min((t - t_k) / self.ilc.blend_s, 1.0)  # no step where it begins
-        self.E[b], self.Kp[b], self.ts[b] = ramp * e, self.K[b], t
-        half = (len(self.q) - 1) // 2
-        until = t - (half + self.lead_bins) * self.phase.bin_s
+            self._t_map = t + self.period * (1.0 + c.k_after)
+        if t - self.ts[b] > 0.5 * self.period:  # the first fix of this pass at the bin: the last pass's moves back
+            self.E0[b], self.C0[b], self.ts0[b] = self.E[b], self.C[b], self.ts[b]
+        self.E[b], self.C[b], self.ts[b] = e, self._ca, t
+        half = (len(self.taps) - 1) // 2
+        until = t - half * self.phase.bin_s
         if self._frontier is None:
             self._frontier = until - self.phase.bin_s
         steps = min(int(round((until - self._frontier) / self.phase.bin_s)), self.phase.n)
@@ -203,31 +234,46 @@ class ILC(RCTDA):
             self._frontier += steps * self.phase.bin_s
 
     def _update_bin(self, t_u: float, now: float) -> None:
-        """K at the bin of t_u for the next pass: Q (Kp + gain E led by lead_bins), over the bins of this pass."""
+        """K at the bin of t_u for the next pass: the compensation flown there this pass + the taps over this
+        pass's error around it. With K alone flown that is K + (...); with the network flown, K is what
+        would have done better than it."""
         n, b = self.phase.n, self.phase.index(t_u)
         if self.frozen:
             if self.leaking:
                 self.K[b] *= 0.5
             return
-        half = (len(self.q) - 1) // 2
+        half = (len(self.taps) - 1) // 2
         idx = (b + np.arange(-half, half + 1)) % n
-        led = (idx + self.lead_bins) % n
         fresh = now - self.ts < 0.5 * self.period
-        # A bin without a fix this pass (loss, an outage, not learnt from) counts as no change there.
-        kp = np.where(fresh[idx, None], self.Kp[idx], self.K[idx])
-        err = np.where(fresh[led, None], self.E[led], 0.0)
-        self.K[b] = np.clip(self.q @ (kp + self.ilc.gain * err), -self.ilc.max_output, self.ilc.max_output)
+        # A bin without a fix this pass (loss, an outage, not learnt from) counts as no error there.
+        err = np.where(fresh[idx, None], self.E[idx], 0.0)
+        step = self.taps @ err
+        base = self.C[b] if fresh[b] else self.K[b]
+        self.K[b] = np.clip(base + step, -self.ilc.max_output, self.ilc.max_output)
 
-    def _count(self, t: float, e: np.ndarray) -> None:
-        """Per pass: the error's sum of squares, fixes and max per axis; the divergence check at a new pass."""
+    def _count(self, t: float, e: np.ndarray, dm2: float, d2: float) -> None:
+        """Per pass: the error's sum of squares, fixes and max per axis, and the repeat test's sums; at a new
+        pass the divergence check and the repeat test of the pass that ended."""
         j = int(t // self.period) if self.period else 0
         if j not in self.passes:
             self._check(j - 1, j - 2)
-            self.passes[j] = [np.zeros(2), 0, np.zeros(2)]
+            self._repeat(j - 1)
+            self.passes[j] = [np.zeros(2), 0, np.zeros(2), 0.0, 0.0]
         p = self.passes[j]
         p[0] += e * e
         p[1] += 1
         p[2] = np.maximum(p[2], np.abs(e))
+        p[3] += dm2
+        p[4] += d2
+        if self.rho == math.inf and p[4] > 0 and p[1] > DECIDE * (self.phase.n if self.phase else 1):
+            self._repeat(j)  # the first pass over the map: decide within it, not a pass late
+
+    def _repeat(self, j: int) -> None:
+        """rho over every pass over the map up to j (sums of squares): one pass's is noisy."""
+        dm2 = sum(p[3] for i, p in self.passes.items() if i <= j)
+        d2 = sum(p[4] for i, p in self.passes.items() if i <= j)
+        if d2 > 0:
+            self.rho = math.sqrt(dm2 / d2)
 
     def _check(self, j: int, before: int) -> None:
         if self.frozen or j not in self.passes or before not in self.passes:
@@ -242,23 +288,37 @@ class ILC(RCTDA):
 
     def rms(self, j: int) -> float:
         """The worse axis's rms error (m) over the fixes learnt from in pass j."""
-        s, n, _ = self.passes[j]
+        s, n = self.passes[j][0], self.passes[j][1]
         return float(np.sqrt(np.max(s) / max(n, 1)))
 
     # -- what is sent ---------------------------------------------------------------------------------------
 
     def observe(self, fix, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
         self._t_at = t_at
+        self._ca = self.applied(fix, t_fix)
         if self._respawned and self._t_model is None:
             self._resume_model(fix, t_fix)
+        if self.ilc.net_weight == 0:  # no network: only the loop model and the maps learn
+            self.predicted(fix, t_fix, e, edot, t_at, learn)
+            return
         super().observe(fix, t_fix, e, edot, t_at, xd, vd, ad, learn)
 
     def output(self, t_at: float, xd, vd, ad, period: float):
-        cn, rate = super().output(t_at, xd, vd, ad, period)
-        m, mr = self.map_at(t_at)
+        lim, rlim = self.ilc.max_output, self.config.max_rate
+        if self.ilc.net_weight == 0:
+            cn, rate = np.zeros(2), np.zeros(2)
+        else:
+            cn, rate = super().output(t_at, xd, vd, ad, period)
+        step = 1.0 if self.ilc.blend_s == 0 else period / self.ilc.blend_s
+        wk, wn = self._targets(t_at)
+        self._wk += min(max(wk - self._wk, -step), step)
+        self._wn += min(max(wn - self._wn, -step), step)
+        if self.phase is None:  # over position: the map of d is flown beside the network
+            m, mr = self.map_at(t_at)
+            return np.clip(cn + m, -lim, lim), np.clip(rate + mr, -rlim, rlim)
         k, kr = self.correction_at(t_at)
-        lim = self.ilc.max_output
-        return np.clip(cn + m + k, -lim, lim), np.clip(rate + mr + kr, -self.config.max_rate, self.config.max_rate)
+        return (np.clip(self._wn * cn + self._wk * k, -lim, lim),
+                np.clip(self._wn * rate + self._wk * kr, -rlim, rlim))
 
     # -- respawn ---------------------------------------------------------------------------------------------
 
@@ -271,7 +331,7 @@ class ILC(RCTDA):
         self.model.z[4:6] = (fix.vx + rate[0], fix.vy + rate[1])
         self._settle_until = t_fix + self.ilc.settle_s
 
-    ARRAYS = ("M", "K", "Kp", "E", "ts", "seen")
+    ARRAYS = ("M", "K", "E", "C", "E0", "C0", "ts", "ts0", "seen")
 
     def map_state(self) -> dict:
         """What a respawned ground needs to resume with the learnt maps (plain numbers and lists)."""
@@ -284,8 +344,9 @@ class ILC(RCTDA):
             arrays = {a: getattr(self, a).tolist() for a in self.ARRAYS}
         return {"version": STATE_VERSION, "bins": self.phase.n if self.phase else 0, "arrays": arrays,
                 "cells": cells, "t_map": self._t_map, "frontier": self._frontier, "t_start": self._t_start,
+                "rho": None if self.rho == math.inf else self.rho, "weights": [self._wk, self._wn],
                 "frozen": self.frozen, "leaking": self.leaking, "events": list(self.events),
-                "passes": {str(j): [p[0].tolist(), p[1], p[2].tolist()] for j, p in self.passes.items()}}
+                "passes": {str(j): [p[0].tolist(), p[1], p[2].tolist(), p[3], p[4]] for j, p in self.passes.items()}}
 
     def load_map(self, state: dict) -> None:
         """Resume from map_state(); ValueError (what is wrong) unless it fits this ground and is finite."""
@@ -294,15 +355,15 @@ class ILC(RCTDA):
         n = self.phase.n if self.phase else 0
         if state.get("bins") != n:
             raise ValueError(f"ilc map: {state.get('bins')!r} bins, expected {n}")
-        scalars = (state["t_map"], state["frontier"], state["t_start"])
+        scalars = (state["t_map"], state["frontier"], state["t_start"], state["rho"])
         if not all(v is None or (isinstance(v, (int, float)) and math.isfinite(v)) for v in scalars):
             raise ValueError(f"ilc map: times {scalars!r} not finite numbers")
-        passes = {int(j): [np.array(p[0], float), int(p[1]), np.array(p[2], float)]
+        passes = {int(j): [np.array(p[0], float), int(p[1]), np.array(p[2], float), float(p[3]), float(p[4])]
                   for j, p in state["passes"].items()}
         arrays = {}
         for a in (self.ARRAYS if self.phase else ()):
             v = np.asarray(state["arrays"].get(a), dtype=bool if a == "seen" else float)
-            if v.shape != getattr(self, a).shape or (a not in ("ts", "seen") and not np.isfinite(v).all()):
+            if v.shape != getattr(self, a).shape or (a not in ("ts", "ts0", "seen") and not np.isfinite(v).all()):
                 raise ValueError(f"ilc map: {a} not {getattr(self, a).shape} finite numbers")
             arrays[a] = v
         for a, v in arrays.items():
@@ -311,7 +372,9 @@ class ILC(RCTDA):
             for k, old, cur, t in state.get("cells", []):
                 self.space.cells[tuple(k)] = [None if old is None else np.array(old, float), np.array(cur, float),
                                               float(t)]
-        self._t_map, self._frontier, self._t_start = scalars
+        self._t_map, self._frontier, self._t_start = scalars[:3]
+        self.rho = math.inf if scalars[3] is None else float(scalars[3])
+        self._wk, self._wn = (float(v) for v in state["weights"])
         self.frozen, self.leaking = bool(state["frozen"]), bool(state["leaking"])
         self.events = [str(e) for e in state["events"]]
         self.passes = passes
@@ -320,10 +383,14 @@ class ILC(RCTDA):
     def report(self) -> dict:
         out = super().report()
         passes = [{"pass": j, "fixes": p[1], "rms_cm": round(self.rms(j) * 100, 4),
-                   "max_cm": [round(float(x) * 100, 4) for x in p[2]]} for j, p in sorted(self.passes.items())]
+                   "max_cm": [round(float(x) * 100, 4) for x in p[2]],
+                   "rho": round(math.sqrt(p[3] / p[4]), 4) if p[4] > 0 else None}
+                  for j, p in sorted(self.passes.items())]
         ilc = {"period_s": self.period, "gain": self.ilc.gain, "lead_s": self.lead_s, "q_sigma": self.ilc.q_sigma,
-               "condition": round(self.condition, 6), "margin": round(1.0 - self.condition, 6),
-               "frozen": self.frozen, "events": self.events, "passes": passes}
+               "stiffness": self.ilc.stiffness, "condition": round(self.condition, 6),
+               "margin": round(1.0 - self.condition, 6), "rho": None if self.rho == math.inf else round(self.rho, 4),
+               "repeat_weight": round(self.repeat_weight(), 4), "frozen": self.frozen, "events": self.events,
+               "passes": passes}
         if self.phase is not None:  # the learnt maps, to plot against the true force
             ilc["map"] = {"phase_s": [round(i * self.phase.bin_s, 6) for i in range(self.phase.n)],
                           "m": np.round(self.M, 7).tolist(), "k": np.round(self.K, 7).tolist()}

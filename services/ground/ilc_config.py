@@ -1,10 +1,12 @@
 """Options of the iterative learning control, `[ilc]`, and its convergence condition (torch-free: reading options
 does not import torch). Its delay estimator, preview and network are rct-da's (`[rct_da]`, `[rct]`).
 
-The learning law, per pass over the same place, is K_{j+1} = Q (K_j + L e_j) with L = gain x a time lead: the
-lap-to-lap error then falls monotonically when max over the lap's frequencies of |Q (1 - L G)| < 1, G the loop
-model's gain from C_N to position (services/ground/loop_model.py). `condition` computes it; `check` refuses at
-start a gain beyond it, naming the option and the margin (docs/ilc.md).
+The learning law, per pass over the same place, is K_{j+1} = C_j + gain Q L e_j: C_j the compensation flown in
+pass j (K_j when K alone is flown), L the loop model's regularised inverse (services/ground/loop_model.py), Q a
+zero-phase Gaussian. The error then falls monotonically over the learnt
+band when |1 - gain Q L G_s| < 1 there, G_s the loop's gain with a field whose gradient is within +-stiffness
+(the force then depends on where the helicopter is: G_s = G / (1 - s G_F), G_F the loop's compliance).
+`condition` computes it; `check` refuses at start a gain beyond it, naming the option and the margin (docs/ilc.md).
 """
 from __future__ import annotations
 
@@ -16,38 +18,50 @@ import numpy as np
 from services.plant.params import check_numbers
 
 LEAD_MAX_S = 2.0  # the longest lead the automatic choice tries
+BAND_Q = 0.5  # the learnt band: the frequencies where Q passes at least half
+REG = 0.05  # Tikhonov term of the loop's inverse: L = conj(G) / (|G|^2 + REG), so a tiny G is not inverted
 
 
-_NON_NEGATIVE = ("q_sigma", "blend_s", "settle_s", "diverge_floor", "residual_share", "k_after")
+_NON_NEGATIVE = ("q_sigma", "blend_s", "settle_s", "diverge_floor", "residual_share", "k_after", "stiffness",
+                 "repeat_low")
+_SIGNED = ("net_weight",)
 
 
 @dataclass(frozen=True)
 class ILCConfig:
-    """gain: the learning gain (each pass adds gain x the error, led by `lead`, to the learnt compensation).
-    lead (s): the learning's time lead; -1 = chosen from the loop model (the one that minimises the condition).
-    q_sigma (s): width of the zero-phase Gaussian Q-filter over the path (0 = none): what is faster is not learnt.
-    map_gain: how much of each new pass the map of the rebuilt disturbance takes (the first pass: all of it).
-    blend_s (s): the map enters the output (and leaves the network's target) over this time, so the two do not
-        both compensate while the network lets go.
-    k_after: K learns from this many passes after the map is in (the network lets go of what repeats meanwhile,
-        and an error that changes for that reason is not K's to learn).
+    """gain: the learning gain (each pass adds gain x the inverse-filtered error to the learnt compensation K).
+    lead (s): an extra time lead on the learning; -1 = the one (0..2 s) that minimises the condition.
+    q_sigma (s): width of the zero-phase Gaussian Q-filter on each pass's increment (0 = none): what is faster is
+        not learnt (the learnt band is where Q >= 0.5).
+    stiffness (m/s^2 per m): the largest gradient of a force that depends on where the helicopter is, that the
+        convergence condition must hold for (the wind field's is about 1.4).
+    net_weight: how much of rct-da's network is flown beside K; -1 = from the repeat test (1 when the disturbance
+        does not repeat pass to pass, 0 when it does; K then takes over).
+    repeat_low, repeat_high: the repeat test's thresholds on rho, the rms change of the rebuilt disturbance from
+        one pass to the next over its rms: rho <= low repeats (K flown, network off), >= high does not.
+    map_gain: how much of each new pass the map of the rebuilt disturbance M takes (the first pass: all of it).
+    blend_s (s): the learnt parts enter the output (and leave the network's target) over this time.
+    k_after: K is flown from this many passes after the first.
     diverge_ratio, diverge_floor (m): a pass whose rms error is more than ratio x the previous pass's and above
-        the floor is divergence; on_diverge then "stop"s the learning (the map is kept) or "leak"s it (halved
-        every pass from then on).
+        the floor is divergence; on_diverge then "stop"s the learning (K kept) or "leak"s it (halved every pass).
     cell (m): the grid of the map over position, for a path without a period (a waypoint mission).
     settle_s (s): after a respawn nothing is learnt for this long (the loop model settles on the fixes).
-    residual_share: once the map is in, what it leaves (what does not repeat) is low-passed over residual_share x
-        the horizon (the round trip and the playout delay) before rct-da's network predicts it (0 = not).
-    max_output (m): clamp on the whole compensation sent (network + map + learnt correction).
+    residual_share: what the map leaves (what does not repeat) is low-passed over residual_share x the horizon
+        (the round trip and the playout delay) before rct-da's network predicts it (0 = not).
+    max_output (m): clamp on the whole compensation sent (network + learnt correction).
     """
 
-    gain: float = 0.3
-    lead: float = -1.0
+    gain: float = 0.6
+    lead: float = 0.0
     q_sigma: float = 1.0
+    stiffness: float = 1.5
+    net_weight: float = -1.0
+    repeat_low: float = 0.9
+    repeat_high: float = 1.1
     map_gain: float = 0.5
     blend_s: float = 5.0
-    k_after: float = 2.0
-    diverge_ratio: float = 1.5
+    k_after: float = 0.0
+    diverge_ratio: float = 2.0
     diverge_floor: float = 0.005
     on_diverge: str = "leak"
     cell: float = 0.05
@@ -65,6 +79,8 @@ class ILCConfig:
                 ok, need = v >= 0 or v == -1, ">= 0 s or -1 (chosen from the loop model)"
             elif f.name in _NON_NEGATIVE:
                 ok, need = v >= 0, ">= 0"
+            elif f.name in _SIGNED:
+                ok, need = v == -1 or 0 <= v <= 1, "in 0..1 or -1 (from the repeat test)"
             else:
                 ok, need = f.name == "on_diverge" or v > 0, "> 0"
             if not ok:
@@ -73,40 +89,63 @@ class ILCConfig:
             raise ValueError(f"k_after must be <= 100 passes, got {self.k_after!r}")
         if self.map_gain > 1:
             raise ValueError(f"map_gain must be <= 1, got {self.map_gain!r}")
+        if self.repeat_high <= self.repeat_low:
+            raise ValueError(f"repeat_high must be > repeat_low, got {self.repeat_high!r}")
         if self.diverge_ratio <= 1:
             raise ValueError(f"diverge_ratio must be > 1, got {self.diverge_ratio!r}")
 
 
-def kernel(q_sigma: float, bin_s: float) -> np.ndarray:
-    """The Q-filter's taps over bins of bin_s s (odd length, sum 1): a Gaussian of width q_sigma s to 3 sigma."""
-    half = int(math.ceil(3.0 * q_sigma / bin_s)) if q_sigma > 0 else 0
-    k = np.arange(-half, half + 1) * bin_s
-    q = np.exp(-0.5 * (k / q_sigma) ** 2) if q_sigma > 0 else np.ones(1)
-    return q / q.sum()
+def q_of(q_sigma: float, w) -> np.ndarray:
+    """The zero-phase Gaussian Q-filter's gain at w (rad/s): exp(-(sigma w)^2 / 2)."""
+    return np.exp(-0.5 * (q_sigma * np.asarray(w)) ** 2)
 
 
-def condition(model, gain: float, lead_s: float, q: np.ndarray, bin_s: float, period: float, _g=None) -> float:
-    """max over the pass's frequencies (2 pi k / period up to the bins' Nyquist) of |Q (1 - L G)|, L = gain
-    e^{i w lead}: below 1, the error per pass falls monotonically (frequency-domain ILC condition)."""
-    w = 2 * np.pi * np.arange(int(period / (2 * bin_s)) + 1) / period
-    g = np.array([model.response(x) for x in w]) if _g is None else _g
-    half = (len(q) - 1) // 2
-    qw = np.cos(np.outer(w, np.arange(-half, half + 1) * bin_s)) @ q  # zero phase: real
-    return float(np.max(np.abs(qw * (1.0 - gain * np.exp(1j * w * lead_s) * g))))
+def frequencies(bin_s: float, period: float) -> np.ndarray:
+    """The pass's frequencies (rad/s): 2 pi k / period up to the bins' Nyquist."""
+    return 2 * np.pi * np.arange(int(round(period / bin_s)) // 2 + 1) / period
+
+
+def responses(model, w) -> tuple[np.ndarray, np.ndarray]:
+    """(G, G_F) at w: the loop model's gain from C_N to position and its compliance to a force."""
+    return (np.array([model.response(x) for x in w]), np.array([model.force_response(x) for x in w]))
+
+
+def condition(config, lead_s: float, w, g, gf) -> float:
+    """max over the learnt band, and over a field gradient in -stiffness..stiffness, of |1 - gain Q L G_s| (and
+    the largest over all frequencies, if it is higher: what is not learnt must not grow either)."""
+    q = q_of(config.q_sigma, w)
+    learn = config.gain * q * np.exp(1j * w * lead_s) * np.conj(g) / (np.abs(g) ** 2 + REG)
+    worst = 0.0
+    for s in (-config.stiffness, 0.0, config.stiffness):
+        x = np.abs(1.0 - learn * g / (1.0 - s * gf))
+        band = x[q >= BAND_Q]
+        worst = max(worst, float(np.max(band)) if band.size else 1.0, float(np.max(x)) if np.max(x) > 1 else 0.0)
+    return worst
+
+
+def learning_taps(config, lead_s: float, w, g, n: int, bin_s: float) -> np.ndarray:
+    """The taps (2 H + 1, centred) of gain x Q L with the lead, over bins: the filter each pass's error goes
+    through (circular over the n bins of a pass, cut where the taps fall below 1e-5 of their largest)."""
+    spec = config.gain * q_of(config.q_sigma, w) * np.exp(1j * w * lead_s) * np.conj(g) / (np.abs(g) ** 2 + REG)
+    h = np.fft.irfft(spec, n=n)
+    big = np.nonzero(np.abs(h) >= 1e-5 * np.max(np.abs(h)))[0]
+    dist = np.minimum(big, n - big)
+    half = int(min(dist.max(), (n - 1) // 2))
+    return np.concatenate([h[n - half:], h[:half + 1]]) if half else h[:1]
 
 
 def design_law(config: ILCConfig, model, bin_s: float, period: float) -> tuple[float, float, np.ndarray]:
-    """(lead s, condition, Q taps) for the options: the given lead, or the one in 0..LEAD_MAX_S (in bins) that
-    minimises the condition."""
-    q = kernel(config.q_sigma, bin_s)
+    """(lead s, condition, learning taps) for the options: the given lead, or the one in 0..LEAD_MAX_S (in
+    bins) that minimises the condition."""
     if config.lead >= 0:
         leads = [round(config.lead / bin_s) * bin_s]
     else:
         leads = [i * bin_s for i in range(int(LEAD_MAX_S / bin_s) + 1)]
-    w = 2 * np.pi * np.arange(int(period / (2 * bin_s)) + 1) / period
-    g = np.array([model.response(x) for x in w])
-    best = min((condition(model, config.gain, lead, q, bin_s, period, g), lead) for lead in leads)
-    return best[1], best[0], q
+    w = frequencies(bin_s, period)
+    g, gf = responses(model, w)
+    best = min((condition(config, lead, w, g, gf), lead) for lead in leads)
+    n = max(1, int(round(period / bin_s)))
+    return best[1], best[0], learning_taps(config, best[1], w, g, n, bin_s)
 
 
 def period_of(path) -> float | None:
@@ -127,6 +166,7 @@ def check(opts) -> None:
     model = LoopModel(opts.make_part("onboard").design, opts.onboard.kp)
     lead, worst, _ = design_law(c, model, bin_s, period if period is not None else 100.0)
     if worst >= 1.0:
-        raise ValueError(f"ilc.gain = {c.gain:g}: the learning would not converge monotonically, max |Q(1 - L G)| "
+        raise ValueError(f"ilc.gain = {c.gain:g}: the learning would not converge monotonically, max |1 - L G| "
                          f"= {worst:.3f} >= 1 (margin {1.0 - worst:.3f}; lead {lead:g} s, q_sigma "
-                         f"{c.q_sigma:g} s): lower the gain or widen the Q-filter")
+                         f"{c.q_sigma:g} s, stiffness {c.stiffness:g} m/s^2 per m): lower the gain or widen the "
+                         f"Q-filter")

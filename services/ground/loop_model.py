@@ -24,14 +24,15 @@ class LoopModel:
         Ac[:n, :n] = A
         Ac[n, 4] = 1.0
         Ac[n + 1, 5] = 1.0
-        Bc = np.zeros((n + 2, m))
-        Bc[:n] = B
+        Bc = np.zeros((n + 2, 2 * m))  # the commands, then a world-frame acceleration (north, east) on u', v'
+        Bc[:n, :m] = B
+        Bc[4, m], Bc[5, m + 1] = 1.0, 1.0
         from scipy.linalg import expm
 
-        M = np.zeros((n + 2 + m, n + 2 + m))
+        M = np.zeros((n + 2 + 2 * m, n + 2 + 2 * m))
         M[:n + 2, :n + 2], M[:n + 2, n + 2:] = Ac * dt, Bc * dt
         E = expm(M)
-        Ad, Bd = E[:n + 2, :n + 2], E[:n + 2, n + 2:]
+        Ad, Bd, Bf = E[:n + 2, :n + 2], E[:n + 2, n + 2:n + 2 + m], E[:n + 2, n + 2 + m:]
         # z = [x6, p2, u_{k-d} .. u_{k-1}]; the oldest command in flight is the one applied.
         N = n + 2 + m * d
         self._N = N
@@ -56,6 +57,8 @@ class LoopModel:
         Fw[:, 2:4] = Kx[:, 4:6]
         self.Phi = Az + Bu @ Fz
         self.Gam = Bu @ Fw
+        self._force = np.zeros((N, m))
+        self._force[:n + 2] = Bf
         self.z = np.zeros(N)
         self.dt = dt
 
@@ -78,6 +81,11 @@ class LoopModel:
         z = np.exp(1j * w * self.dt)
         x = np.linalg.solve(z * np.eye(self._N) - self.Phi, self.Gam[:, [0, 2]] @ np.array([1.0, 1j * w]))
         return complex(x[6])
+
+    def force_response(self, w: float) -> complex:
+        """The loop's gain from a north acceleration (m/s^2) to north position (m) at w (rad/s): its compliance."""
+        z = np.exp(1j * w * self.dt)
+        return complex(np.linalg.solve(z * np.eye(self._N) - self.Phi, self._force[:, 0])[6])
 
     def stable(self) -> bool:
         return bool(np.max(np.abs(np.linalg.eigvals(self.Phi))) < 1.0)
