@@ -1,6 +1,7 @@
 """The ILC ground (services/ground/ilc.py): its convergence condition refuses a gain beyond it at start, naming
-the option and the margin; it learns only from fixes flown with its compensation (a counterfactual); its learnt
-map survives a checkpoint; it cuts the error of a repeated path pass by pass; the mesh equals the in-process loop."""
+the option and the margin, and a field stiffer than the condition allows; it learns only from fixes flown with
+its compensation (a counterfactual); its learnt map survives a checkpoint; it cuts the error of a repeated path
+pass by pass; against a force that does not repeat it hands over to rct-da; the mesh equals the in-process loop."""
 import math
 
 import numpy as np
@@ -17,7 +18,8 @@ from services.options import OptionError, build
 PERIOD = 10.0  # s: a short lap, so that a few of them fly quickly
 WIND = "tests.helpers.wind_plugin:PathWind"
 TREE = {"scenario": "circle", "controller": "ilc", "circle": {"period": PERIOD}, "disturbance_model": WIND,
-        "plugin": {"disturbance": {"period": PERIOD}}, "ilc": {"settle_s": 1.0, "blend_s": 2.0}}
+        "plugin": {"disturbance": {"period": PERIOD}}, "ilc": {"settle_s": 1.0, "blend_s": 2.0, "q_sigma": 0.2}}
+# q_sigma 0.2 s: a 10 s lap meets the stand-in's 1 m waves at about 3 rad/s, which the default's band leaves out
 
 
 def test_a_gain_beyond_the_convergence_condition_is_refused_naming_it_and_the_margin():
@@ -27,6 +29,9 @@ def test_a_gain_beyond_the_convergence_condition_is_refused_naming_it_and_the_ma
     assert text.startswith("ilc.gain = 2.1") and "margin -" in text and "\n" not in text
     ground = make_ground(build(TREE))  # the default is inside it, with its margin
     assert 0 < ground.rct.condition < 1
+    with pytest.raises(OptionError) as err:  # the same gain, for a field stiffer than it can learn through
+        build({**TREE, "ilc": {**TREE["ilc"], "stiffness": 2.2}})
+    assert str(err.value).startswith("ilc.gain = 0.6") and "stiffness 2.2" in str(err.value)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +82,7 @@ def test_it_learns_only_from_fixes_flown_with_its_compensation():
     failsafe = _fixes(n, a, b, 0.5, 0.5)
     flown = _fixes(n, a, b, 1.0, 0.5)
     assert np.max(np.abs(clean.K)) > 1e-3 and np.max(np.abs(clean.M)) > 1e-3
-    for name in ("M", "K", "E"):
+    for name in ("M", "K", "E", "C", "gb"):
         assert np.array_equal(getattr(clean, name), getattr(failsafe, name)), name
     assert not np.array_equal(clean.M, flown.M) and not np.array_equal(clean.K, flown.K)
 
@@ -89,9 +94,24 @@ def test_the_learnt_map_survives_a_checkpoint(tmp_path):
     checkpoint.save(str(tmp_path), ground, "run")
     new = make_ground(build(TREE))
     assert checkpoint.restore(str(tmp_path), new, "run") == "restored"
-    for name in ("M", "K", "Kp", "E", "ts", "seen"):
+    for name in learnt.ARRAYS:
         assert np.array_equal(getattr(new.rct, name), getattr(learnt, name)), name
+    assert (new.rct.rho, new.rct._wk, new.rct._wn) == (learnt.rho, learnt._wk, learnt._wn)
     assert checkpoint.restore(str(tmp_path), new, "another run").startswith("rejected: from run")
+
+
+def test_a_force_that_does_not_repeat_hands_over_to_rct_da():
+    """The paper's vibration at a frequency that moves by 240 degrees a lap: the repeat test finds it does not
+    repeat, K is no longer flown, and from the third lap the error is rct-da's (within 10 %)."""
+    tree = {k: v for k, v in TREE.items() if k != "plugin"}
+    tree.update(disturbance_model="vibration", disturbance={"freq": 2 * math.pi / 15, "ramp_s": 1.0},
+                duration=5 * PERIOD, link={"delay": 1.0})
+    ilc, series = run_inprocess(build(tree))
+    _, ref = run_inprocess(build({**{k: v for k, v in tree.items() if k != "ilc"}, "controller": "rct-da"}))
+    assert ilc["rct"]["ilc"]["rho"] > 1.1 and ilc["rct"]["ilc"]["repeat_weight"] == 0.0
+    late = series["t"] >= 3 * PERIOD
+    worst = [np.max(np.abs(s["x_d"][late] - s["x"][late])) for s in (series, ref)]
+    assert worst[0] <= 1.1 * worst[1], worst
 
 
 def test_ilc_mesh_equals_in_process_to_1e_9(tmp_path):

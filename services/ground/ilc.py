@@ -38,7 +38,10 @@ from .rct_da import RCTDA, GroundCoreDA
 GAP_BINS = 20  # fixes lost in a row up to this many: their bins of the map are filled by a line (a hole is a spike)
 REVISIT_S = 10.0  # a cell of the position map left this long ago is visited again (a new pass)
 STATE_VERSION = 2
-DECIDE = 0.05  # the repeat test is first made this far into the first pass over the map
+LOCAL_S = 2.0  # s each side of a bin over which its error is compared with the pass before's
+LOCAL_GROWTH = 1.1  # growth of that error that halves the bin's learning gain
+LOCAL_MIN = 0.05  # the lowest share of the gain a bin falls to
+DECIDE = 0.2  # the repeat test is first made this far into the first pass over the map
 
 
 class PhaseMap:
@@ -106,6 +109,7 @@ class ILC(RCTDA):
             self.E, self.C = np.zeros((n, 2)), np.zeros((n, 2))  # this pass's error and compensation flown (m)
             self.E0, self.C0 = np.zeros((n, 2)), np.zeros((n, 2))  # the pass before's
             self.ts, self.ts0 = np.full(n, -np.inf), np.full(n, -np.inf)  # when each bin of them was taken
+            self.gb = np.ones(n)  # the learning's gain at each bin, a share of `gain` (_local_gain)
             self.seen = np.zeros(n, bool)
             self.space = None
         else:
@@ -247,9 +251,26 @@ class ILC(RCTDA):
         fresh = now - self.ts < 0.5 * self.period
         # A bin without a fix this pass (loss, an outage, not learnt from) counts as no error there.
         err = np.where(fresh[idx, None], self.E[idx], 0.0)
-        step = self.taps @ err
+        self._local_gain(b, fresh, now)
+        step = self.gb[b] * (self.taps @ err)
         base = self.C[b] if fresh[b] else self.K[b]
         self.K[b] = np.clip(base + step, -self.ilc.max_output, self.ilc.max_output)
+
+    def _local_gain(self, b: int, fresh: np.ndarray, now: float) -> None:
+        """The learning's own gain at bin b: halved where the error around it grew from the pass before (the
+        loop there is stiffer than the model's, a field's gradient near the position loop's own), and given
+        back by a fifth each pass it falls. The window is LOCAL_S each side, the test its largest error."""
+        half = int(round(LOCAL_S / self.phase.bin_s))
+        idx = (b + np.arange(-half, half + 1)) % self.phase.n
+        both = fresh[idx] & (now - self.ts0[idx] < 1.5 * self.period)
+        if np.count_nonzero(both) < half:
+            return
+        now_e = np.max(np.abs(self.E[idx][both]))
+        before = np.max(np.abs(self.E0[idx][both]))
+        if now_e > LOCAL_GROWTH * before and now_e > self.ilc.diverge_floor:
+            self.gb[b] = max(0.5 * self.gb[b], LOCAL_MIN)
+        elif now_e < before:
+            self.gb[b] = min(1.2 * self.gb[b], 1.0)
 
     def _count(self, t: float, e: np.ndarray, dm2: float, d2: float) -> None:
         """Per pass: the error's sum of squares, fixes and max per axis, and the repeat test's sums; at a new
@@ -331,7 +352,7 @@ class ILC(RCTDA):
         self.model.z[4:6] = (fix.vx + rate[0], fix.vy + rate[1])
         self._settle_until = t_fix + self.ilc.settle_s
 
-    ARRAYS = ("M", "K", "E", "C", "E0", "C0", "ts", "ts0", "seen")
+    ARRAYS = ("M", "K", "E", "C", "E0", "C0", "ts", "ts0", "gb", "seen")
 
     def map_state(self) -> dict:
         """What a respawned ground needs to resume with the learnt maps (plain numbers and lists)."""
@@ -393,7 +414,8 @@ class ILC(RCTDA):
                "passes": passes}
         if self.phase is not None:  # the learnt maps, to plot against the true force
             ilc["map"] = {"phase_s": [round(i * self.phase.bin_s, 6) for i in range(self.phase.n)],
-                          "m": np.round(self.M, 7).tolist(), "k": np.round(self.K, 7).tolist()}
+                          "m": np.round(self.M, 7).tolist(), "k": np.round(self.K, 7).tolist(),
+                          "gain": np.round(self.gb, 4).tolist()}
         else:
             ilc["map"] = {"cells": [[k[0] * self.space.cell, k[1] * self.space.cell, *v[0].round(7).tolist()]
                                     for k, v in self.space.cells.items() if v[0] is not None]}
