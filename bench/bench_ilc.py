@@ -138,29 +138,46 @@ def figures(rows: list, out: str, disturbance: str) -> list:
     path = os.path.join(out, "ilc_laps.png")
     fig.savefig(path, dpi=110)
     written.append(path)
-    pd = next((r for r in rows if "pd_last_lap" in r and r["disturbance"] == disturbance), None)
-    learnt = next((r for r in rows if r["method"] == "ilc" and r["delay"] == 0 and r["link"] == "clean"
+    learnt = next((r for r in rows if r["method"] == "ilc" and r["delay"] == 1 and r["link"] == "clean"
                    and "map" in r and r["disturbance"] == disturbance), None)
-    if pd is not None and learnt is not None:
-        fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-        m = np.asarray(learnt["map"]["m"])
-        k = np.asarray(learnt["map"]["k"])
+    if learnt is not None and disturbance == WIND:
         ph = np.asarray(learnt["map"]["phase_s"])
-        true = np.asarray(pd["pd_last_lap"]["e"])
-        tp = np.asarray(pd["pd_last_lap"]["phase_s"])
+        k = np.asarray(learnt["map"]["k"])
+        need, force = needed(ph, learnt["seed"])
+        fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         for i, (a, name) in enumerate(zip(axes, "xy")):
-            a.plot(tp, true[:, i] * 100, "k", lw=2, alpha=0.4, label="true: PD's error (the force through the loop)")
-            a.plot(ph, m[:, i] * 100, label="learnt disturbance M")
-            a.plot(ph, (m[:, i] + k[:, i]) * 100, ls="--", label="M + learnt correction K (flown)")
+            a.plot(ph, need[:, i] * 100, "k", lw=2, alpha=0.4, label="needed: the true force on the path, through "
+                   "the loop model (G_F F / G)")
+            a.plot(ph, k[:, i] * 100, label="learnt K after 8 laps (flown)")
             a.set(ylabel=f"{name} (cm)")
-        axes[0].legend(fontsize=8)
+            b = a.twinx()
+            b.plot(ph, force[:, i], color="tab:red", lw=0.6, alpha=0.5)
+            b.set_ylabel("force (m/s²)", color="tab:red", fontsize=8)
+        axes[0].legend(fontsize=7, loc="upper left")
         axes[1].set(xlabel="phase along the circle (s)")
-        fig.suptitle("learnt compensation against the true disturbance, along the path")
+        fig.suptitle(f"ilc, wind-field seed {learnt['seed']}, 1 s each way: learnt compensation against the true force")
         fig.tight_layout()
         path = os.path.join(out, "ilc_map.png")
         fig.savefig(path, dpi=110)
         written.append(path)
     return written
+
+
+def needed(phase, seed: int):
+    """The compensation a helicopter exactly on the circle needs (m, per bin) and the force it meets there
+    (m/s^2): the wind field along the path, through the loop model, G_F / G, over the pass's frequencies."""
+    from services.api import build_options
+    from services.ground.loop_model import LoopModel
+    from services.ground.trajectory import Circle
+    from services.plant.wind import WindField, WindFieldConfig
+
+    opts = build_options("circle", controller="pd", set={"circle.period": PERIOD})
+    model = LoopModel(opts.make_part("onboard").design, opts.onboard.kp)
+    field, path = WindField(WindFieldConfig(), seed), Circle(period=PERIOD)
+    force = np.array([field.at(*path.sample(t)[0][:2]) for t in phase])
+    w = 2 * np.pi * np.arange(len(phase) // 2 + 1) / PERIOD
+    ratio = np.array([model.force_response(x) / model.response(x) for x in w])
+    return np.fft.irfft(np.fft.rfft(force, axis=0) * ratio[:, None], n=len(phase), axis=0), force
 
 
 def main(argv=None) -> int:
