@@ -82,9 +82,10 @@ def table(rows: list) -> str:
     for r in rows:
         cells.setdefault(key(r), []).append(r)
     out = ["| disturbance | method | delay each way | link | seeds | max x / y from lap 4 (cm) | max per lap, "
-           "worse axis, worst seed (cm) | monotone |", "|---|---|---:|---|---:|---:|---|---|"]
+           "worse axis, worst seed (cm) | monotone | from lap 4 per seed, worse axis (cm) |",
+           "|---|---|---:|---|---:|---:|---|---|---|"]
     for k in sorted(cells):
-        rs = cells[k]
+        rs = sorted(cells[k], key=lambda r: r["seed"])
         laps = np.array([r["lap_max_cm"] for r in rs])  # seeds x laps x 2
         late = laps[:, 3:, :].max(axis=(0, 1))
         per_lap = laps.max(axis=(0, 2))
@@ -92,7 +93,8 @@ def table(rows: list) -> str:
         mono = all(b <= a * 1.05 or b <= 1.5 * floor for a, b in zip(per_lap, per_lap[1:]))
         name = {PLUGIN: "path wind (stand-in)"}.get(k[0], k[0])
         out.append(f"| {name} | {k[1]} | {k[2]:g} s | {k[3]} | {len(rs)} | {late[0]:.2f} / {late[1]:.2f} | "
-                   f"{' '.join(f'{v:.2f}' for v in per_lap)} | {'yes' if mono else 'no'} |")
+                   f"{' '.join(f'{v:.2f}' for v in per_lap)} | {'yes' if mono else 'no'} | "
+                   f"{' '.join(f'{v:.1f}' for v in laps[:, 3:, :].max(axis=(1, 2)))} |")
     ratios = []
     for k in sorted(cells):
         o = cells.get(("wind-field+turbulence oracle", *k[1:]))
@@ -129,10 +131,11 @@ def figures(rows: list, out: str, disturbance: str) -> list:
         if r["disturbance"] == disturbance and r["link"] == "clean":
             cells.setdefault((r["method"], r["delay"]), []).append(r)
     for (method, delay), rs in sorted(cells.items()):
-        laps = np.array([r["lap_max_cm"] for r in rs]).max(axis=(0, 2))
+        laps = np.median(np.array([r["lap_max_cm"] for r in rs]).max(axis=2), axis=0)
         ax.semilogy(np.arange(1, len(laps) + 1), laps, marker="o", label=f"{method}, {delay:g} s")
     ax.axhline(1.0, color="k", lw=0.8, ls=":")
-    ax.set(xlabel="lap", ylabel="max error, worse axis (cm)", title=f"{disturbance}: error per lap, clean link")
+    ax.set(xlabel="lap", ylabel="max error, worse axis, median of the seeds (cm)",
+           title=f"{disturbance}: error per lap, clean link")
     ax.legend(fontsize=8, ncol=2)
     fig.tight_layout()
     path = os.path.join(out, "ilc_laps.png")
@@ -147,7 +150,7 @@ def figures(rows: list, out: str, disturbance: str) -> list:
         fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         for i, (a, name) in enumerate(zip(axes, "xy")):
             a.plot(ph, need[:, i] * 100, "k", lw=2, alpha=0.4, label="needed: the true force on the path, through "
-                   "the loop model (G_F F / G)")
+                   "the loop model (-G_F F / G)")
             a.plot(ph, k[:, i] * 100, label="learnt K after 8 laps (flown)")
             a.set(ylabel=f"{name} (cm)")
             b = a.twinx()
@@ -165,7 +168,8 @@ def figures(rows: list, out: str, disturbance: str) -> list:
 
 def needed(phase, seed: int):
     """The compensation a helicopter exactly on the circle needs (m, per bin) and the force it meets there
-    (m/s^2): the wind field along the path, through the loop model, G_F / G, over the pass's frequencies."""
+    (m/s^2): the wind field along the path, through the loop model, -G_F / G, over the pass's frequencies (a
+    force that pushes north needs the reference moved south)."""
     from services.api import build_options
     from services.ground.loop_model import LoopModel
     from services.ground.trajectory import Circle
@@ -176,7 +180,7 @@ def needed(phase, seed: int):
     field, path = WindField(WindFieldConfig(), seed), Circle(period=PERIOD)
     force = np.array([field.at(*path.sample(t)[0][:2]) for t in phase])
     w = 2 * np.pi * np.arange(len(phase) // 2 + 1) / PERIOD
-    ratio = np.array([model.force_response(x) / model.response(x) for x in w])
+    ratio = np.array([-model.force_response(x) / model.response(x) for x in w])
     return np.fft.irfft(np.fft.rfft(force, axis=0) * ratio[:, None], n=len(phase), axis=0), force
 
 
