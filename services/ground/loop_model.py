@@ -24,15 +24,20 @@ class LoopModel:
         Ac[:n, :n] = A
         Ac[n, 4] = 1.0
         Ac[n + 1, 5] = 1.0
-        Bc = np.zeros((n + 2, 2 * m))  # the commands, then a world-frame acceleration (north, east) on u', v'
-        Bc[:n, :m] = B
-        Bc[4, m], Bc[5, m + 1] = 1.0, 1.0
+        Bc = np.zeros((n + 2, m))
+        Bc[:n] = B
         from scipy.linalg import expm
 
-        M = np.zeros((n + 2 + 2 * m, n + 2 + 2 * m))
+        M = np.zeros((n + 2 + m, n + 2 + m))
         M[:n + 2, :n + 2], M[:n + 2, n + 2:] = Ac * dt, Bc * dt
         E = expm(M)
-        Ad, Bd, Bf = E[:n + 2, :n + 2], E[:n + 2, n + 2:n + 2 + m], E[:n + 2, n + 2 + m:]
+        Ad, Bd = E[:n + 2, :n + 2], E[:n + 2, n + 2:]
+        # A world-frame acceleration (north, east) on u', v', held over a tick: the loop's compliance to a force
+        # (its own exponential, so that Ad and Bd stay bit for bit what rct-da has always flown).
+        F = np.zeros((n + 2 + m, n + 2 + m))
+        F[:n + 2, :n + 2] = Ac * dt
+        F[4, n + 2], F[5, n + 3] = dt, dt
+        Bf = expm(F)[:n + 2, n + 2:]
         # z = [x6, p2, u_{k-d} .. u_{k-1}]; the oldest command in flight is the one applied.
         N = n + 2 + m * d
         self._N = N
