@@ -34,11 +34,12 @@ class ILCConfig:
     q_sigma (s): width of the zero-phase Gaussian Q-filter on each pass's increment (0 = none): what is faster is
         not learnt (the learnt band is where Q >= 0.5).
     stiffness (m/s^2 per m): the largest gradient of a force that depends on where the helicopter is, that the
-        convergence condition must hold for (the wind field's is about 1.4).
+        convergence condition must hold for (the wind field's rms is about 1.4; along a path it peaks higher).
     net_weight: how much of rct-da's network is flown beside K; -1 = from the repeat test (1 when the disturbance
         does not repeat pass to pass, 0 when it does; K then takes over).
-    repeat_low, repeat_high: the repeat test's thresholds on rho, the rms change of the rebuilt disturbance from
-        one pass to the next over its rms: rho <= low repeats (K flown, network off), >= high does not.
+    repeat_low, repeat_high: the repeat test's thresholds on rho, the rms of the rebuilt disturbance less its map
+        of the passes before, over its rms, over all passes: rho <= low repeats (K flown, network off), >= high
+        does not (the network flown, K not).
     map_gain: how much of each new pass the map of the rebuilt disturbance M takes (the first pass: all of it).
     blend_s (s): the learnt parts enter the output (and leave the network's target) over this time.
     k_after: K is flown from this many passes after the first.
