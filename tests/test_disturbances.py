@@ -97,6 +97,20 @@ def test_a_sum_of_disturbances_adds_them_each_from_its_own_table():
     assert build(opts.to_tree()) == opts  # the mesh services rebuild the same options
 
 
+
+def test_the_turbulence_alone_is_the_turbulence_inside_a_sum_bit_for_bit():
+    """ILC's oracle (docs/disturbances.md) is the same run with disturbance_model = "turbulence" instead of
+    "wind-field+turbulence": each term draws from its own seeded stream, so the gusts are the same, step by step."""
+    def part(name):
+        return build({"scenario": "circle", "disturbance_model": name, "seed": 5}).make_part("disturbance")
+
+    alone, both, field = part("turbulence"), part("wind-field+turbulence"), part("wind-field")
+    gen = np.random.default_rng(3)
+    for i in range(5000):  # past the gusts' first block of noise (4096 steps)
+        s = state(*gen.uniform(-2, 2, 2), gen.normal(size=10))
+        gust, summed = alone.sample(i * 0.01, None), both.sample(i * 0.01, s)
+        assert summed == tuple(w + g for w, g in zip(field.sample(i * 0.01, s), gust)), i
+
 class TimeOnly:
     def sample(self, t):
         return (0.1, 0.0, 0.0)

@@ -1,6 +1,6 @@
 """The ILC ground (services/ground/ilc.py): its convergence condition refuses a gain beyond it at start, naming
 the option and the margin; it learns only from fixes flown with its compensation (a counterfactual); its learnt
-map survives a checkpoint; it cuts the error of a repeated path pass by pass; the mesh equals the in-process loop."""
+map survives a checkpoint; it cuts the error of a repeated path pass by pass (the mesh: tests/test_ilc_mesh.py)."""
 import math
 
 import numpy as np
@@ -10,7 +10,6 @@ from services.clock import to_ns
 from services.compose import make_ground
 from services.ground import checkpoint
 from services.inprocess import run as run_inprocess
-from services.mesh_run import run_mesh
 from services.messages import Gps
 from services.options import OptionError, build
 
@@ -93,13 +92,3 @@ def test_the_learnt_map_survives_a_checkpoint(tmp_path):
         assert np.array_equal(getattr(new.rct, name), getattr(learnt, name)), name
     assert checkpoint.restore(str(tmp_path), new, "another run").startswith("rejected: from run")
 
-
-def test_ilc_mesh_equals_in_process_to_1e_9(tmp_path):
-    tree = {**TREE, "duration": 2.5 * PERIOD, "seed": 3, "link": {"delay": 0.3, "jitter": 0.1, "loss": 10.0},
-            "ilc": {**TREE["ilc"], "k_after": 0.5}}
-    out = str(tmp_path)
-    _, series = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
-    ref_summary, ref = run_inprocess(build(tree))
-    for name in ("x", "y", "z", "vx", "vy", "lat", "lon", "col", "ped", "cn_x", "cn_y"):
-        assert np.max(np.abs(series[name] - ref[name])) <= 1e-9, name
-    assert np.max(np.abs(ref_summary["rct"]["ilc"]["map"]["k"])) > 0  # K learnt within the flight
