@@ -47,13 +47,13 @@ def test_the_error_falls_pass_by_pass_and_the_margin_is_reported(laps):
     assert m.shape == (100, 2) and np.max(np.abs(m)) > 0.01  # the learnt disturbance, in the log
 
 
-def _fixes(n: int, comp_from: int, comp_to: int, comp: float, offset: float):
+def _fixes(n: int, comp_from: int, comp_to: int, comp: float, offset: float, ground=None, first: int = 0):
     """A steady stream of fixes on the circle with a 2 cm error; those in [comp_from, comp_to) flown with `comp`
-    and `offset` (m) more error."""
-    ground = make_ground(build(TREE))
+    and `offset` (m) more error. To a new ground, or to `ground` from fix `first` on (10 a second)."""
+    ground = ground or make_ground(build(TREE))
     path = ground.path
     ref = None
-    for i in range(n):
+    for i in range(first, first + n):
         k = 5 * i
         t = k * 0.02
         (x, y, _), (vx, vy, _), _ = path.sample(t)
@@ -92,3 +92,17 @@ def test_the_learnt_map_survives_a_checkpoint(tmp_path):
         assert np.array_equal(getattr(new.rct, name), getattr(learnt, name)), name
     assert checkpoint.restore(str(tmp_path), new, "another run").startswith("rejected: from run")
 
+
+def test_a_respawned_ground_learns_nothing_in_its_first_lap_and_sees_no_divergence(tmp_path):
+    """After a respawn the error is the outage's, not one that repeats: learnt, it spoilt the next lap, and the
+    divergence check took the pass for divergence and leaked K. The maps learn again a lap after the respawn."""
+    ground = make_ground(build(TREE))
+    ground.rct = _fixes(450, 0, 0, 1.0, 0.0)  # 4.5 laps learnt, then killed
+    checkpoint.save(str(tmp_path), ground, "run")
+    new = make_ground(build(TREE))
+    assert checkpoint.restore(str(tmp_path), new, "run") == "restored"
+    learnt = new.rct.report()["ilc"]
+    _fixes(90, 0, 90, 1.0, 0.2, ground=new, first=460)  # respawned 1 s later, 9 s flown 20 cm off
+    assert new.rct.report()["ilc"]["map"] == learnt["map"] and new.rct.report()["ilc"]["events"] == []
+    _fixes(30, 0, 30, 1.0, 0.2, ground=new, first=560)  # a lap after the respawn: learnt from again
+    assert new.rct.report()["ilc"]["map"]["m"] != learnt["map"]["m"]

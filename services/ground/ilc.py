@@ -115,6 +115,7 @@ class ILC(RCTDA):
         self._t_at = 0.0  # when the output of this sample will be flown
         self._r, self._rv, self._r_prev = np.zeros(2), np.zeros(2), None  # the low-passed residual
         self._respawned = False
+        self._resumed: set[int] = set()  # passes a respawn cut into: not compared by the divergence check
 
     # -- the maps -------------------------------------------------------------------------------------------
 
@@ -230,7 +231,7 @@ class ILC(RCTDA):
         p[2] = np.maximum(p[2], np.abs(e))
 
     def _check(self, j: int, before: int) -> None:
-        if self.frozen or j not in self.passes or before not in self.passes:
+        if self.frozen or j not in self.passes or before not in self.passes or {j, before} & self._resumed:
             return
         a, b = self.rms(j), self.rms(before)
         if a > self.ilc.diverge_ratio * b and a > self.ilc.diverge_floor:
@@ -263,13 +264,16 @@ class ILC(RCTDA):
     # -- respawn ---------------------------------------------------------------------------------------------
 
     def _resume_model(self, fix, t_fix: float) -> None:
-        """A respawned ground's first fix: the loop model starts where the map says the loop is (d = M), and
-        nothing is learnt for settle_s while it settles on the fixes."""
+        """A respawned ground's first fix: the loop model starts where the map says the loop is (d = M). Nothing is
+        learnt for a period (settle_s if longer): the error then is the outage's and the new network's, not one
+        that repeats (learnt, it spoilt the next lap), so the lap after flies the map as checkpointed."""
         m, rate = self.map_at(t_fix)
         self._t_model, self._c_prev, self._s_prev = t_fix, np.array([fix.cn_x, fix.cn_y]), self._sample(fix)
         self.model.z[6:8] = (fix.x + m[0], fix.y + m[1])
         self.model.z[4:6] = (fix.vx + rate[0], fix.vy + rate[1])
-        self._settle_until = t_fix + self.ilc.settle_s
+        self._settle_until = t_fix + max(self.ilc.settle_s, self.period or 0.0)
+        if self.period is not None:
+            self._resumed.update(int(t // self.period) for t in (t_fix, self._settle_until))
 
     ARRAYS = ("M", "K", "Kp", "E", "ts", "seen")
 
