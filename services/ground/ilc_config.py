@@ -35,7 +35,8 @@ class ILCConfig:
         the floor is divergence; on_diverge then "stop"s the learning (the map is kept) or "leak"s it (halved
         every pass from then on).
     cell (m): the grid of the map over position, for a path without a period (a waypoint mission).
-    settle_s (s): after a respawn nothing is learnt for this long (the loop model settles on the fixes).
+    settle_s (s): nothing is learnt for this long from the start, and after a respawn for a lap or this long if
+        longer (the loop model settles on the fixes; the outage's error does not repeat).
     residual_share: once the map is in, what it leaves (what does not repeat) is low-passed over residual_share x
         the horizon (the round trip and the playout delay) before rct-da's network predicts it (0 = not).
     max_output (m): clamp on the whole compensation sent (network + map + learnt correction).
