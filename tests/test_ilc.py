@@ -1,7 +1,7 @@
 """The ILC ground (services/ground/ilc.py): its convergence condition refuses a gain beyond it at start, naming
 the option and the margin, and a field stiffer than the condition allows; it learns only from fixes flown with
 its compensation (a counterfactual); its learnt map survives a checkpoint; it cuts the error of a repeated path
-pass by pass; against a force that does not repeat it hands over to rct-da; the mesh equals the in-process loop."""
+pass by pass; against a force that does not repeat it hands over to rct-da; the mesh: tests/test_ilc_mesh.py."""
 import math
 
 import numpy as np
@@ -11,7 +11,6 @@ from services.clock import to_ns
 from services.compose import make_ground
 from services.ground import checkpoint
 from services.inprocess import run as run_inprocess
-from services.mesh_run import run_mesh
 from services.messages import Gps
 from services.options import OptionError, build
 
@@ -53,13 +52,13 @@ def test_the_error_falls_pass_by_pass_and_the_margin_is_reported(laps):
     assert m.shape == (100, 2) and np.max(np.abs(m)) > 0.01  # the learnt disturbance, in the log
 
 
-def _fixes(n: int, comp_from: int, comp_to: int, comp: float, offset: float):
+def _fixes(n: int, comp_from: int, comp_to: int, comp: float, offset: float, ground=None, first: int = 0):
     """A steady stream of fixes on the circle with a 2 cm error; those in [comp_from, comp_to) flown with `comp`
-    and `offset` (m) more error."""
-    ground = make_ground(build(TREE))
+    and `offset` (m) more error. To a new ground, or to `ground` from fix `first` on (10 a second)."""
+    ground = ground or make_ground(build(TREE))
     path = ground.path
     ref = None
-    for i in range(n):
+    for i in range(first, first + n):
         k = 5 * i
         t = k * 0.02
         (x, y, _), (vx, vy, _), _ = path.sample(t)
@@ -114,12 +113,16 @@ def test_a_force_that_does_not_repeat_hands_over_to_rct_da():
     assert worst[0] <= 1.1 * worst[1], worst
 
 
-def test_ilc_mesh_equals_in_process_to_1e_9(tmp_path):
-    tree = {**TREE, "duration": 2.5 * PERIOD, "seed": 3, "link": {"delay": 0.3, "jitter": 0.1, "loss": 10.0},
-            "ilc": {**TREE["ilc"], "k_after": 0.5}}
-    out = str(tmp_path)
-    _, series = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
-    ref_summary, ref = run_inprocess(build(tree))
-    for name in ("x", "y", "z", "vx", "vy", "lat", "lon", "col", "ped", "cn_x", "cn_y"):
-        assert np.max(np.abs(series[name] - ref[name])) <= 1e-9, name
-    assert np.max(np.abs(ref_summary["rct"]["ilc"]["map"]["k"])) > 0  # K learnt within the flight
+def test_a_respawned_ground_learns_nothing_in_its_first_lap_and_sees_no_divergence(tmp_path):
+    """After a respawn the error is the outage's, not one that repeats: learnt, it spoilt the next lap, and the
+    divergence check took the pass for divergence and leaked K. The maps learn again a lap after the respawn."""
+    ground = make_ground(build(TREE))
+    ground.rct = _fixes(450, 0, 0, 1.0, 0.0)  # 4.5 laps learnt, then killed
+    checkpoint.save(str(tmp_path), ground, "run")
+    new = make_ground(build(TREE))
+    assert checkpoint.restore(str(tmp_path), new, "run") == "restored"
+    learnt = new.rct.report()["ilc"]
+    _fixes(90, 0, 90, 1.0, 0.2, ground=new, first=460)  # respawned 1 s later, 9 s flown 20 cm off
+    assert new.rct.report()["ilc"]["map"] == learnt["map"] and new.rct.report()["ilc"]["events"] == []
+    _fixes(30, 0, 30, 1.0, 0.2, ground=new, first=560)  # a lap after the respawn: learnt from again
+    assert new.rct.report()["ilc"]["map"]["m"] != learnt["map"]["m"]

@@ -46,7 +46,8 @@ class ILCConfig:
     diverge_ratio, diverge_floor (m): a pass whose rms error is more than ratio x the previous pass's and above
         the floor is divergence; on_diverge then "stop"s the learning (K kept) or "leak"s it (halved every pass).
     cell (m): the grid of the map over position, for a path without a period (a waypoint mission).
-    settle_s (s): after a respawn nothing is learnt for this long (the loop model settles on the fixes).
+    settle_s (s): nothing is learnt for this long from the start, and after a respawn for a lap or this long if
+        longer (the loop model settles on the fixes; the outage's error does not repeat).
     residual_share: what the map leaves (what does not repeat) is low-passed over residual_share x the horizon
         (the round trip and the playout delay) before rct-da's network predicts it (0 = not).
     max_output (m): clamp on the whole compensation sent (network + learnt correction).
