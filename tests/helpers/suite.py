@@ -7,11 +7,15 @@
 3. Once the 1x flights are done, every other test (processes, sockets, the timing of a replay or an exit) at the
    usual priority; the pure tests still running go on beside them, still at idle priority.
 
-Both phases share one directory for the flights the suite flies once (tests/conftest.py). Exit 0 when every phase
+Each phase collects only the test files that can hold its tests (`phase_files`: collecting every file costs a
+pytest process about 7 CPU-s, most of it imports: torch, scipy, hypothesis), unless ARGS name files themselves.
+The phases share one directory for the flights the suite flies once (tests/conftest.py). Exit 0 when every phase
 passed or had nothing selected (pytest's 5), else the first failing phase's code."""
 from __future__ import annotations
 
+import glob
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -19,6 +23,28 @@ import time
 
 PYTEST = [sys.executable, "-m", "pytest", "-n", "2"]
 NOTHING_SELECTED = 5
+TESTS = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MODULE_MARK = re.compile(r"^pytestmark = pytest\.mark\.(\w+)\s*(#.*)?$", re.M)
+
+
+def phase_files(tests: str = TESTS) -> dict[str, list[str]]:
+    """The test files each phase collects: a file that mentions `mark.alone`, `mark.wall` or `mark.pure` is
+    collected by that phase; every file is collected by the rest unless its whole module is marked pure or wall
+    (`pytestmark = pytest.mark.pure`). A superset of each phase's tests: its -m expression still selects them."""
+    out: dict[str, list[str]] = {"alone": [], "wall": [], "pure": [], "rest": []}
+    for path in sorted(glob.glob(os.path.join(tests, "test_*.py"))):
+        with open(path) as f:
+            text = f.read()
+        for mark in ("alone", "wall", "pure"):
+            if f"mark.{mark}" in text:
+                out[mark].append(path)
+        if not {m.group(1) for m in MODULE_MARK.finditer(text)} & {"pure", "wall"}:
+            out["rest"].append(path)
+    return out
+
+
+def _names_files(args: list[str]) -> bool:
+    return any(os.path.exists(a.split("::")[0]) for a in args if not a.startswith("-"))
 
 
 def _idle() -> None:
@@ -34,19 +60,21 @@ def main(args: list[str]) -> int:
     # loadgroup: a 1x flight read by several tests stays on the worker of its xdist_group mark; loadscope: a
     # module-scoped flight stays on one worker.
     t0 = time.monotonic()
+    files = phase_files() if not _names_files(args) else {name: [] for name in ("alone", "wall", "pure", "rest")}
     with tempfile.TemporaryDirectory(prefix="rotorlink-suite-") as shared, tempfile.TemporaryFile("w+") as walls, \
             tempfile.TemporaryFile("w+") as pures:  # reports held until their phase ends: no interleaved lines
         os.environ["ROTORLINK_SUITE_DIR"] = shared
-        alone = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-m", "alone", *args])  # one worker
+        alone = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-m", "alone", *args,  # one worker
+                                 *files["alone"]])
         codes = [_verdict("alone", alone, t0)]
-        wall = subprocess.Popen(PYTEST + ["--dist", "loadgroup", "-m", "wall and not alone", *args], stdout=walls,
-                                stderr=subprocess.STDOUT)
-        pure = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "pure and not wall and not alone", *args],
-                                stdout=pures, stderr=subprocess.STDOUT, preexec_fn=_idle)
+        wall = subprocess.Popen(PYTEST + ["--dist", "loadgroup", "-m", "wall and not alone", *args, *files["wall"]],
+                                stdout=walls, stderr=subprocess.STDOUT)
+        pure = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "pure and not wall and not alone", *args,
+                                          *files["pure"]], stdout=pures, stderr=subprocess.STDOUT, preexec_fn=_idle)
         codes.append(_report("wall (1x)", wall, walls, t0))
         t1 = time.monotonic()  # the rest starts with the 1x flights done; the pure tests still fill the idle CPU
-        codes.append(_verdict("the rest", subprocess.call(
-            PYTEST + ["--dist", "loadscope", "-m", "not wall and not pure and not alone", *args]), t1))
+        codes.append(_verdict("the rest", subprocess.call(PYTEST + [
+            "--dist", "loadscope", "-m", "not wall and not pure and not alone", *args, *files["rest"]]), t1))
         codes.append(_report("pure, at idle priority", pure, pures, t0))
     print(f"== suite: {time.monotonic() - t0:.0f} s", flush=True)
     return next((c for c in codes if c), 0)
