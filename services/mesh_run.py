@@ -25,7 +25,6 @@ import uuid
 from services import graph, messages, reports, watchdog
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
-from services.mavlink import key as mavlink_key
 from services.mesh import placement, security
 from services.mesh.node import BLOCK, DROP, Node
 from services.mesh.statuses import StatusReader, max_announced
@@ -113,6 +112,8 @@ class Run:
         try:
             sec = security.RunSecurity(out, self.run_id, topo, self.secure)
             if opts.mavlink.endpoint and opts.mavlink.signing:
+                from services.mavlink import key as mavlink_key  # pymavlink: only a run that serves MAVLink
+
                 mavlink_key.ensure(out)
             wall = opts.clock == "wall"  # the queued transport, where DROP works (docs/reliability.md)
             cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect,
@@ -180,7 +181,9 @@ class Run:
         if self.opts.placement == "off" or self.opts.clock != "sim":
             return {}, {}
         torch = self.opts.controller != "pd"  # rct, rct-da, or a plug-in compensator that may use it
-        return placement.plan(self.names, placement.available(), "ground" if torch else None)
+        # The pair's core by the launcher's pid: runs flown side by side (a test suite, a sweep on the mesh) do
+        # not all crowd their pairs onto the first core.
+        return placement.plan(self.names, placement.available(), "ground" if torch else None, first=os.getpid())
 
     def _command(self, name: str, rejoin: bool = False) -> tuple[str, list[str]]:
         args = [*self._common, *self._endpoints[name]]

@@ -22,6 +22,7 @@ import tempfile
 import time
 
 PYTEST = [sys.executable, "-m", "pytest", "-n", "2"]
+WALL_WORKERS = 2  # three 1x flights at a time on two cores missed deadlines (5 in 300 ticks, the budget 4)
 NOTHING_SELECTED = 5
 TESTS = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MODULE_MARK = re.compile(r"^pytestmark = pytest\.mark\.(\w+)\s*(#.*)?$", re.M)
@@ -67,7 +68,8 @@ def main(args: list[str]) -> int:
         alone = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-m", "alone", *args,  # one worker
                                  *files["alone"]])
         codes = [_verdict("alone", alone, t0)]
-        wall = subprocess.Popen(PYTEST + ["--dist", "loadgroup", "-m", "wall and not alone", *args, *files["wall"]],
+        wall = subprocess.Popen(PYTEST[:-1] + [str(WALL_WORKERS), "--dist", "loadgroup", "-m", "wall and not alone",
+                                               *args, *files["wall"]],
                                 stdout=walls, stderr=subprocess.STDOUT)
         pure = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "pure and not wall and not alone", *args,
                                           *files["pure"]], stdout=pures, stderr=subprocess.STDOUT, preexec_fn=_idle)
