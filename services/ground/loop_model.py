@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import diskcache
-
 
 class LoopModel:
     """Discrete closed loop at dt: state z = [theta phi q p u v, commands in flight, p_x, p_y]; input
@@ -28,9 +26,11 @@ class LoopModel:
         Ac[n + 1, 5] = 1.0
         Bc = np.zeros((n + 2, m))
         Bc[:n] = B
+        from scipy.linalg import expm
+
         M = np.zeros((n + 2 + m, n + 2 + m))
         M[:n + 2, :n + 2], M[:n + 2, n + 2:] = Ac * dt, Bc * dt
-        E = diskcache.array("expm", lambda: _expm(M), (M,), code=(__file__,))  # no scipy import at start-up
+        E = expm(M)
         Ad, Bd = E[:n + 2, :n + 2], E[:n + 2, n + 2:]
         # z = [x6, p2, u_{k-d} .. u_{k-1}]; the oldest command in flight is the one applied.
         N = n + 2 + m * d
@@ -81,9 +81,3 @@ class LoopModel:
 
     def stable(self) -> bool:
         return bool(np.max(np.abs(np.linalg.eigvals(self.Phi))) < 1.0)
-
-
-def _expm(M):
-    from scipy.linalg import expm
-
-    return expm(M)
