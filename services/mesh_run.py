@@ -181,9 +181,7 @@ class Run:
         if self.opts.placement == "off" or self.opts.clock != "sim":
             return {}, {}
         torch = self.opts.controller != "pd"  # rct, rct-da, or a plug-in compensator that may use it
-        # The pair's core by the launcher's pid: runs flown side by side (a test suite, a sweep on the mesh) do
-        # not all crowd their pairs onto the first core.
-        return placement.plan(self.names, placement.available(), "ground" if torch else None, first=os.getpid())
+        return placement.plan(self.names, placement.available(), "ground" if torch else None)
 
     def _command(self, name: str, rejoin: bool = False) -> tuple[str, list[str]]:
         args = [*self._common, *self._endpoints[name]]

@@ -19,11 +19,6 @@ def test_the_pair_shares_a_core_and_the_ground_starts_alone():
     assert placement.plan(NAMES, [0, 1]) == ({}, loop)  # nobody with a long start-up: the OS spreads them
     _, loop4 = placement.plan(NAMES, [2, 3, 5, 7])
     assert loop4 == {"plant": {2}, "onboard": {2}, "logger": {3}, "ground": {5}}
-    start, loop = placement.plan(NAMES, [0, 1], "ground", first=3)  # runs side by side: another pair's core
-    assert loop == {"plant": {1}, "onboard": {1}, "ground": {0}, "logger": {0}}
-    assert start == {"ground": {1}, "plant": {0}, "onboard": {0}, "logger": {0}}
-    _, loop4 = placement.plan(NAMES, [2, 3, 5, 7], first=2)
-    assert loop4 == {"plant": {5}, "onboard": {5}, "logger": {7}, "ground": {2}}
 
 
 def test_one_cpu_pins_nothing():
@@ -53,8 +48,7 @@ def test_a_placed_run_flies_on_the_planned_cores_as_the_reference(tmp_path, mode
     ref, _ = run_inprocess(build({**tree, "kernels": "python"}))  # the mesh's code: no compiled RCT step
     assert summary["error_cm"] == ref["error_cm"]
     cpus = placement.available()
-    first = cpus.index(summary["services"]["plant"]["cpus"][0]) if mode == "auto" else 0  # by the launcher's pid
-    _, plan = placement.plan(NAMES, cpus, first=first)
+    _, plan = placement.plan(NAMES, cpus)
     for name in NAMES:
         ran_on = summary["services"][name]["cpus"]  # every thread of the service
         assert ran_on == (sorted(plan[name]) if mode == "auto" else cpus), name

@@ -24,18 +24,17 @@ def available() -> list[int]:
         return []
 
 
-def plan(names, cpus: list[int], alone_at_start: str | None = None, first: int = 0
+def plan(names, cpus: list[int], alone_at_start: str | None = None
          ) -> tuple[dict[str, set[int]], dict[str, set[int]]]:
     """(start-up sets, loop sets) per service in `names`; empty dicts (no pinning) with fewer than 2 CPUs.
 
-    Loop: the plant and the onboard on the pair's CPU, cpus[first % len(cpus)]; every other service spread over the
-    rest, round robin. Start-up: `alone_at_start` (the service with the longest start-up: a ground that imports
-    torch) alone on the pair's CPU and everyone else on the rest; without one, no start-up pinning."""
+    Loop: the plant and the onboard on the first CPU; every other service spread over the rest, round robin.
+    Start-up: `alone_at_start` (the service with the longest start-up: a ground that imports torch) alone on the
+    first CPU and everyone else on the rest; without one, no start-up pinning."""
     names = list(names)
     if len(cpus) < 2:
         return {}, {}
-    i = first % len(cpus)
-    first, rest = {cpus[i]}, cpus[i + 1:] + cpus[:i]
+    first, rest = {cpus[0]}, cpus[1:]
     loop: dict[str, set[int]] = {}
     others = [n for n in names if n not in PAIR]
     for n in names:
