@@ -25,7 +25,6 @@ import uuid
 from services import graph, messages, reports, watchdog
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
-from services.mavlink import key as mavlink_key
 from services.mesh import placement, security
 from services.mesh.node import BLOCK, DROP, Node
 from services.mesh.statuses import StatusReader, max_announced
@@ -113,6 +112,8 @@ class Run:
         try:
             sec = security.RunSecurity(out, self.run_id, topo, self.secure)
             if opts.mavlink.endpoint and opts.mavlink.signing:
+                from services.mavlink import key as mavlink_key  # pymavlink: only a run that serves MAVLink
+
                 mavlink_key.ensure(out)
             wall = opts.clock == "wall"  # the queued transport, where DROP works (docs/reliability.md)
             cfg = build_config(listen=topo["launcher"].listen, connect=topo["launcher"].connect,
