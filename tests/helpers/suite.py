@@ -1,11 +1,13 @@
 """`make test`: the suite in three phases on 2 cores, extra pytest arguments passed to each (docs/testing.md).
 
 1. The tests marked `alone` (a 1x flight that allows 1 deadline miss in 1000 ticks), with nothing beside them.
-2. The other tests marked `wall` (1x flights, mostly asleep) and, beside them, the tests marked `pure` (computed in
-   the test process only) at the scheduler's idle priority (SCHED_IDLE): these take only the CPU the 1x flights
-   leave.
+2. The other tests marked `wall` (1x flights, mostly asleep), two at a time, with nothing beside them. On this
+   2-core machine even work at the scheduler's idle priority (SCHED_IDLE) beside them made 1x flights miss their
+   deadlines (8 of 16 once, beside a CPU-bound study at idle priority), so the pure tests no longer fill their
+   idle CPU.
 3. Once the 1x flights are done, every other test (processes, sockets, the timing of a replay or an exit) at the
-   usual priority; the pure tests still running go on beside them, still at idle priority.
+   usual priority, and beside them the tests marked `pure` (computed in the test process only) at idle priority:
+   they take only the CPU the others leave.
 
 Each phase collects only the test files that can hold its tests (`phase_files`: collecting every file costs a
 pytest process about 7 CPU-s, most of it imports: torch, scipy, hypothesis), unless ARGS name files themselves.
@@ -71,10 +73,10 @@ def main(args: list[str]) -> int:
         wall = subprocess.Popen(PYTEST[:-1] + [str(WALL_WORKERS), "--dist", "loadgroup", "-m", "wall and not alone",
                                                *args, *files["wall"]],
                                 stdout=walls, stderr=subprocess.STDOUT)
+        codes.append(_report("wall (1x)", wall, walls, t0))
+        t1 = time.monotonic()  # the 1x flights done: the rest, with the pure tests in the CPU it leaves
         pure = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "pure and not wall and not alone", *args,
                                           *files["pure"]], stdout=pures, stderr=subprocess.STDOUT, preexec_fn=_idle)
-        codes.append(_report("wall (1x)", wall, walls, t0))
-        t1 = time.monotonic()  # the rest starts with the 1x flights done; the pure tests still fill the idle CPU
         codes.append(_verdict("the rest", subprocess.call(PYTEST + [
             "--dist", "loadscope", "-m", "not wall and not pure and not alone", *args, *files["rest"]]), t1))
         codes.append(_report("pure, at idle priority", pure, pures, t0))
