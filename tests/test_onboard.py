@@ -1,3 +1,5 @@
+import os
+
 import control
 import numpy as np
 import pytest
@@ -100,3 +102,26 @@ def test_the_design_needs_no_python_control_and_matches_it_bit_for_bit():
             "make_onboard(build({'scenario': 'circle'})); print('control' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"  # the onboard's start-up path does not load python-control
+
+
+def test_the_gain_is_read_back_from_the_disk_cache_bit_for_bit_and_without_scipy(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    from services import diskcache
+    from services.onboard.linear import gain
+
+    monkeypatch.setenv(diskcache.ENV, str(tmp_path))
+    d = design(delay=2)  # computed: the cache was empty
+    direct = gain(d.A, d.B, d.dt, d.delay, d.Q, d.R)
+    assert d.K.tobytes() == direct.tobytes()
+    (path,) = tmp_path.glob("lqr-*.npy")
+    code = ("import sys; from services.onboard.linear import design; "
+            "sys.stdout.write(design(delay=2).K.tobytes().hex() + ' ' + str('scipy' in sys.modules))")
+    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, diskcache.ENV: str(tmp_path)}).stdout.split()
+    assert got == [direct.tobytes().hex(), "False"]  # read back: the same bits, and scipy never imported
+    path.write_bytes(b"\x93NUMPY garbage")
+    assert design(delay=2).K.tobytes() == direct.tobytes()  # a corrupt file is computed again
+    assert design(delay=3).K.tobytes() != direct.tobytes()  # another input, another entry
+    assert len(list(tmp_path.glob("lqr-*.npy"))) == 2

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from services import diskcache
+
 
 class LoopModel:
     """Discrete closed loop at dt: state z = [theta phi q p u v, commands in flight, p_x, p_y]; input
@@ -26,11 +28,9 @@ class LoopModel:
         Ac[n + 1, 5] = 1.0
         Bc = np.zeros((n + 2, m))
         Bc[:n] = B
-        from scipy.linalg import expm
-
         M = np.zeros((n + 2 + m, n + 2 + m))
         M[:n + 2, :n + 2], M[:n + 2, n + 2:] = Ac * dt, Bc * dt
-        E = expm(M)
+        E = diskcache.array("expm", lambda: _expm(M), (M,), code=(__file__,))  # no scipy import at start-up
         Ad, Bd = E[:n + 2, :n + 2], E[:n + 2, n + 2:]
         # A world-frame acceleration (north, east) on u', v', held over a tick: the loop's compliance to a force
         # (its own exponential, so that Ad and Bd stay bit for bit what rct-da has always flown).
@@ -94,3 +94,9 @@ class LoopModel:
 
     def stable(self) -> bool:
         return bool(np.max(np.abs(np.linalg.eigvals(self.Phi))) < 1.0)
+
+
+def _expm(M):
+    from scipy.linalg import expm
+
+    return expm(M)

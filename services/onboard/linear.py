@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services import diskcache
 from services.plant.model import Helicopter
 from services.state import CONTROL_NAMES, N_STATE, State, indices
 
@@ -122,12 +123,17 @@ def design(heli: Helicopter | None = None, dt: float = 0.02, q=Q_DEFAULT, r=R_DE
     B = B_full[np.ix_(idx, np.array(LQR_INPUTS))]
     Q = np.diag(q)
     R = r * np.eye(2)
+    K = diskcache.array("lqr", lambda: gain(A, B, dt, delay, Q, R), (A, B, dt, delay, Q, R), code=(__file__,))
+    return Design(dt=dt, trim_state=state, trim_controls=controls, A_full=A_full, B_full=B_full, A=A, B=B,
+                  K=K, delay=delay, Q=Q, R=R)
+
+
+def gain(A, B, dt: float, delay: int, Q, R) -> np.ndarray:
+    """The discrete LQR gain of `design` (scipy: read from the disk cache after its first computation)."""
     Az, Bz = augmented(A, B, dt, delay)
     Qz = np.zeros((Az.shape[0],) * 2)
     Qz[:6, :6] = Q  # the delayed commands carry no weight of their own
-    K = dlqr(Az, Bz, Qz, R)
-    return Design(dt=dt, trim_state=state, trim_controls=controls, A_full=A_full, B_full=B_full, A=A, B=B,
-                  K=np.asarray(K), delay=delay, Q=Q, R=R)
+    return np.asarray(dlqr(Az, Bz, Qz, R))
 
 
 # The derived hover model of docs/model.md §3, for the cross-check.
