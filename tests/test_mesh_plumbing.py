@@ -7,9 +7,11 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
+import zenoh
 
 from services import messages as m
 from services.mesh import ChildFailed, Node, Supervisor, add_zenoh_args, build_config, unix_mesh
@@ -138,6 +140,60 @@ def test_barrier_releases_late_joiner_and_names_missing(tmp_path):
             asyncio.run(lonely())
     finally:
         topo.cleanup()
+
+
+def test_a_blocked_service_released_by_a_forged_status_still_answers_the_late_peer(sockdir):
+    """On an open mesh anyone may put Status(service='b', state='running') on ctl/b: it releases a before b
+    exists, and a then blocks its event loop in zenoh as a lockstep read does. b, starting late, must still be
+    released (an asyncio responder never ran there: b timed out, the hostile test's 'no ready from'), and a
+    flood of forged readies gets a bounded number of answers (no amplification)."""
+    run, ep = "forged", f"unixsock-stream/{sockdir}/a.sock"
+    released, done, errors = threading.Event(), threading.Event(), []
+    att = (0).to_bytes(8, "little")
+    forged = [(m.key(run, "ctl/b"), m.encode(m.Status(stamp_ns=0, seq=0, service="b", state="running"))),
+              (m.key(run, "ctl/c"), m.encode(m.Status(stamp_ns=0, seq=0, service="c", state="ready")))]
+
+    def service_a():
+        async def main():
+            async with Node(build_config([ep], []), name="a") as node:
+                node.subscribe(m.key(run, "air/a"), blocking=True)
+                await node.barrier(run, "a", ["a", "b"], 10)
+                released.set()
+                done.wait(15)  # the event loop blocked, as in a lockstep read
+
+        try:
+            asyncio.run(main())
+        except Exception as exc:
+            errors.append(exc)
+
+    a = threading.Thread(target=service_a, daemon=True)
+    a.start()
+    with zenoh.open(build_config([], [ep])) as forger:
+        deadline = time.monotonic() + 10
+        while not released.is_set() and time.monotonic() < deadline:
+            for key, data in forged:
+                forger.put(key, data, attachment=att)
+            time.sleep(0.002)
+        assert released.is_set(), errors
+
+        async def service_b():
+            async with Node(build_config([], [ep]), name="b") as node:
+                await node.barrier(run, "b", ["a", "b"], 3)  # TimeoutError: no ready from ['a'] before the fix
+                answers = node.subscribe(m.key(run, "ctl/a"))
+                t_end = time.monotonic() + 0.5
+                while time.monotonic() < t_end:
+                    for key, data in forged:
+                        forger.put(key, data, attachment=att)
+                    await asyncio.sleep(0.002)
+                return sum(1 for item in answers.drain() if item.msg.state == "ready")
+
+        try:
+            n = asyncio.run(service_b())
+        finally:
+            done.set()
+            a.join(10)
+    assert not errors, errors
+    assert 1 <= n <= 0.5 / 0.025 + 5  # at most one answer per period / 2 against ~200 forged readies
 
 
 # --- node lifecycle ---------------------------------------------------------------------------------------------

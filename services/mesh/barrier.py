@@ -3,12 +3,13 @@
 Each service declares its data subscribers first, then calls the barrier. It publishes
 Status(state='ready', message=<comma-separated services it has seen>) every `period` until it has seen every
 expected service and all its publishers match. Because declarations travel on the same link ahead of the ready
-put, having seen B's ready means B's subscribers are known here. After release a background responder re-publishes
-'ready' whenever a peer's ready does not list us yet, so a late joiner (or one that missed our last put) is
-released as well.
+put, having seen B's ready means B's subscribers are known here. After release a responder re-publishes 'ready'
+whenever a peer's ready does not list us yet, so a late joiner (or one that missed our last put) is released as
+well; it answers from zenoh's callback thread, so it works while a lockstep service blocks its event loop.
 """
 from __future__ import annotations
 
+import threading
 
 from services import graph
 from services import messages
@@ -56,16 +57,52 @@ async def run_barrier(node, run: str, me: str, expected: set[str], timeout: floa
         sub._z.undeclare()
         raise
     announce()
-    node.spawn(_responder(node, sub, run, me, seen))
+    _Responder(node, sub, run, me, seen, period).start()
 
 
-async def _responder(node, sub, run: str, me: str, seen: set[str]):
-    while True:
-        item = await sub.recv()
-        m = item.msg
-        if m.service == me or m.state not in PRESENT or item.key != messages.key(run, graph.ctl(m.service)):
-            continue
-        seen.add(m.service)
-        if m.state == "ready" and me not in m.message.split(","):
-            announce_seen = ",".join(sorted(seen))
-            node.status(run, me, "ready", announce_seen)
+class _Responder:
+    """After release: re-publish 'ready' whenever a peer's ready does not list `me` yet, from zenoh's own callback
+    thread. A released lockstep service blocks its event loop in zenoh (BlockingSubscription), so an asyncio task
+    would never run and a peer that missed our last put (it started late, or a forged status released us before
+    it came) would wait at its barrier until it timed out. Answers never wait on a congested link (DROP) and are at
+    most one per `period / 2` whatever a flood of statuses asks (the late peer repeats its ready every `period`)."""
+
+    def __init__(self, node, sub, run: str, me: str, seen: set[str], period: float):
+        self.node, self.sub, self.run, self.me, self.seen = node, sub, run, me, seen
+        self.min_interval = period / 2
+        self._last = float("-inf")
+        self._lock = threading.Lock()
+        self.answers = 0
+
+    def start(self) -> None:
+        node = self.node
+        node.ctl_publisher(self.run, self.me, drop=True)  # declared here, not inside zenoh's callback
+        zsub = node.session.declare_subscriber(self.sub.key_expr, self._on_sample)
+        node._keep.append(zsub)
+        old, self.sub = self.sub, None
+        old._z.undeclare()
+        for item in old.drain():  # what came before the callback subscriber existed
+            self.handle(item)
+
+    def _on_sample(self, sample) -> None:  # zenoh's thread: must never raise
+        try:
+            item = self.node._convert(sample, True)  # bad payloads: counted and dropped there
+            if item is not None:
+                self.handle(item)
+        except Exception as exc:
+            self.node._callback_error(exc)
+
+    def handle(self, item) -> None:
+        m, me = item.msg, self.me
+        if m.service == me or m.state not in PRESENT or item.key != messages.key(self.run, graph.ctl(m.service)):
+            return
+        self.seen.add(m.service)
+        if m.state != "ready" or me in m.message.split(","):
+            return
+        with self._lock:
+            now = wall_seconds()
+            if now - self._last < self.min_interval:
+                return
+            self._last = now
+            self.answers += 1
+        self.node.status(self.run, me, "ready", ",".join(sorted(self.seen)), drop=True)

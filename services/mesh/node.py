@@ -252,6 +252,8 @@ class Node:
         self._ctl_pubs: dict[tuple[str, bool], Pub] = {}
         self._kinds: dict[str, str | None] = {}  # full key -> message kind, the keys seen so far
         self._ctl_seq: dict[str, int] = {}
+        self._ctl_lock = threading.Lock()
+        self._keep: list = []  # callback subscribers that live as long as the session (the barrier's responder)
 
     # --- lifecycle ----------------------------------------------------------------------------------------
     async def __aenter__(self) -> "Node":
@@ -327,13 +329,21 @@ class Node:
         """Publish a Status on rotorlink/<run>/ctl/<me> (one seq counter per node and key); `drop`: never wait on a
         congested link (progress during a wall-clock flight)."""
         key = messages.key(run, graph.ctl(me))
-        pub = self._ctl_pubs.get((key, drop))
-        if pub is None:
-            pub = self._ctl_pubs[(key, drop)] = self.publisher(key, congestion_control=DROP if drop else BLOCK)
-        seq = self._ctl_seq.get(key, 0)
-        self._ctl_seq[key] = seq + 1
+        pub = self.ctl_publisher(run, me, drop)
+        with self._ctl_lock:  # also called from zenoh's thread (the barrier's responder)
+            seq = self._ctl_seq.get(key, 0)
+            self._ctl_seq[key] = seq + 1
         pub.put(messages.Status(stamp_ns=stamp_ns, seq=seq, service=me, state=state, message=message, t=t),
                 stamp_ns)
+
+    def ctl_publisher(self, run: str, me: str, drop: bool = False) -> Pub:
+        """The publisher of rotorlink/<run>/ctl/<me> (declared once per congestion control)."""
+        key = messages.key(run, graph.ctl(me))
+        with self._ctl_lock:
+            pub = self._ctl_pubs.get((key, drop))
+            if pub is None:
+                pub = self._ctl_pubs[(key, drop)] = self.publisher(key, congestion_control=DROP if drop else BLOCK)
+            return pub
 
     async def barrier(self, run: str, me: str, expected: Iterable[str], timeout: float, *,
                       publishers: Iterable[Pub] = (), period: float = 0.05) -> None:
