@@ -31,6 +31,29 @@ def _fly_live_wall(out):
 
 
 SUITE_DIR = "ROTORLINK_SUITE_DIR"  # set by tests/helpers/suite.py: one directory for all of make test's sessions
+CACHE_SET = "ROTORLINK_CACHE_HERMETIC"  # ROTORLINK_CACHE already points at this suite run's own directory
+_own_cache: list[str] = []
+
+
+def pytest_configure(config):
+    """services/diskcache.py's directory: a fresh one per run of the suite (tests/helpers/suite.py makes one for
+    all its sessions; else the first session, whose xdist workers inherit it), never the machine's ~/.cache: what
+    passes or fails does not depend on what earlier runs left there."""
+    if os.environ.get(CACHE_SET):
+        return
+    import tempfile
+
+    from services import diskcache
+
+    _own_cache.append(tempfile.mkdtemp(prefix="rotorlink-cache-"))
+    os.environ[diskcache.ENV], os.environ[CACHE_SET] = _own_cache[0], "1"
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    for d in _own_cache:
+        shutil.rmtree(d, ignore_errors=True)
 
 
 LONGEST_FIRST = ("test_wall.py", "test_reliability.py", "test_checkpoint.py")  # their 1x flights: 20-40 s each

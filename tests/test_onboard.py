@@ -125,3 +125,12 @@ def test_the_gain_is_read_back_from_the_disk_cache_bit_for_bit_and_without_scipy
     assert design(delay=2).K.tobytes() == direct.tobytes()  # a corrupt file is computed again
     assert design(delay=3).K.tobytes() != direct.tobytes()  # another input, another entry
     assert len(list(tmp_path.glob("lqr-*.npy"))) == 2
+
+
+def test_the_suite_flies_with_its_own_disk_cache():
+    """tests/conftest.py: a fresh cache directory per run of the suite, so no result rests on the machine's."""
+    from services import diskcache
+
+    d = diskcache.directory()
+    assert os.environ.get("ROTORLINK_CACHE_HERMETIC") == "1" and os.path.isdir(d)
+    assert not os.path.abspath(d).startswith(os.path.join(os.path.expanduser("~"), ".cache"))

@@ -65,6 +65,8 @@ def main(args: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="rotorlink-suite-") as shared, tempfile.TemporaryFile("w+") as walls, \
             tempfile.TemporaryFile("w+") as pures:  # reports held until their phase ends: no interleaved lines
         os.environ["ROTORLINK_SUITE_DIR"] = shared
+        # services/diskcache.py: this suite run's own cache (tests/conftest.py), not the machine's ~/.cache
+        os.environ["ROTORLINK_CACHE"], os.environ["ROTORLINK_CACHE_HERMETIC"] = os.path.join(shared, "cache"), "1"
         alone = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-m", "alone", *args,  # one worker
                                  *files["alone"]])
         codes = [_verdict("alone", alone, t0)]
