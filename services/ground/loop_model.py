@@ -37,7 +37,7 @@ class LoopModel:
         F = np.zeros((n + 2 + m, n + 2 + m))
         F[:n + 2, :n + 2] = Ac * dt
         F[4, n + 2], F[5, n + 3] = dt, dt
-        Bf = expm(F)[:n + 2, n + 2:]
+        Bf = diskcache.array("expm", lambda: _expm(F), (F,), code=(__file__,))[:n + 2, n + 2:]
         # z = [x6, p2, u_{k-d} .. u_{k-1}]; the oldest command in flight is the one applied.
         N = n + 2 + m * d
         self._N = N
