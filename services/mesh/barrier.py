@@ -77,20 +77,11 @@ class _Responder:
     def start(self) -> None:
         node = self.node
         node.ctl_publisher(self.run, self.me, drop=True)  # declared here, not inside zenoh's callback
-        zsub = node.session.declare_subscriber(self.sub.key_expr, self._on_sample)
-        node._keep.append(zsub)
+        node.on_sample(self.sub.key_expr, self.handle)
         old, self.sub = self.sub, None
-        old._z.undeclare()
+        old.undeclare()
         for item in old.drain():  # what came before the callback subscriber existed
             self.handle(item)
-
-    def _on_sample(self, sample) -> None:  # zenoh's thread: must never raise
-        try:
-            item = self.node._convert(sample, True)  # bad payloads: counted and dropped there
-            if item is not None:
-                self.handle(item)
-        except Exception as exc:
-            self.node._callback_error(exc)
 
     def handle(self, item) -> None:
         m, me = item.msg, self.me

@@ -136,6 +136,9 @@ class Subscription:
             out.append(q.popleft())
         return out
 
+    def undeclare(self) -> None:
+        self._z.undeclare()
+
     def __len__(self) -> int:
         return len(self._q)
 
@@ -300,6 +303,19 @@ class Node:
         sub = Subscription(self, key_expr, decode)
         sub._z = self.session.declare_subscriber(key_expr, sub._on_sample)
         return sub
+
+    def on_sample(self, key_expr: str, handler: Callable[[Received], None]) -> None:
+        """handler(item) on zenoh's thread for each decoded sample of key_expr, for the session's life: bad
+        payloads counted and dropped as for a subscription, an error in the handler counted, never raised."""
+        def on(sample: zenoh.Sample) -> None:
+            try:
+                item = self._convert(sample, True)
+                if item is not None:
+                    handler(item)
+            except Exception as exc:
+                self._callback_error(exc)
+
+        self._keep.append(self.session.declare_subscriber(key_expr, on))
 
     def ring(self, key_expr: str, capacity: int) -> RingSubscription:
         """A subscriber that keeps only the newest `capacity` samples (see RingSubscription)."""
