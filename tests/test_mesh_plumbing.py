@@ -217,6 +217,33 @@ def test_node_closes_on_cancellation(sockdir):
     assert holder["node"]._session is None
 
 
+def test_a_cancel_that_comes_with_an_item_is_never_lost():
+    """A SIGTERM is a cancel of the service's task. It must end a wait in recv_timeout even when a sample wakes
+    the same wait in the same loop turn (asyncio.wait_for on Python 3.11 returned the item and dropped the cancel:
+    a stopped logger sat out its whole barrier)."""
+    from services.mesh.node import Subscription
+
+    async def trial(turns: int) -> None:
+        node = argparse.Namespace(_loop=asyncio.get_running_loop(), _convert=lambda sample, decode: sample)
+        sub = Subscription(node, "rotorlink/x/k", True)
+        task = asyncio.ensure_future(sub.recv_timeout(10.0))
+        await asyncio.sleep(0)
+        sub._on_sample("item")  # as zenoh's thread would: queue it and wake the waiter
+        for _ in range(turns):
+            await asyncio.sleep(0)
+        if task.cancel():  # still running: the cancel must win
+            with pytest.raises(asyncio.CancelledError):
+                await task
+        else:
+            assert task.result() == "item"
+
+    async def scenario():
+        for turns in range(6):
+            await trial(turns)
+
+    asyncio.run(scenario())
+
+
 @pytest.mark.parametrize("extra,code", [([], 0), (["--raise"], 1)])
 def test_process_exits_promptly(sockdir, extra, code):
     t0 = time.monotonic()

@@ -123,9 +123,12 @@ class Subscription:
         """Next item, or None after `timeout` seconds."""
         if self._q:
             return self._q.popleft()
+        # Not asyncio.wait_for: on Python 3.11 it returns the item and drops a cancel (SIGTERM) that comes in the
+        # same loop turn as the item, so a stopped logger waited on at its barrier.
         try:
-            return await asyncio.wait_for(self.recv(), timeout)
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(timeout):
+                return await self.recv()
+        except TimeoutError:
             return None
 
     def drain(self) -> list[Received]:
