@@ -2,7 +2,8 @@
 
 The RCT circle at 1x with the logger on, on an idle machine and with one core kept busy by a spinning process:
 deadline misses per 1000 ticks (per service, from summary.json) and the 50 Hz loop's period jitter p50 / p99
-(pose to pose, from the MCAP log).
+(pose to pose, from the MCAP log); the CPU seconds per flight second of each service (the paced plant sleeps
+on a timerfd, services/clock.py) and the aircraft's scheduling priority.
 
     .venv/bin/python bench/bench_wall.py [--duration 20]
 """
@@ -40,9 +41,12 @@ def one(duration: float, busy: bool) -> None:
     misses = {s: summary["services"][s].get("deadline_misses", 0) for s in ("plant", "onboard", "ground")}
     per_k = ", ".join(f"{s} {1000 * n / ticks:.1f}" for s, n in misses.items())
     e = summary["error_cm"]
+    services = summary["services"]
+    cpu = ", ".join(f"{s} {services[s]['cpu_s'] / duration:.3f}" for s in ("plant", "onboard", "ground", "logger"))
     print(f"{'one busy core' if busy else 'idle machine '}: deadline misses per 1000 ticks: {per_k}; "
           f"period jitter p50 {np.percentile(jitter_ms, 50):.3f} ms, p99 {np.percentile(jitter_ms, 99):.3f} ms, "
           f"max {jitter_ms.max():.2f} ms; max error {e['x']['max']:.2f} / {e['y']['max']:.2f} cm")
+    print(f"    CPU s per flight s: {cpu}; aircraft priority {services['plant'].get('priority')}")
 
 
 def main() -> None:
