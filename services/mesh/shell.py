@@ -141,8 +141,8 @@ class Shell:
         self._tap: TapSender | None = None
         self._acks = None
         self.expected = [s for s in args.expect.split(",") if s]
-        if not self.lockstep and name in graph.AIRCRAFT:
-            _raise_priority()
+        self.aircraft_at_1x = not self.lockstep and name in graph.AIRCRAFT
+        self.priority = _raise_priority(realtime=False) if self.aircraft_at_1x else None
         if not self.lockstep and getattr(args, "lowlatency", False) and not self.observer:
             logging.getLogger(name).warning("wall clock on the low-latency transport: a reader that stops reading "
                                             "can hold this service's puts (start it with --no-lowlatency)")
@@ -196,8 +196,9 @@ class Shell:
         if self.lockstep or self.observer:
             placement.pin(self.cpus)
             return
-        if self.args.epoch is not None:
+        if self.args.epoch is not None:  # a respawn joins the flight's clock
             self.clock.start(self.args.epoch)
+            self._flight_priority()
             return
         if self.name == "plant":
             epoch = epoch_in(START_DELAY_S)
@@ -211,7 +212,12 @@ class Shell:
                 if item.msg.state == "start":
                     epoch = self._epoch(item)
         self.clock.start(epoch)
+        self._flight_priority()
         await self.clock.sleep_until(0.0)
+
+    def _flight_priority(self) -> None:
+        if self.aircraft_at_1x:  # the flight loop, not the start-up's work, preempts everything ordinary
+            self.priority = _raise_priority(realtime=True)
 
     def _epoch(self, item) -> float | None:
         try:
@@ -285,22 +291,49 @@ class Shell:
                 "cpu_s": round(use.ru_utime + use.ru_stime, 3), "phases": self.phases, "cpus": placement.current()}
         if not self.lockstep and not self.observer:
             body["deadline_misses"] = self.deadline_misses
+        if self.priority:
+            body["priority"] = self.priority
         self.status("done", json.dumps({**body, **(extra or {})}), t=self.clock.now())
 
 
-def _raise_priority() -> None:
-    """At 1x the aircraft's deadlines are real: ask the scheduler to prefer the plant and the onboard over the
-    ground's and the observers' work, a respawn's imports included (needs CAP_SYS_NICE; else as is). Linux keeps a
-    nice value per thread: zenoh's threads, already running, carry the messages the loop waits for."""
+AIRCRAFT_RT_PRIORITY = 10  # SCHED_FIFO 1..99: above every ordinary task, below the kernel's own (50)
+
+
+def _raise_priority(realtime: bool) -> str:
+    """At 1x the aircraft's deadlines are real: ask the scheduler to run the plant and the onboard before any
+    ordinary work (the ground's, the observers', a respawn's imports, other programs). With `realtime` (the flight
+    loop) SCHED_FIFO where allowed (root, CAP_SYS_NICE or RLIMIT_RTPRIO); else, and during start-up, nice -10
+    (CAP_SYS_NICE); else as is. Returns what it got, for the
+    done report. Linux keeps a policy per thread: zenoh's threads, already running, carry the messages the loop
+    waits for, and threads started later inherit it. The loop sleeps between ticks, and the kernel's RT throttling
+    (95 % of each second by default) leaves the rest of the machine a share even if it did not."""
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
         tids = [0]
-    for tid in tids:
+    policies = ((_fifo, f"fifo {AIRCRAFT_RT_PRIORITY}"),) if realtime else ()
+    for policy, label in (*policies, (_nice, "nice -10")):
         try:
-            os.setpriority(os.PRIO_PROCESS, tid, -10)
+            for tid in tids:
+                policy(tid)
+            return label
         except OSError:
-            pass
+            continue
+    return "none"
+
+
+def _fifo(tid: int) -> None:
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(AIRCRAFT_RT_PRIORITY))
+    except ProcessLookupError:  # a thread that ended meanwhile
+        pass
+
+
+def _nice(tid: int) -> None:
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, -10)
+    except ProcessLookupError:  # a thread that ended meanwhile
+        pass
 
 
 class _Watchdog:
