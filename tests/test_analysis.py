@@ -14,7 +14,7 @@ from services.inprocess import run
 from services.logger.reader import iter_records, read_metadata
 from services.options import build
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 LINK = {"delay": 0.1, "jitter": 0.04, "loss": 5.0, "duplicate": 3.0}
 

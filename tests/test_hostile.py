@@ -15,7 +15,7 @@ from services.mesh.statuses import StatusReader
 from services.options import build
 from services.rejects import Rejected
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 OPTS = build({"scenario": "circle", "controller": "rct", "duration": 4.0})

@@ -5,7 +5,7 @@ import pytest
 
 from services.options import build
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 SIDE, LEG = 1.0, 10.0  # m, s: a 1 m square, 40 s a loop, so a place is passed again 40 s later
 

@@ -9,7 +9,7 @@ from services.link import HIST_EDGES_S, Link, LinkConfig, LinkPair, visible_tick
 from services.link.netem import table_value
 from services.messages import LinkStats
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 DT = 0.02  # 50 Hz
 N = 10_000

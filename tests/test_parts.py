@@ -11,7 +11,7 @@ from services.inprocess import run
 from services.launch import main as launch_main
 from services.options import OptionError, build
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 PLUGINS = '''
 from dataclasses import dataclass

@@ -10,7 +10,7 @@ from services.plant.model import Helicopter
 from services.plant.params import XCellParams
 from services.state import State, state_of
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import torch
 
 from services.ground.rct import RCT, RCTConfig, configure_torch
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 configure_torch()
 

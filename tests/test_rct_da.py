@@ -7,7 +7,7 @@ from services import graph
 from services.inprocess import Observer, run
 from services.options import OptionError, build
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 LOSSY_3S = {"delay": 3.0, "jitter": 0.3, "loss": 10.0}
 CLOCKS = {"clock_offset": 0.5, "clock_drift_ppm": 100.0}

@@ -5,7 +5,7 @@ import pytest
 from services.inprocess import run
 from services.options import build
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 
 def fly(scenario, controller, delay=0.0, **extra):

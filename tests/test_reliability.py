@@ -69,7 +69,6 @@ def hung_observers(tmp_path_factory):
 
 
 @pytest.mark.wall
-@pytest.mark.alone  # at most 1 deadline miss per 1000 ticks
 @pytest.mark.xdist_group("hung_observers")  # one flight: both on one worker
 def test_a_hung_logger_and_observer_do_not_hold_the_aircraft(hung_observers):
     out, code, err, summary, ran, ref, fixes = hung_observers
@@ -84,7 +83,6 @@ def test_a_hung_logger_and_observer_do_not_hold_the_aircraft(hung_observers):
 
 
 @pytest.mark.wall
-@pytest.mark.alone  # at most 1 deadline miss per 1000 ticks
 @pytest.mark.xdist_group("hung_observers")  # one flight: both on one worker
 def test_the_logger_that_fell_behind_counts_its_losses_and_marks_its_segment(hung_observers):
     out, code, err, summary, ran, ref, fixes = hung_observers

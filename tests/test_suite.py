@@ -7,7 +7,7 @@ import pytest
 
 from tests.helpers.suite import TESTS, phase_files
 
-pytestmark = pytest.mark.pure  # in this process only: make test runs it beside the 1x flights, at idle priority
+pytestmark = pytest.mark.pure  # in this process only: no subprocess, socket or judgment of time
 
 
 def test_every_test_file_is_collected_by_some_phase():
@@ -25,4 +25,4 @@ def test_the_phase_marks_are_written_in_the_test_files_only():
             continue
         with open(path) as f:
             text = f.read()
-        assert not re.search(r"""mark\.(wall|pure|alone)\b|add_marker\(\s*["'](wall|pure|alone)""", text), path
+        assert not re.search(r"""mark\.(wall|pure)\b|add_marker\(\s*["'](wall|pure)""", text), path

@@ -2,6 +2,7 @@
 or the logger (docs/faults.md). Each test flies real time: 20-40 s."""
 import json
 import os
+import resource
 import re
 import signal
 import subprocess
@@ -64,6 +65,11 @@ def _is(pid: int, module: str) -> bool:
         return False
 
 
+def _rtprio_limit() -> int:
+    soft = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+    return 99 if soft == resource.RLIM_INFINITY else soft
+
+
 def sim_run(controller: str, duration: float):
     return run_inprocess(build({"scenario": "circle", "controller": controller, "duration": duration}))
 
@@ -81,6 +87,13 @@ def test_a_wall_clock_flight_equals_the_sim_clock_flight(tmp_path, controller):
     misses = {s: summary["services"][s]["deadline_misses"] for s in ("plant", "onboard", "ground")}
     ticks = round(EQUAL_S / 0.02)
     assert all(isinstance(n, int) and 0 <= n <= ticks for n in misses.values())  # counted (load-dependent)
+    # The aircraft's flight loop at real-time priority where the scheduler allows it (make test beside CPU work)
+    got = {s: summary["services"][s].get("priority") for s in ("plant", "onboard")}
+    if os.geteuid() == 0 or _rtprio_limit() >= 10:
+        assert got == {"plant": "fifo 10", "onboard": "fifo 10"}
+    else:  # CAP_SYS_NICE alone also allows it
+        assert set(got.values()) <= {"fifo 10", "nice -10", "none"}
+    assert "priority" not in summary["services"]["ground"]
 
 
 def test_the_flight_survives_the_ground_killed_and_resumes_its_learning(tmp_path):

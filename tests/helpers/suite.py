@@ -1,18 +1,19 @@
-"""`make test`: the suite in three phases on 2 cores, extra pytest arguments passed to each (docs/testing.md).
+"""`make test`: the suite on 2 cores in two pytest sessions side by side, extra pytest arguments passed to each
+(docs/testing.md).
 
-1. The tests marked `alone` (a 1x flight that allows 1 deadline miss in 1000 ticks), with nothing beside them.
-2. The other tests marked `wall` (1x flights, mostly asleep), two at a time, with nothing beside them. On this
-   2-core machine even work at the scheduler's idle priority (SCHED_IDLE) beside them made 1x flights miss their
-   deadlines (8 of 16 once, beside a CPU-bound study at idle priority), so the pure tests no longer fill their
-   idle CPU.
-3. Once the 1x flights are done, every other test (processes, sockets, the timing of a replay or an exit) at the
-   usual priority, and beside them the tests marked `pure` (computed in the test process only) at idle priority:
-   they take only the CPU the others leave.
+1. The 1x flights (tests marked `wall`), two at a time. They mostly sleep; their aircraft (plant and
+   onboard) run at real-time priority (SCHED_FIFO, services/mesh/shell.py), so the CPU-bound tests beside them
+   cannot make them miss a deadline.
+2. Every other test, on both cores, from the start: the tests that start processes (the mesh, the launcher, the
+   logger, dask) and the tests marked `pure` (computed in the test process only).
 
-Each phase collects only the test files that can hold its tests (`phase_files`: collecting every file costs a
+Until stop 27 the 1x flights ran first with nothing beside them (the aircraft at nice -10 missed deadlines beside
+CPU-bound tests), and the rest only after them: 400 s, of which 188 s the 1x phases alone on a machine 60 % idle.
+
+Each session collects only the test files that can hold its tests (`phase_files`: collecting every file costs a
 pytest process about 7 CPU-s, most of it imports: torch, scipy, hypothesis), unless ARGS name files themselves.
-The phases share one directory for the flights the suite flies once (tests/conftest.py). Exit 0 when every phase
-passed or had nothing selected (pytest's 5), else the first failing phase's code."""
+The sessions share one directory for the flights the suite flies once (tests/conftest.py). Exit 0 when both
+passed or had nothing selected (pytest's 5), else the first failing one's code."""
 from __future__ import annotations
 
 import glob
@@ -31,14 +32,14 @@ MODULE_MARK = re.compile(r"^pytestmark = pytest\.mark\.(\w+)\s*(#.*)?$", re.M)
 
 
 def phase_files(tests: str = TESTS) -> dict[str, list[str]]:
-    """The test files each phase collects: a file that mentions `mark.alone`, `mark.wall` or `mark.pure` is
-    collected by that phase; every file is collected by the rest unless its whole module is marked pure or wall
+    """The test files each phase collects: a file that mentions `mark.wall` or `mark.pure` is collected by that
+    phase; every file is collected by the rest unless its whole module is marked pure or wall
     (`pytestmark = pytest.mark.pure`). A superset of each phase's tests: its -m expression still selects them."""
-    out: dict[str, list[str]] = {"alone": [], "wall": [], "pure": [], "rest": []}
+    out: dict[str, list[str]] = {"wall": [], "pure": [], "rest": []}
     for path in sorted(glob.glob(os.path.join(tests, "test_*.py"))):
         with open(path) as f:
             text = f.read()
-        for mark in ("alone", "wall", "pure"):
+        for mark in ("wall", "pure"):
             if f"mark.{mark}" in text:
                 out[mark].append(path)
         if not {m.group(1) for m in MODULE_MARK.finditer(text)} & {"pure", "wall"}:
@@ -50,10 +51,6 @@ def _names_files(args: list[str]) -> bool:
     return any(os.path.exists(a.split("::")[0]) for a in args if not a.startswith("-"))
 
 
-def _idle() -> None:
-    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # inherited by the workers
-
-
 def _verdict(name: str, code: int, started: float, by: str = "") -> int:
     print(f"== {name}: exit {code}, {by}{time.monotonic() - started:.0f} s", flush=True)
     return 0 if code == NOTHING_SELECTED else code
@@ -63,25 +60,23 @@ def main(args: list[str]) -> int:
     # loadgroup: a 1x flight read by several tests stays on the worker of its xdist_group mark; loadscope: a
     # module-scoped flight stays on one worker.
     t0 = time.monotonic()
-    files = phase_files() if not _names_files(args) else {name: [] for name in ("alone", "wall", "pure", "rest")}
+    files = phase_files() if not _names_files(args) else {name: [] for name in ("wall", "pure", "rest")}
+    flights = files["wall"]
+    others = sorted(set(files["rest"] + files["pure"]))
     with tempfile.TemporaryDirectory(prefix="rotorlink-suite-") as shared, tempfile.TemporaryFile("w+") as walls, \
-            tempfile.TemporaryFile("w+") as pures:  # reports held until their phase ends: no interleaved lines
+            tempfile.TemporaryFile("w+") as rest:  # reports held until their session ends: no interleaved lines
         os.environ["ROTORLINK_SUITE_DIR"] = shared
+        # Compiled modules kept in __pycache__ (.gitignore): a machine that sets PYTHONDONTWRITEBYTECODE would
+        # otherwise compile the project in every service process and rewrite every test file's asserts in every
+        # worker (about 5 CPU-s per worker).
+        os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
         # services/diskcache.py: this suite run's own cache (tests/conftest.py), not the machine's ~/.cache
         os.environ["ROTORLINK_CACHE"], os.environ["ROTORLINK_CACHE_HERMETIC"] = os.path.join(shared, "cache"), "1"
-        alone = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-m", "alone", *args,  # one worker
-                                 *files["alone"]])
-        codes = [_verdict("alone", alone, t0)]
-        wall = subprocess.Popen(PYTEST[:-1] + [str(WALL_WORKERS), "--dist", "loadgroup", "-m", "wall and not alone",
-                                               *args, *files["wall"]],
-                                stdout=walls, stderr=subprocess.STDOUT)
-        codes.append(_report("wall (1x)", wall, walls, t0))
-        t1 = time.monotonic()  # the 1x flights done: the rest, with the pure tests in the CPU it leaves
-        pure = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "pure and not wall and not alone", *args,
-                                          *files["pure"]], stdout=pures, stderr=subprocess.STDOUT, preexec_fn=_idle)
-        codes.append(_verdict("the rest", subprocess.call(PYTEST + [
-            "--dist", "loadscope", "-m", "not wall and not pure and not alone", *args, *files["rest"]]), t1))
-        codes.append(_report("pure, at idle priority", pure, pures, t0))
+        wall = subprocess.Popen(PYTEST[:-1] + [str(WALL_WORKERS), "--dist", "loadgroup", "-m", "wall",
+                                               *args, *flights], stdout=walls, stderr=subprocess.STDOUT)
+        other = subprocess.Popen(PYTEST + ["--dist", "loadscope", "-m", "not wall", *args, *others],
+                                 stdout=rest, stderr=subprocess.STDOUT)
+        codes = [_report("1x flights", wall, walls, t0), _report("the rest", other, rest, t0)]
     print(f"== suite: {time.monotonic() - t0:.0f} s", flush=True)
     return next((c for c in codes if c), 0)
 
