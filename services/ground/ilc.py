@@ -11,8 +11,9 @@ compensation to fly there, from the true error e = path - fix of the passes befo
 C_j the compensation flown in pass j (K_j when K alone is flown), L the loop model's regularised inverse, Q a
 zero-phase Gaussian (the learnt band). K is flown ahead at its play time in rct-da's preview, so the loop from K
 to the error never passes through the link: a delay costs it nothing. What limits it is a force that depends on
-where the helicopter is: a wind field's gradient is as stiff as the position loop, so the loop the learning sees
-is up to about twice as stiff or 0.65 as stiff as the model's, bin by bin (docs/ilc.md).
+where the helicopter is: a wind field's gradient can be as stiff as the position loop, so the loop the learning
+sees is up to many times softer than the model's in places. Each bin's share of the gain is the model's loop gain
+over the one measured there from the pass before, and it weighs the error before the filter (so K stays smooth).
 
 rct-da's network, the feedback across the round trip, learns what does not repeat: the rebuilt disturbance d less
 its map over the phase, M. A repeat test weighs the two: rho, the rms of d less the map of the passes before over
@@ -38,8 +39,8 @@ from .rct_da import RCTDA, GroundCoreDA
 GAP_BINS = 20  # fixes lost in a row up to this many: their bins of the map are filled by a line (a hole is a spike)
 REVISIT_S = 10.0  # a cell of the position map left this long ago is visited again (a new pass)
 STATE_VERSION = 2
-LOCAL_S = 2.0  # s each side of a bin over which its error is compared with the pass before's
-LOCAL_GROWTH = 1.1  # growth of that error that halves the bin's learning gain
+LOCAL_S = 2.0  # s each side of a bin over which the loop's gain is measured from the pass before
+LOCAL_DC = 1e-3  # m: a smaller change of the compensation flown tells nothing of the loop's gain
 LOCAL_MIN = 0.05  # the lowest share of the gain a bin falls to
 DECIDE = 0.2  # the repeat test is first made this far into the first pass over the map
 
@@ -109,7 +110,7 @@ class ILC(RCTDA):
             self.E, self.C = np.zeros((n, 2)), np.zeros((n, 2))  # this pass's error and compensation flown (m)
             self.E0, self.C0 = np.zeros((n, 2)), np.zeros((n, 2))  # the pass before's
             self.ts, self.ts0 = np.full(n, -np.inf), np.full(n, -np.inf)  # when each bin of them was taken
-            self.gb = np.ones(n)  # the learning's gain at each bin, a share of `gain` (_local_gain)
+            self.gb = np.ones(n)  # the learning's share of `gain` at each bin (_local_gain)
             self.seen = np.zeros(n, bool)
             self.space = None
         else:
@@ -253,25 +254,26 @@ class ILC(RCTDA):
         # A bin without a fix this pass (loss, an outage, not learnt from) counts as no error there.
         err = np.where(fresh[idx, None], self.E[idx], 0.0)
         self._local_gain(b, fresh, now)
-        step = self.gb[b] * (self.taps @ err)
+        # Each bin's share weighs its error before the filter, not the step after it: a share that changes from
+        # one bin to the next then moves K smoothly, where a step scaled bin by bin put a jump in K at each change.
+        step = self.taps @ (self.gb[idx, None] * err)
         base = self.C[b] if fresh[b] else self.K[b]
         self.K[b] = np.clip(base + step, -self.ilc.max_output, self.ilc.max_output)
 
     def _local_gain(self, b: int, fresh: np.ndarray, now: float) -> None:
-        """The learning's own gain at bin b: halved where the error around it grew from the pass before (the
-        loop there is stiffer than the model's, a field's gradient near the position loop's own), and given
-        back by a fifth each pass it falls. The window is LOCAL_S each side, the test its largest error."""
+        """The learning's own share of `gain` at bin b: the model's loop gain over the one measured there, the
+        largest change of compensation flown within LOCAL_S of b from the pass before over the largest change of
+        error it made (at most 1). Where a field's gradient nears the position loop's own stiffness the loop is
+        several times softer than the model (docs/ilc.md): the step is cut by as much, so it does not overshoot."""
         half = int(round(LOCAL_S / self.phase.bin_s))
         idx = (b + np.arange(-half, half + 1)) % self.phase.n
         both = fresh[idx] & (now - self.ts0[idx] < 1.5 * self.period)
         if np.count_nonzero(both) < half:
             return
-        now_e = np.max(np.abs(self.E[idx][both]))
-        before = np.max(np.abs(self.E0[idx][both]))
-        if now_e > LOCAL_GROWTH * before and now_e > self.ilc.diverge_floor:
-            self.gb[b] = max(0.5 * self.gb[b], LOCAL_MIN)
-        elif now_e < before:
-            self.gb[b] = min(1.2 * self.gb[b], 1.0)
+        de = np.max(np.abs(self.E[idx][both] - self.E0[idx][both]))
+        dc = np.max(np.abs(self.C[idx][both] - self.C0[idx][both]))
+        if dc > LOCAL_DC:
+            self.gb[b] = min(max(dc / max(de, 1e-9), LOCAL_MIN), 1.0)
 
     def _count(self, t: float, e: np.ndarray, dm2: float, d2: float) -> None:
         """Per pass: the error's sum of squares, fixes and max per axis, and the repeat test's sums; at a new

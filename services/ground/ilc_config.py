@@ -53,7 +53,7 @@ class ILCConfig:
     max_output (m): clamp on the whole compensation sent (network + learnt correction).
     """
 
-    gain: float = 0.6
+    gain: float = 0.8
     lead: float = 0.0
     q_sigma: float = 1.0
     stiffness: float = 1.5
