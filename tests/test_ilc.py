@@ -126,3 +126,35 @@ def test_a_respawned_ground_learns_nothing_in_its_first_lap_and_sees_no_divergen
     assert new.rct.report()["ilc"]["map"] == learnt["map"] and new.rct.report()["ilc"]["events"] == []
     _fixes(30, 0, 30, 1.0, 0.2, ground=new, first=560)  # a lap after the respawn: learnt from again
     assert new.rct.report()["ilc"]["map"]["m"] != learnt["map"]["m"]
+
+
+def test_a_share_of_the_gain_that_changes_along_the_path_moves_k_smoothly():
+    """A bin's share weighs its error before the learning filter: where the share steps from 1 to 0.2, K after
+    one update has no jump (scaled after the filter, as last round, K jumped by 0.8 of the step there)."""
+    ilc = make_ground(build(TREE)).rct
+    n = ilc.phase.n
+    ilc.E[:], ilc.ts[:] = 0.01, 0.0  # a 1 cm error at every bin, this pass
+    ilc.gb[:] = 1.0
+    ilc.gb[n // 2:] = 0.2
+    ilc._local_gain = lambda b, fresh, now: None  # the shares as set
+    for b in range(n):
+        ilc._update_bin(b * ilc.phase.bin_s, 1.0)
+    k = ilc.K[:, 0]
+    far = abs(k[n // 4] - k[3 * n // 4])  # the steps where the share is 1 and 0.2
+    assert far > 0.5 * abs(k[n // 4])
+    assert np.max(np.abs(np.diff(k))) < 0.25 * far, (np.max(np.abs(np.diff(k))), far)
+
+
+def test_the_share_is_the_models_loop_gain_over_the_measured_one():
+    """Around a bin the error changed 5 times as much as the compensation flown from the pass before: the loop is
+    5 times softer than the model there, and the bin's share is 1/5; where it changed as much, the share is 1."""
+    ilc = make_ground(build(TREE)).rct
+    n, t = ilc.phase.n, 20.0
+    ilc.ts[:], ilc.ts0[:] = t, t - PERIOD
+    ilc.C0[:], ilc.C[:] = 0.0, 0.01
+    ilc.E0[:], ilc.E[:] = 0.06, 0.01  # 5 cm less error for 1 cm more compensation
+    ilc.E[n // 2:] = 0.05  # 1 cm less there
+    fresh = np.ones(n, bool)
+    ilc._local_gain(10, fresh, t)
+    ilc._local_gain(3 * n // 4, fresh, t)
+    assert ilc.gb[10] == pytest.approx(0.2) and ilc.gb[3 * n // 4] == pytest.approx(1.0)
