@@ -99,6 +99,24 @@ def test_the_learnt_map_survives_a_checkpoint(tmp_path):
     assert checkpoint.restore(str(tmp_path), new, "another run").startswith("rejected: from run")
 
 
+def test_the_delay_estimate_survives_a_checkpoint_and_a_bad_one_is_rejected(tmp_path):
+    """A respawned ilc ground plays its map at the right place from its first fix: the link's delay estimate comes
+    back with the map (it took 2-3 s to settle again, the map flown at the wrong place meanwhile)."""
+    ground = make_ground(build(TREE))
+    est = ground.estimator
+    est.x, est.P, est.samples, est._t = np.array([0.02, 1e-6, 1.0, 0.01]), np.diag([1e-4, 1e-12, 1e-4, 1e-5]), 40, 12.5
+    checkpoint.save(str(tmp_path), ground, "run")
+    new = make_ground(build(TREE))
+    assert new.estimator.summary() != est.summary()
+    assert checkpoint.restore(str(tmp_path), new, "run") == "restored"
+    assert new.estimator.summary() == est.summary() and new.estimator.heli_time(10**10) == est.heli_time(10**10)
+    est.x = np.array([math.nan, 0.0, 1.0, 0.0])
+    checkpoint.save(str(tmp_path), ground, "run")
+    fresh = make_ground(build(TREE))
+    assert checkpoint.restore(str(tmp_path), fresh, "run").startswith("rejected: delay estimate")
+    assert fresh.estimator.samples == 0
+
+
 def test_a_force_that_does_not_repeat_hands_over_to_rct_da():
     """The paper's vibration at a frequency that moves by 240 degrees a lap: the repeat test finds it does not
     repeat, K is no longer flown, and from the third lap the error is rct-da's (within 10 %)."""

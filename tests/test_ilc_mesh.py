@@ -92,9 +92,10 @@ def _fly_and_kill(out, fresh: bool):
     return proc.returncode, "".join(err), summary, dict(np.load(os.path.join(out, "timeseries.npz")))
 
 
-# The 1x respawn pair is not yet reliable (it passed 1 of 4 runs when written: the respawned ground's delay
-# estimator is not in its checkpoint, and the 1x pair trips the deadline watchdog on a loaded machine) and costs
-# about 72 s, so make test leaves it out; ROTORLINK_MANUAL=1 runs it (docs/ilc.md, "Respawn").
+# The 1x respawn pair passed 1 of 4 runs when written (the delay estimate was not in the checkpoint, and the
+# pair tripped the deadline watchdog on a loaded machine), 3 of 3 since the estimate is checkpointed and the
+# aircraft fly at real-time priority. It costs about 65 s of 1x flight, so make test still leaves it out until
+# it has a longer record; ROTORLINK_MANUAL=1 runs it (docs/ilc.md, "Respawn").
 manual = pytest.mark.skipif(not os.environ.get("ROTORLINK_MANUAL"), reason="1x respawn pair: ROTORLINK_MANUAL=1")
 
 

@@ -1,6 +1,7 @@
 """The ground's checkpoint: the compensator's state in the run dir, so a respawned ground resumes at once.
 
-torch.save of the network's weights, its counters and the compensation last sent (ilc: its learnt maps), tagged with VERSION and the
+torch.save of the network's weights, its counters and the compensation last sent (ilc: its learnt maps and the
+delay estimate), tagged with VERSION and the
 run's id, written to a temporary file and renamed (a kill mid-write leaves the previous checkpoint whole). A file
 is checked before use (version, run, the network's shapes, finite values); a bad one is rejected, named in the
 ground's fault, and the ground starts with a new network. A save that fails (disk full, a directory in its place)
@@ -35,7 +36,8 @@ def _maps(ground) -> bool:
 def state_of(ground, run: str) -> dict:
     rct = ground.rct
     if _maps(ground):
-        return {"version": VERSION, "run": run, "ilc": rct.map_state(), "fixes_used": ground.fixes_used}
+        return {"version": VERSION, "run": run, "ilc": rct.map_state(), "fixes_used": ground.fixes_used,
+                "delay": ground.estimator.state()}
     return {"version": VERSION, "run": run, "weights": rct.state_dict(), "calls": rct.calls,
             "updates": rct.updates, "cn": ground.cn, "cn_dot": ground.cn_dot, "fixes_used": ground.fixes_used}
 
@@ -114,6 +116,7 @@ def restore(out: str, ground, run: str) -> str:
         check(state, ground, run)
         if _maps(ground):
             try:
+                ground.estimator.load_state(state["delay"])  # the playout delay right from the first fix
                 ground.rct.load_map(state["ilc"])
             except (KeyError, TypeError, ValueError) as exc:
                 raise Rejected(str(exc)[:160]) from None

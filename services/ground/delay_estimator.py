@@ -93,6 +93,27 @@ class DelayEstimator:
 
     # ---------------------------------------------------------------- estimates
 
+    def state(self) -> dict:
+        """What a respawned ground needs to resume the estimate (plain numbers and lists; the checkpoint)."""
+        return {"x": self.x.tolist(), "P": self.P.tolist(), "var": dict(self._var), "t": self._t,
+                "last_down": self._last_down, "samples": self.samples}
+
+    def load_state(self, state: dict) -> None:
+        """Resume from state(); ValueError (what is wrong) unless it is shaped as this estimator's and finite. The
+        duplicate filter starts empty: a copy of a fix from before the respawn is taken again, once."""
+        try:
+            x, P = np.asarray(state["x"], float), np.asarray(state["P"], float)
+            var = {d: float(state["var"][d]) for d in ("up", "down")}
+            t, last, n = state["t"], int(state["last_down"]), int(state["samples"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"delay estimate: {exc!r}") from None
+        if x.shape != (4,) or P.shape != (4, 4) or not (np.isfinite(x).all() and np.isfinite(P).all()):
+            raise ValueError("delay estimate: x, P not 4 and 4x4 finite numbers")
+        if not all(math.isfinite(v) and v >= 0 for v in var.values()) or n < 0 or (
+                t is not None and not (isinstance(t, (int, float)) and math.isfinite(t))):
+            raise ValueError("delay estimate: jitter, time or samples out of range")
+        self.x, self.P, self._var, self._t, self._last_down, self.samples = x, P, var, t, last, n
+
     @property
     def ready(self) -> bool:
         return self.samples >= 4
