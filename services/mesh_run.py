@@ -105,7 +105,7 @@ class Run:
         with open(options_path, "w") as f:
             json.dump(opts.to_tree(), f, indent=1)
         topo = unix_mesh(out, ["launcher", *viewer_hook.names(self.live), *self.names])
-        sup = self.sup = Supervisor(out, grace=1.0)
+        sup = self.sup = Supervisor(out, grace=1.0, spawn=opts.spawn_mode, preload=self._preload())
         self.statuses = StatusReader(self.run_id, [*self.names, *viewer_hook.names(self.live)],
                                      max_count=max_announced(opts))
         t0 = self.t0 = wall_seconds()
@@ -176,6 +176,12 @@ class Run:
         return self._summary(wall_seconds() - t0)
 
     # --- services -------------------------------------------------------------------------------------------
+    def _preload(self) -> list[str]:
+        """What the fork server imports once: each service's module (what it imports at the top: torch and the
+        other lazy imports stay in the service that needs them)."""
+        names = [n for n in graph.SERVICES if n in self.names] + (["viewer"] if self.live else [])
+        return [f"services.{n}.service" for n in names]
+
     def _placement(self):
         """(start-up, loop) CPU sets per service: lockstep only (at 1x the loop idles; the OS places it)."""
         if self.opts.placement == "off" or self.opts.clock != "sim":

@@ -29,6 +29,7 @@ from services.watchdog import WatchdogConfig
 
 MAX_DURATION_S = 36_000.0  # 10 h: 1.8 M ticks of time series
 CLOCKS = ("sim", "wall")
+SPAWNS = ("auto", "fork", "exec")  # how the launcher starts a service process (services/mesh/forkserver.py)
 TABLES = {"plant": XCellParams, "disturbance": DisturbanceConfig, "onboard": ControllerConfig, "rct": RCTConfig,
           "rct_da": RCTDAConfig, "sensors": SensorConfig, "watchdog": WatchdogConfig,
           "mavlink": MavlinkConfig}
@@ -55,6 +56,7 @@ class RunOptions:
     actuation_delay: int = 2  # ticks from the onboard's sample to the command taking effect (docs/model.md §8)
     logger: bool = True  # mesh: record every message to DIR/run.mcap
     placement: str = "auto"  # mesh, sim clock: pin the services to cores (services/mesh/placement.py), or "off"
+    spawn: str = "auto"  # mesh: fork the services from a preloaded fork server, or exec each; auto: fork in sim clock
     kernels: str = "auto"  # auto: compiled (numba) in process, plain Python on the mesh; or compiled, python
     plant: XCellParams = field(default_factory=XCellParams)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
@@ -111,6 +113,10 @@ class RunOptions:
             raise OptionError(f"placement: unknown {self.placement!r}; choose auto or off")
         if self.mode == "in-process" and self.placement != "auto":
             raise OptionError("placement: only a mesh run places its services on cores")
+        if self.spawn not in SPAWNS:
+            raise OptionError(f"spawn: unknown {self.spawn!r}; choose one of {', '.join(SPAWNS)}")
+        if self.mode == "in-process" and self.spawn != "auto":
+            raise OptionError("spawn: only a mesh run starts service processes")
         if self.mode == "in-process" and not self.logger:
             raise OptionError("logger: only a mesh run has a logger; the in-process loop would ignore it")
         if self.mavlink.endpoint and self.mode != "mesh":
@@ -145,6 +151,11 @@ class RunOptions:
         if part.table is None:
             return None
         return getattr(self, part.table) if part.table in TABLES else self.tables[part.table]
+
+    @property
+    def spawn_mode(self) -> str:
+        """fork or exec: auto forks in sim clock; at 1x each service keeps an interpreter of its own."""
+        return self.spawn if self.spawn != "auto" else ("fork" if self.clock == "sim" else "exec")
 
     @property
     def run_seconds(self) -> float:

@@ -7,12 +7,15 @@ launcher's *thread* that spawned it: start children from the main/event-loop thr
 when all exit 0; the first non-zero exit or death by signal stops the others (SIGTERM to the group, SIGKILL after
 `grace` s) and raises ChildFailed with the service name, status and last stderr lines. Cancellation (Ctrl-C in asyncio.run) stops everything too; `stop_all()` is
 synchronous and idempotent for finally blocks.
+
+`spawn="fork"` forks each child from a fork server that imported `preload` once (services/mesh/forkserver.py)
+instead of exec'ing a new interpreter: same session, death signal, CPUs, logs, exit codes and command line in
+/proc. A child with an `env` of its own, or one the fork server cannot start, is exec'd.
 """
 from __future__ import annotations
 
 import asyncio
 import collections
-import ctypes
 import os
 import signal
 import subprocess
@@ -22,6 +25,7 @@ from typing import Sequence
 
 from services.clock import wall_seconds
 from services.mesh.errlog import ErrLog
+from services.mesh.forkserver import ForkedProc, ForkServer, ForkServerError, set_pdeathsig
 from services.usage import deferred_sigint
 
 TAIL_LINES = 20
@@ -47,11 +51,7 @@ def _preexec(parent_pid: int, cpus: set[int] | None = None):
     def fn():
         if cpus:  # inherited by every thread the service starts (services/mesh/placement.py)
             os.sched_setaffinity(0, cpus)
-        if sys.platform.startswith("linux"):
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
-            if os.getppid() != parent_pid:  # the launcher died before prctl took effect
-                os._exit(1)
+        set_pdeathsig(parent_pid)
     return fn
 
 
@@ -69,7 +69,7 @@ def tail(path: str, n: int = TAIL_LINES) -> str:
 @dataclass
 class Child:
     name: str
-    proc: subprocess.Popen
+    proc: subprocess.Popen | ForkedProc
     err_log: str
     started: float = 0.0  # wall time of the spawn
     exited: float | None = None  # wall time the exit was seen
@@ -80,13 +80,23 @@ class Child:
         return self.proc.pid
 
 
+SPAWNS = ("exec", "fork")
+
+
 class Supervisor:
-    def __init__(self, run_dir: str | os.PathLike, *, grace: float = 3.0):
+    """Create it on the thread that starts the children: their death signal follows that thread."""
+
+    def __init__(self, run_dir: str | os.PathLike, *, grace: float = 3.0, spawn: str = "exec",
+                 preload: Sequence[str] = ()):
+        if spawn not in SPAWNS:
+            raise ValueError(f"spawn: unknown {spawn!r}; choose one of {', '.join(SPAWNS)}")
         self.run_dir = os.fspath(run_dir)
         self.grace = grace
+        self.spawn, self.preload = spawn, list(preload)
         self.children: dict[str, Child] = {}
         self.forced: list[str] = []  # children that outlived SIGTERM by `grace` and were SIGKILLed
         os.makedirs(self.run_dir, exist_ok=True)
+        self._server = ForkServer(self.preload) if spawn == "fork" else None  # imports while the caller goes on
 
     def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
               cwd: str | None = None, restart: bool = False, cpus: set[int] | None = None) -> Child:
@@ -100,12 +110,31 @@ class Supervisor:
         started = wall_seconds()
         err = ErrLog(name, err_log, mode)  # through the launcher: read even when the log cannot be written
         with open(out_log, mode) as out:
-            proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
-                                    stdout=out, stderr=subprocess.PIPE, start_new_session=True, env=env, cwd=cwd,
-                                    preexec_fn=_preexec(os.getpid(), cpus))
+            proc = self._fork(module, args, out, env, cwd, cpus)
+            if proc is None:
+                proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
+                                        stdout=out, stderr=subprocess.PIPE, start_new_session=True, env=env,
+                                        cwd=cwd, preexec_fn=_preexec(os.getpid(), cpus))
         err.follow(proc)
         child = self.children[name] = Child(name, proc, err_log, started, err=err)
         return child
+
+    def _fork(self, module, args, out, env, cwd, cpus) -> ForkedProc | None:
+        """The child forked from the fork server, or None: exec it (not asked, an env of its own, no server)."""
+        if self.spawn != "fork" or (env is not None and env != os.environ):  # the zygote imported under its env
+            return None
+        if self._server is None or self._server.gone:
+            self._server = ForkServer(self.preload)
+        r, w = os.pipe()
+        try:
+            proc = self._server.spawn(module, list(args), out.fileno(), w, cwd, cpus)
+        except ForkServerError:
+            os.close(r)
+            return None
+        finally:
+            os.close(w)
+        proc.stderr = os.fdopen(r, "rb")
+        return proc
 
     async def wait(self, on_failure=None) -> None:
         """Return when every child exited 0; raise ChildFailed for the first that did not.
@@ -185,6 +214,8 @@ class Supervisor:
         for c in self.children.values():
             if c.err is not None:
                 c.err.join()  # its last lines are in the log (or on stderr) before the launcher reads them
+        if self._server is not None:
+            self._server.close()  # nothing left to fork; a restart starts another
 
     def status(self) -> dict[str, str]:
         return {n: ("running" if c.proc.poll() is None else describe(c.proc.returncode))
