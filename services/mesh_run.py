@@ -341,6 +341,7 @@ class Run:
         self._logger_losses()
         summary.update(self._fault_part())
         summary["timeline"] = self._timeline()
+        summary["spawn"] = {n: c.spawn for n, c in self.sup.children.items()}  # fork or exec, per service
         trips = watchdog.tripped(self.faults)
         if trips:  # the aircraft flew, but not as it must: not "completed" (docs/reliability.md)
             summary["status"] = OUT_OF_LIMITS

@@ -69,10 +69,11 @@ def test_end_to_end_short_runs(tmp_path, scenario):
 def lossy_runs(tmp_path_factory):
     tree = {"scenario": "circle", "controller": "rct", "duration": 12.0, "seed": 3, "link": LOSSY}
     runs = []
-    for i in range(2):
+    for i, spawn in enumerate(("auto", "exec")):  # forked from the fork server (sim clock's default), then exec'd
         out = str(tmp_path_factory.mktemp(f"mesh{i}"))
-        summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out}), out, quiet=True)
+        summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out, "spawn": spawn}), out, quiet=True)
         runs.append((out, summary, series))
+    assert [set(s["spawn"].values()) for _, s, _ in runs] == [{"fork"}, {"exec"}]
     return tree, runs
 
 
@@ -86,7 +87,7 @@ def test_mesh_equals_in_process_to_1e_9(lossy_runs):
     assert ref_summary["link"]["up"]["dropped"] > 0 and ref_summary["link"]["down"]["duplicated"] > 0
 
 
-def test_two_runs_with_one_seed_give_identical_message_streams(lossy_runs):
+def test_two_runs_with_one_seed_give_identical_message_streams(lossy_runs):  # one forked, one exec'd
     _, runs = lossy_runs
     a, b = (data_stream(os.path.join(out, "run.mcap")) for out, _, _ in runs)
     assert set(a) >= {"heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref", "air/ref/lost"}

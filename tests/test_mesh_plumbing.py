@@ -1,6 +1,7 @@
 """Zenoh plumbing: real processes over peer mode (scouting off, unix sockets), bad payloads, supervisor, exits."""
 import argparse
 import asyncio
+import json
 import logging
 import os
 import signal
@@ -373,25 +374,28 @@ def test_supervisor_all_ok_and_cancellation(tmp_path):
     assert not any(alive(c.pid) for c in sup2.children.values())
 
 
-def test_launcher_sigint_and_sigkill_leave_no_orphans(tmp_path):
+@pytest.mark.parametrize("spawn", ["exec", "fork"])
+def test_launcher_sigint_and_sigkill_leave_no_orphans(tmp_path, spawn):
     launcher = textwrap.dedent(f"""
         import asyncio, sys
         from services.mesh import Supervisor
         async def main():
-            sup = Supervisor({str(tmp_path)!r}, grace=0.5)
+            sup = Supervisor({str(tmp_path)!r}, grace=0.5, spawn={spawn!r})
             try:
                 for n in ("a", "b"):
                     print(sup.start(n, "tests.helpers.sleeper", [], cwd={ROOT!r}).pid, flush=True)
+                print(sup._server.proc.pid if sup._server else sup.children["a"].pid, flush=True)
                 await sup.wait()
             finally:
                 sup.stop_all()
         asyncio.run(main())
     """)
-    for sig in (signal.SIGINT, signal.SIGKILL):
+    # forked: the launcher's death kills the fork server, whose death kills its children
+    for sig in (signal.SIGINT, signal.SIGKILL) if spawn == "exec" else (signal.SIGKILL,):
         proc = subprocess.Popen([sys.executable, "-c", launcher], cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.DEVNULL, text=True, preexec_fn=_default_sigint)
         try:
-            pids = [int(proc.stdout.readline()) for _ in range(2)]
+            pids = [int(proc.stdout.readline()) for _ in range(3)]
             time.sleep(0.3)
             proc.send_signal(sig)
             proc.wait(timeout=5)
@@ -407,3 +411,51 @@ def _default_sigint():
     # A shell without job control starts background jobs with SIGINT ignored, and Python keeps it so: give the
     # child a normal Ctrl-C, as a terminal would.
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+# --- spawn modes ------------------------------------------------------------------------------------------------
+
+ENDINGS = {"code": ["exit", "3"], "os-exit": ["_exit", "7"], "message": ["message", "bye"],
+           "raise": ["raise", "boom"], "signal": ["signal", "SIGTERM"]}
+
+
+def _spawned(run_dir, spawn: str) -> dict:
+    """Each ending of tests/helpers/spawned.py started by `spawn`, waited for as the launcher waits (pidfd), "code"
+    restarted once: {name: (how started, return code, what it saw at start, last stderr line, stdout lines)}."""
+    sup = Supervisor(run_dir, grace=0.5, spawn=spawn)
+
+    async def dropped(child):
+        if child.name == "code" and child.pid == first:
+            sup.start("code", "tests.helpers.spawned", ENDINGS["code"], cwd=ROOT, restart=True)
+            return "restarted"
+        return "dropped"
+
+    try:
+        for name, args in ENDINGS.items():
+            sup.start(name, "tests.helpers.spawned", args, cwd=ROOT, cpus={0} if name == "code" else None)
+        first = sup.children["code"].pid
+        asyncio.run(asyncio.wait_for(sup.wait(dropped), 10))
+    finally:
+        sup.stop_all()
+    out = {}
+    for name, c in sup.children.items():
+        lines = (run_dir / f"{name}.out.log").read_text().splitlines()
+        out[name] = (c.spawn, c.proc.returncode, json.loads(lines[0]),
+                     (run_dir / f"{name}.err.log").read_text().splitlines()[-1], len(lines))
+    return out
+
+
+def test_a_forked_child_starts_and_ends_as_an_execd_one(tmp_path):
+    forked, execd = _spawned(tmp_path / "fork", "fork"), _spawned(tmp_path / "exec", "exec")
+    assert {n: v[0] for n, v in forked.items()} == dict.fromkeys(ENDINGS, "fork")
+    assert {n: v[1:] for n, v in forked.items()} == {n: v[1:] for n, v in execd.items()}
+    assert {n: v[1] for n, v in forked.items()} == {"code": 3, "os-exit": 7, "message": 1, "raise": 1,
+                                                     "signal": -signal.SIGTERM}
+    code, raised = forked["code"], forked["raise"]
+    seen = code[2]
+    assert seen["name"] == "__main__" and seen["cmdline"] == [sys.executable, "-m", "tests.helpers.spawned", "exit", "3"]
+    assert seen["argv"] == [os.path.join(ROOT, "tests", "helpers", "spawned.py"), "exit", "3"]
+    assert seen["session_leader"] and seen["cpus"] == [0] and seen["threads"] == 1 and seen["fds"] == [0, 1, 2, 3]
+    assert seen["signals"]["SIGTERM"] == "0" and seen["signals"]["SIGPIPE"] == "1"  # defaults, as exec gives
+    assert code[4] == 2  # restarted: its stdout log appended to
+    assert raised[3] == "RuntimeError: boom" and forked["message"][3] == "bye"  # stderr through the launcher

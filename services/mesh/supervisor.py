@@ -76,6 +76,11 @@ class Child:
     err: ErrLog | None = None
 
     @property
+    def spawn(self) -> str:
+        """How it was started: "fork" (from the fork server) or "exec"."""
+        return "fork" if isinstance(self.proc, ForkedProc) else "exec"
+
+    @property
     def pid(self) -> int:
         return self.proc.pid
 
