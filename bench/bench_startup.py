@@ -11,7 +11,11 @@ Side by side, interleaved rounds of three processes started from here as a user 
 Also the CPU seconds of each run, every process included (what a test pays per mesh run), and a split of one PD
 run's CPU per process. Medians of the rounds.
 
-    .venv/bin/python bench/bench_startup.py [--repeat N] [--root DIR ...]
+4. `--spawn`: instead, a 1 s PD and a 1 s RCT circle on the mesh (sim clock) with the services forked from the
+   fork server (`--set spawn=fork`, sim clock's default) and exec'd one by one (`spawn=exec`), interleaved:
+   wall and CPU of every process, side by side.
+
+    .venv/bin/python bench/bench_startup.py [--repeat N] [--root DIR ...] [--spawn]
 
 With --root (more than once), the same rounds also run the code of each DIR (e.g. an export of the commit
 before a change: `git archive main | tar -x -C DIR`), interleaved with this checkout's, for a paired comparison.
@@ -76,11 +80,32 @@ def report(name: str, torch: list, rct: list, pd: list) -> None:
           f"; the launcher and the rest: {med([r['cpu'] for r in pd]) - sum(split.values()):.2f}")
 
 
+def spawn_modes(repeat: int) -> None:
+    """Fork against exec, 1 s of PD and of RCT each, interleaved; medians."""
+    runs = {(c, m): [] for c in ("pd", "rct") for m in ("fork", "exec")}
+    for i in range(repeat + 1):  # the first round warms the caches and is not counted
+        for (controller, mode), got in runs.items():
+            r = mesh_run(["circle", "--controller", controller, "--duration", "1", "--set", f"spawn={mode}"])
+            if i:
+                got.append(r)
+    med = lambda values: float(np.median(values))  # noqa: E731
+    print(f"1 s circle on the mesh, sim clock, median of {repeat} interleaved rounds (wall s, CPU s of every process):")
+    for controller in ("pd", "rct"):
+        f, e = runs[(controller, "fork")], runs[(controller, "exec")]
+        print(f"  {controller:3s}  fork: wall {med([r['wall'] for r in f]):.2f}, CPU {med([r['cpu'] for r in f]):.2f}, "
+              f"first tick {med([r['first_tick'] for r in f]):.2f}   exec: wall {med([r['wall'] for r in e]):.2f}, "
+              f"CPU {med([r['cpu'] for r in e]):.2f}, first tick {med([r['first_tick'] for r in e]):.2f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--root", action="append", default=[], help="also measure the code in this directory")
+    ap.add_argument("--spawn", action="store_true", help="fork against exec (4. above) instead")
     a = ap.parse_args()
+    if a.spawn:
+        spawn_modes(a.repeat)
+        return 0
     roots = [ROOT, *(os.path.abspath(r) for r in a.root)]
     for root in roots:  # the warm-up round
         mesh_run(RCT, root), mesh_run(PD, root)
