@@ -27,6 +27,7 @@ CASES = [  # id, argv after the interpreter, a piece of the one line
     ("out an existing file", [*IN_PROCESS, "--out", "{file}"], "not a directory"),
     ("out under a file", [*IN_PROCESS, "--out", "{file}/sub"], "Not a directory"),
     ("live port in use", [*LAUNCH, "--out", "{tmp}/live", "--live", "{busy_port}"], "in use"),
+    ("spawn unknown", [*LAUNCH, "--out", "{tmp}/spawn", "--set", "spawn=vfork"], "spawn: unknown"),
     ("sweep spec binary", ["-m", "services.sweep", "{binary}", "-o", "{tmp}/sweep"], "not a text file"),
     ("sweep out an existing file", ["-m", "services.sweep", "{spec}", "-o", "{file}"], "-o"),
     ("replay start nan", ["-m", "services.logger", "replay", "{file}", "--start", "nan"], "--start"),

@@ -453,7 +453,8 @@ def test_a_forked_child_starts_and_ends_as_an_execd_one(tmp_path):
                                                      "signal": -signal.SIGTERM}
     code, raised = forked["code"], forked["raise"]
     seen = code[2]
-    assert seen["name"] == "__main__" and seen["cmdline"] == [sys.executable, "-m", "tests.helpers.spawned", "exit", "3"]
+    assert seen["name"] == "__main__"
+    assert seen["cmdline"] == [sys.executable, "-m", "tests.helpers.spawned", "exit", "3"]
     assert seen["argv"] == [os.path.join(ROOT, "tests", "helpers", "spawned.py"), "exit", "3"]
     assert seen["session_leader"] and seen["cpus"] == [0] and seen["threads"] == 1 and seen["fds"] == [0, 1, 2, 3]
     assert seen["signals"]["SIGTERM"] == "0" and seen["signals"]["SIGPIPE"] == "1"  # defaults, as exec gives

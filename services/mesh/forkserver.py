@@ -56,7 +56,8 @@ class ForkServer:
         parent = os.getpid()
         with theirs:
             self.proc = subprocess.Popen(
-                [sys.executable, "-c", ZYGOTE, str(theirs.fileno()), ",".join(preload), "x" * PAD], pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                [sys.executable, "-c", ZYGOTE, str(theirs.fileno()), ",".join(preload), "x" * PAD],
+                pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                 start_new_session=True, preexec_fn=lambda: set_pdeathsig(parent))
         self._codes: dict[int, int] = {}
         self._pids: list[int] = []
@@ -71,7 +72,8 @@ class ForkServer:
             if self.gone:
                 raise ForkServerError("the fork server has exited")
             try:
-                self._sock.sendmsg([req], [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", [stdout, stderr]))])
+                fds = array.array("i", [stdout, stderr])
+                self._sock.sendmsg([req], [(socket.SOL_SOCKET, socket.SCM_RIGHTS, fds)])
             except OSError as exc:
                 self._lost()
                 raise ForkServerError(f"the fork server is gone ({exc})") from None
@@ -125,17 +127,14 @@ class ForkServer:
         return self._codes.setdefault(pid, -signal.SIGKILL)
 
     def close(self) -> None:
-        """End the zygote (children still running die with it) and reap it, so that its children's CPU time is
-        counted in the launcher's."""
+        """End the zygote (children still running die with it) and reap it, so that the CPU time of the children
+        it reaped is counted in the launcher's."""
         with self._lock:
             if not self.gone:
-                self._sock.close()
                 self.gone = True
-                try:
-                    self.proc.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait()
+                self._sock.close()
+                self.proc.kill()  # it may be importing still; it has nothing to finish
+                self.proc.wait()
 
 
 class ForkedProc:
@@ -172,7 +171,8 @@ def _now() -> float:
 
 def _serve(sock: socket.socket) -> dict | None:
     """Fork a child per request; report pids and exit codes. Returns the request in a child, None at the end."""
-    dispositions = {s: signal.getsignal(s) for s in signal.valid_signals() if s not in (signal.SIGKILL, signal.SIGSTOP)}
+    dispositions = {s: signal.getsignal(s) for s in signal.valid_signals()
+                    if s not in (signal.SIGKILL, signal.SIGSTOP)}
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, [])
     pidfds: dict[int, int] = {}  # pidfd -> pid
     while True:
