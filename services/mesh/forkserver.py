@@ -51,14 +51,21 @@ class ForkServer:
     """The launcher's handle on one zygote. Start it from the thread that will outlive the children (its
     PR_SET_PDEATHSIG follows that thread)."""
 
-    def __init__(self, preload: list[str] = ()):
+    def __init__(self, preload: list[str] = (), err_log: str | None = None):
+        """`err_log`: where the zygote's own stderr goes (its imports' warnings), else the caller's stderr."""
         self._sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         parent = os.getpid()
+        try:
+            err = open(err_log, "ab") if err_log else None
+        except OSError:
+            err = None
         with theirs:
             self.proc = subprocess.Popen(
                 [sys.executable, "-c", ZYGOTE, str(theirs.fileno()), ",".join(preload), "x" * PAD],
-                pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
                 start_new_session=True, preexec_fn=lambda: set_pdeathsig(parent))
+        if err is not None:
+            err.close()
         self._codes: dict[int, int] = {}
         self._pids: list[int] = []
         self._lock = threading.Lock()

@@ -10,7 +10,8 @@ synchronous and idempotent for finally blocks.
 
 `spawn="fork"` forks each child from a fork server that imported `preload` once (services/mesh/forkserver.py)
 instead of exec'ing a new interpreter: same session, death signal, CPUs, logs, exit codes and command line in
-/proc. A child with an `env` of its own, or one the fork server cannot start, is exec'd.
+/proc. A child with an `env` of its own, or one the fork server cannot start, is exec'd. The fork server's own
+stderr goes to `<run_dir>/forkserver.err.log`.
 """
 from __future__ import annotations
 
@@ -101,7 +102,7 @@ class Supervisor:
         self.children: dict[str, Child] = {}
         self.forced: list[str] = []  # children that outlived SIGTERM by `grace` and were SIGKILLed
         os.makedirs(self.run_dir, exist_ok=True)
-        self._server = ForkServer(self.preload) if spawn == "fork" else None  # imports while the caller goes on
+        self._server = self._new_server() if spawn == "fork" else None  # imports while the caller goes on
 
     def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
               cwd: str | None = None, restart: bool = False, cpus: set[int] | None = None) -> Child:
@@ -129,7 +130,7 @@ class Supervisor:
         if self.spawn != "fork" or (env is not None and env != os.environ):  # the zygote imported under its env
             return None
         if self._server is None or self._server.gone:
-            self._server = ForkServer(self.preload)
+            self._server = self._new_server()
         r, w = os.pipe()
         try:
             proc = self._server.spawn(module, list(args), out.fileno(), w, cwd, cpus)
@@ -140,6 +141,9 @@ class Supervisor:
             os.close(w)
         proc.stderr = os.fdopen(r, "rb")
         return proc
+
+    def _new_server(self) -> ForkServer:
+        return ForkServer(self.preload, os.path.join(self.run_dir, "forkserver.err.log"))
 
     async def wait(self, on_failure=None) -> None:
         """Return when every child exited 0; raise ChildFailed for the first that did not.
