@@ -90,7 +90,7 @@ SPAWNS = ("exec", "fork")
 
 
 class Supervisor:
-    """Create it on the thread that starts the children: their death signal follows that thread."""
+    """Start the children from one thread, which outlives them: their death signal follows that thread."""
 
     def __init__(self, run_dir: str | os.PathLike, *, grace: float = 3.0, spawn: str = "exec",
                  preload: Sequence[str] = ()):
@@ -102,7 +102,7 @@ class Supervisor:
         self.children: dict[str, Child] = {}
         self.forced: list[str] = []  # children that outlived SIGTERM by `grace` and were SIGKILLed
         os.makedirs(self.run_dir, exist_ok=True)
-        self._server = self._new_server() if spawn == "fork" else None  # imports while the caller goes on
+        self._server: ForkServer | None = None  # started by the first fork (a run that aborts before pays nothing)
 
     def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
               cwd: str | None = None, restart: bool = False, cpus: set[int] | None = None) -> Child:
