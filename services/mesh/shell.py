@@ -303,9 +303,8 @@ def _raise_priority(realtime: bool) -> str:
     """At 1x the aircraft's deadlines are real: ask the scheduler to run the plant and the onboard before any
     ordinary work (the ground's, the observers', a respawn's imports, other programs). With `realtime` (the flight
     loop) SCHED_FIFO where allowed (root, CAP_SYS_NICE or RLIMIT_RTPRIO); else, and during start-up, nice -10
-    (CAP_SYS_NICE); else as is. Returns what it got, for the
-    done report. Linux keeps a policy per thread: zenoh's threads, already running, carry the messages the loop
-    waits for, and threads started later inherit it. The loop sleeps between ticks, and the kernel's RT throttling
+    (CAP_SYS_NICE); else as is. Returns what it got, for the done report. Linux keeps a policy per thread:
+    zenoh's threads, already running, carry the messages the loop waits for, and threads started later inherit it. The loop sleeps between ticks, and the kernel's RT throttling
     (95 % of each second by default) leaves the rest of the machine a share even if it did not."""
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
