@@ -261,8 +261,8 @@ class Run:
             self.clock.start(epoch)
             return
         self.statuses.handle(msg, key, self.reports, progress)
-        if msg.state == "done" and msg.service == "logger" and "logger" in self.reports:
-            self._node.status(self.run_id, "launcher", "received", "logger")  # it may close now
+        if msg.state == "done" and msg.service in self.names:
+            self._node.status(self.run_id, "launcher", "received", msg.service)  # it may close now
 
     def _take(self, inputs) -> None:
         for sub in inputs:

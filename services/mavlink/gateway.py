@@ -88,6 +88,7 @@ async def body(shell):
     shell.done({"mavlink": {"endpoint": cfg.endpoint, "signed": key is not None, "received": core.wire.received,
                             "sent": core.wire.mav.total_packets_sent, "statustexts": core.faults_sent,
                             "gcs": core.gcs_report(), "rejected": dict(rejected)}})
+    await shell.confirmed()
 
 
 async def _serve_until_started(shell, core: VehicleCore, port: Port) -> None:

@@ -32,6 +32,7 @@ async def body(shell):
             seq += 1
         await asyncio.sleep(POLL_S)
     shell.done({"forwarded": seq})
+    await shell.confirmed()
 
 
 def _fields(msg) -> dict:

@@ -114,6 +114,7 @@ async def drive(shell, node, extras: Extras | None = None) -> None:
     if link is not None:
         extra[f"link_{direction}"] = link.receiver.link.stats_dict()
     shell.done({**extra, **extras.done(loop_wall)})
+    await shell.confirmed()
 
 
 def _kind(key: str):

@@ -263,8 +263,9 @@ class Shell:
             logging.getLogger(self.name).warning("the launcher did not confirm the %s report", suffix)
 
     async def confirmed(self) -> bool:
-        """With --ack-reports: wait up to REPORT_ACK_S for the launcher to say it has this service's last report
-        (a session closed right after a put may not have sent it). Without: a pause for the put to leave."""
+        """With --ack-reports: wait up to REPORT_ACK_S for the launcher to say it has this service's last report or
+        its done status (a session closed right after a put may not have sent it: under load a 1x flight's summary
+        lacked the plant's done report). Without: a pause for the put to leave."""
         if self._acks is None:
             await asyncio.sleep(0.1)
             return True
@@ -293,6 +294,8 @@ class Shell:
             body["deadline_misses"] = self.deadline_misses
         if self.priority:
             body["priority"] = self.priority
+        if self._acks is not None:
+            self._acks.drain()  # what confirmed() reads next is the launcher's answer to this
         self.status("done", json.dumps({**body, **(extra or {})}), t=self.clock.now())
 
 
