@@ -90,6 +90,9 @@ class Shell:
     def done(self, extra):
         self.extra = extra
 
+    async def confirmed(self):
+        return True
+
 
 @pytest.fixture(scope="module")
 def flights():
