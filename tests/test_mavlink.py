@@ -60,6 +60,8 @@ class GCS(threading.Thread):
     def __init__(self, port: int, out: str, mission, first=None):
         super().__init__(daemon=True)
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+        # A sim-clock run streams faster than real time: room for its bursts while this thread waits for the GIL
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.out, self.mission, self.first = out, mission, first
         self.got = collections.defaultdict(list)
         self.acks = []
@@ -148,6 +150,15 @@ def flight(tmp_path_factory):
     return summary, gcs, out
 
 
+def at_its_period(stamps: list[int], period: int) -> bool:
+    """Every gap a whole number of periods (never early, never off the grid), and at most 2 % of the messages
+    missing: UDP on a loaded host loses a datagram now and then (a gap of 3 and 4 periods in one fresh-clone
+    suite), which is the link's doing, not the stream's rate."""
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    missing = sum(g // period - 1 for g in gaps)
+    return all(g > 0 and g % period == 0 for g in gaps) and missing <= 0.02 * (len(stamps) + missing)
+
+
 def test_every_stream_at_its_rate(flight):
     summary, gcs, _ = flight
     assert gcs.got["HEARTBEAT"][0].type == mavlink.MAV_TYPE_HELICOPTER
@@ -156,14 +167,14 @@ def test_every_stream_at_its_rate(flight):
             continue
         msgs = gcs.got[name]
         stamps = [m.time_boot_ms for m in msgs if hasattr(m, "time_boot_ms")]
-        if stamps:  # in the run's time: exactly one per period, from the first second to the end
-            assert set(b - a for a, b in zip(stamps, stamps[1:])) == {period}, name
+        if stamps:  # in the run's time: one per period, from the first second to the end
+            assert at_its_period(stamps, period), name
             # the GCS may join the stream a few hundred ms late on a loaded machine (4 of 75 targets missed once)
             assert stamps[0] <= 1000 and stamps[-1] >= summary["sim_s"] * 1000 - 2 * period, (name, stamps[0])
         else:
             assert len(msgs) >= summary["sim_s"] * 1000 / period - 2, name
     fixes = [m.time_boot_ms for m in gcs.got["LOCAL_POSITION_NED"]]
-    assert set(b - a for a, b in zip(fixes, fixes[1:])) == {100}  # every GPS fix, 10 Hz
+    assert at_its_period(fixes, 100)  # every GPS fix, 10 Hz
     assert len(gcs.got["HEARTBEAT"]) >= summary["sim_s"] - 1
 
 
