@@ -63,9 +63,9 @@ class WallClock:
         instead (Linux; the kernel's timer), TIMERFD_SPIN_S before t, then a short spin for the loop's own wake-up.
         Elsewhere: the loop's timer until SPIN_S before t, then a spin, which costs the CPU its length every tick."""
         target = self._t0 + t
-        if time.monotonic() >= target:
+        delay = target - time.monotonic()
+        if delay <= 0:
             return
-        delay = t - self.now()
         if timerfd_available():
             if delay > self.TIMERFD_SPIN_S:
                 await timerfd_sleep_until(target - self.TIMERFD_SPIN_S)

@@ -43,7 +43,6 @@ from services.rejects import MAX_STAMP_NS, Rejected, Rejections, check_message
 IDLE_S = 0.25  # idle wake-up: flush timer and deadline checks
 POLL_S = 0.002  # how often the FIFO is looked at
 FLUSH_PERIOD_S = 1.0
-ACK_S = 3.0  # --ack-reports: the longest wait for the launcher to confirm the done report
 ME = "logger"
 QUIET_S = 0.5  # a lossy segment's drain: every service done and nothing new for this long
 VIEW_HZ = 10.0

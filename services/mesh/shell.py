@@ -307,8 +307,9 @@ def _raise_priority(realtime: bool) -> str:
     ordinary work (the ground's, the observers', a respawn's imports, other programs). With `realtime` (the flight
     loop) SCHED_FIFO where allowed (root, CAP_SYS_NICE or RLIMIT_RTPRIO); else, and during start-up, nice -10
     (CAP_SYS_NICE); else as is. Returns what it got, for the done report. Linux keeps a policy per thread:
-    zenoh's threads, already running, carry the messages the loop waits for, and threads started later inherit it. The loop sleeps between ticks, and the kernel's RT throttling
-    (95 % of each second by default) leaves the rest of the machine a share even if it did not."""
+    zenoh's threads, already running, carry the messages the loop waits for, and threads started later inherit
+    it. The loop sleeps between ticks, and the kernel's RT throttling (95 % of each second by default) leaves the
+    rest of the machine a share even if it did not."""
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
@@ -317,25 +318,22 @@ def _raise_priority(realtime: bool) -> str:
     for policy, label in (*policies, (_nice, "nice -10")):
         try:
             for tid in tids:
-                policy(tid)
+                try:
+                    policy(tid)
+                except ProcessLookupError:  # a thread that ended meanwhile
+                    pass
             return label
-        except OSError:
+        except OSError:  # not allowed: the next policy
             continue
     return "none"
 
 
 def _fifo(tid: int) -> None:
-    try:
-        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(AIRCRAFT_RT_PRIORITY))
-    except ProcessLookupError:  # a thread that ended meanwhile
-        pass
+    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(AIRCRAFT_RT_PRIORITY))
 
 
 def _nice(tid: int) -> None:
-    try:
-        os.setpriority(os.PRIO_PROCESS, tid, -10)
-    except ProcessLookupError:  # a thread that ended meanwhile
-        pass
+    os.setpriority(os.PRIO_PROCESS, tid, -10)
 
 
 class _Watchdog:
