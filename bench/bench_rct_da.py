@@ -4,10 +4,20 @@ Timed inside a real in-process run (services.inprocess.run, with an Observer tha
 figures only.
 
     PYTHONPATH=. .venv/bin/python bench/bench_rct_da.py [seconds of circle]
+
+`--skill` instead flies PD, rct-da without its skill gain (rct_da.skill_scale = false, as before issue 19's fix)
+and rct-da side by side, in process on 2 workers, and prints the max error per axis of each (whole run, cm) and
+rct-da's g (at the end / its lowest): the vibration circle at 0, 1 and 3 s each way, and the wind-field and
+turbulence circles at 0.5, 1 and 3 s each way, seeds 1 and 2.
+
+    PYTHONPATH=. .venv/bin/python bench/bench_rct_da.py --skill [--duration S] [--set KEY=VALUE ...]
+
+(--set: an [rct_da] option for the new rct-da, e.g. --set skill_tau=10.)
 """
 import os
 import sys
 import time
+import tomllib
 
 import numpy as np
 
@@ -52,7 +62,60 @@ class Timing(Observer):
             self.spent[0] = 0
 
 
+SKILL_CELLS = ([("vibration", d, 1) for d in (0.0, 1.0, 3.0)]
+               + [(w, d, seed) for w in ("wind-field", "turbulence") for d in (0.5, 1.0, 3.0) for seed in (1, 2)])
+METHODS = {"pd": {"controller": "pd"}, "rct-da old": {"controller": "rct-da", "rct_da": {"skill_scale": False}},
+           "rct-da": {"controller": "rct-da"}}
+
+
+def fly_cell(job):
+    (disturbance, delay, seed), method, duration, sets = job
+    configure_torch()
+    tree = {"scenario": "circle", "disturbance_model": disturbance, "seed": seed, "link": {"delay": delay},
+            **METHODS[method]}
+    if method == "rct-da" and sets:
+        tree["rct_da"] = sets
+    if duration:
+        tree["duration"] = duration
+    summary, _ = run(build(tree))
+    e = summary["error_cm"]
+    rct = summary.get("rct", {})
+    return e["x"]["max"], e["y"]["max"], rct.get("skill"), rct.get("skill_min")
+
+
+def skill(duration: float | None, sets: dict):
+    from multiprocessing import Pool
+
+    jobs = [(cell, m, duration, sets) for cell in SKILL_CELLS for m in METHODS]
+    t0 = time.perf_counter()
+    with Pool(2) as pool:
+        out = dict(zip([(j[0], j[1]) for j in jobs], pool.map(fly_cell, jobs, chunksize=1)))
+    print(f"circle{'' if duration is None else f' ({duration:.0f} s)'}: max error x / y over the whole run (cm); "
+          f"g x / y at the end (lowest)")
+    print(f"{'disturbance':<12} {'delay':>5} {'seed':>4} | {'pd':>13} | {'rct-da old':>13} | {'rct-da':>13} | g")
+    worse = {"rct-da old": 0, "rct-da": 0}
+    for cell in SKILL_CELLS:
+        cols = []
+        for m in METHODS:
+            x, y, g, g_min = out[(cell, m)]
+            cols.append(f"{x:6.2f} /{y:6.2f}")
+            if m != "pd":
+                px, py = out[(cell, "pd")][:2]
+                worse[m] += x > px or y > py
+        g, g_min = out[(cell, "rct-da")][2:]
+        print(f"{cell[0]:<12} {cell[1]:5.1f} {cell[2]:4d} | " + " | ".join(cols)
+              + f" | {g[0]:.2f} / {g[1]:.2f} ({g_min[0]:.2f} / {g_min[1]:.2f})")
+    print(f"cells worse than PD (x or y): rct-da old {worse['rct-da old']}, rct-da {worse['rct-da']} "
+          f"of {len(SKILL_CELLS)}; {time.perf_counter() - t0:.0f} s on 2 workers")
+
+
 def main():
+    if "--skill" in sys.argv:
+        args = sys.argv[1:]
+        i = args.index("--duration") if "--duration" in args else None
+        sets = {k: tomllib.loads(f"v = {v}")["v"] for a, kv in zip(args, args[1:]) if a == "--set"
+                for k, v in [kv.split("=", 1)]}
+        return skill(float(args[i + 1]) if i is not None else None, sets)
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 200.0
     configure_torch()
     opts = build({"scenario": "circle", "controller": "rct-da", "duration": seconds, "sensors": SENSORS,

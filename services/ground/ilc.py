@@ -96,6 +96,8 @@ class SpaceMap:
 class ILC(RCTDA):
     """rct-da's learner with the maps of the module's docstring. `ilc` its ILCConfig; the rest as RCTDA."""
 
+    SKILL = False  # the repeat test weighs its network (rct_da.skill_scale is rct-da's alone)
+
     def __init__(self, ilc: ILCConfig, path, config, seed: int, net_config, design, kp: float, dt: float,
                  sample_dt: float):
         super().__init__(config, seed, net_config, design, kp, dt)

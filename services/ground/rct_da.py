@@ -18,13 +18,18 @@ What it does at each ground sample (10 Hz), t_g on the ground's clock:
    would have had without compensation, d = e + S*C_applied. The error the current weights would give at
    t_at is then d(t_at) - C_N(t_at), with d extrapolated along its (low-passed) rate: no loop delay is left
    inside the update, only in the slow d, so lr can be 6x the paper's.
-4. Safety: C_N low-passed and clamped, weight leakage, the network's own divergence guard; learning only from
+4. Skill: what is flown is the path's lag plus the predicted disturbance scaled per axis by the prediction's
+   skill at its horizon, g = E[d d_hat] / E[d_hat^2] in [0, 1], from each fix's rebuilt d against the d_hat
+   played at the fix's time (exponentially weighted). A disturbance that changes within the horizon (gusts, a
+   wind field met along the path) has no skill there; g -> 0 and rct-da flies PD on the previewed path.
+5. Safety: C_N low-passed and clamped, weight leakage, the network's own divergence guard; learning only from
    fixes flown with this ground's compensation (comp >= 1).
 Pure core: no I/O, no clock.
 """
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -43,6 +48,7 @@ from .rct_da_config import RCTDAConfig
 
 HOLD_S = OnboardCore.HOLD_S  # how the onboard carries a path message without preview
 ESTIMATE_EVERY = 10  # ground samples between two DelayEstimate messages (1 s at 10 Hz)
+SKILL_PRIOR_M = 0.01  # m: g starts at 1, as if predictions of this size had been right; larger ones outweigh it
 
 
 class LoopPredictor:
@@ -71,6 +77,7 @@ class LoopPredictor:
         self._t_start = None  # when the onboard began to fly the ground's path messages (s)
         self._refs: dict[int, tuple] = {}  # stamp -> (at, x, y, vx, vy) of the samples sent
         self.learned = 0
+        self.d_fix = np.zeros(2)
         self.path = None  # set by the ground core: the path known in advance
 
     def applied(self, fix: Gps, t_fix: float) -> np.ndarray:
@@ -126,8 +133,7 @@ class LoopPredictor:
             self._advance_model(t_fix, ca, fix)
             d = self.model.position - (fix.x, fix.y)
             dv = self.model.velocity - (fix.vx, fix.vy)
-            if self._t_start is not None:
-                lag_at = self.path_lag(t_at, self.path)[:2]  # the path's own lag then, known in advance
+            lag_at = self.lag_now(t_at)  # the path's own lag then, known in advance
         elif c.model:
             self._advance_model(t_fix, ca)
             d = e + self.model.position  # what PD alone would have left at t_fix
@@ -135,6 +141,7 @@ class LoopPredictor:
         else:
             d, dv = e, edot
         d, dv = self._repeating_removed(t_fix, d, dv, e, learn)
+        self.d_fix = d  # the disturbance rebuilt at t_fix (m): what the prediction for t_fix is scored against
         horizon = min(t_at - t_fix, c.predict_max)
         # The prediction multiplies the rate by the horizon: filter it over at least horizon x rate_share, so
         # the loop model's error in d (while C_N moves) is not amplified round the loop.
@@ -150,6 +157,13 @@ class LoopPredictor:
         if not c.model:
             return e
         return lag_at + d + (self._rate * horizon if c.predict else 0.0)
+
+    def lag_now(self, t: float) -> np.ndarray:
+        """The path's own lag through the loop at t (m), as the prediction adds it (0 before the path is flown)."""
+        c = self.config
+        if c.model and c.path_model and self.path is not None and self._t_start is not None:
+            return self.path_lag(t, self.path)[:2]
+        return np.zeros(2)
 
     def _repeating_removed(self, t_fix: float, d, dv, e, learn: bool):
         """What of the rebuilt error d (m) and its rate dv (m/s) at t_fix the network is to learn: all of it here;
@@ -218,6 +232,8 @@ class RCTDA(LoopPredictor):
     Built from its config and seed; `net_config` is the network's RCTConfig ([rct]: form, hidden, ...), `design`
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
+    SKILL = True  # scale by the prediction's skill when config.skill_scale (ilc weighs its network its own way)
+
     def __init__(self, config: RCTDAConfig, seed: int, net_config, design, kp: float, dt: float):
         from .rct import RCT
 
@@ -228,6 +244,14 @@ class RCTDA(LoopPredictor):
         self._out = np.zeros(2)  # low-passed C_N
         self._net_out = np.zeros(2)  # the network's output at the last sample
         self._stepped = None  # its output after this sample's update (saves a forward pass)
+        self._flown = np.zeros(2)  # C_N sent at the last sample (the low-passed output, scaled by the skill)
+        self.skill_on = c.skill_scale and self.SKILL
+        self.skill = np.ones(2)  # g per axis
+        self.skill_min = np.ones(2)
+        self._dh = np.full(2, SKILL_PRIOR_M ** 2)  # E[d d_hat] (m^2)
+        self._hh = np.full(2, SKILL_PRIOR_M ** 2)  # E[d_hat^2] (m^2)
+        self._t_scored = None
+        self._planned: deque = deque()  # (play time, d_hat): the disturbance each sample sent was flown against
 
     def observe(self, fix: Gps, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
         """One fix measured at t_fix (helicopter time, s): e = path(t_fix) - fix position, edot likewise for
@@ -244,6 +268,25 @@ class RCTDA(LoopPredictor):
         if c.leak > 0 and self.net.active:
             self.net._theta.mul_(1.0 - c.leak)
         self.learned += 1
+        if self.skill_on:
+            self._score(t_fix)
+
+    def _score(self, t_fix: float) -> None:
+        """Update g with the disturbance rebuilt at t_fix against the prediction played then."""
+        q = self._planned
+        while len(q) > 1 and q[1][0] <= t_fix + 1e-9:
+            q.popleft()
+        if not q or q[0][0] > t_fix + 1e-9:
+            return
+        d_hat = q[0][1]
+        if self._t_scored is not None and t_fix > self._t_scored:
+            a = 1.0 - math.exp(-(t_fix - self._t_scored) / self.config.skill_tau)
+            self._dh += a * (self.d_fix * d_hat - self._dh)
+            self._hh += a * (d_hat * d_hat - self._hh)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                self.skill = np.where(self._hh > 0, np.clip(self._dh / self._hh, 0.0, 1.0), 1.0)
+            self.skill_min = np.minimum(self.skill_min, self.skill)
+        self._t_scored = t_fix
 
     def output(self, t_at: float, xd, vd, ad, period: float) -> tuple[np.ndarray, np.ndarray]:
         """C_N (m) and its rate (m/s) to fly at t_at: the network's, low-passed over `period` s and clamped."""
@@ -254,15 +297,24 @@ class RCTDA(LoopPredictor):
         g = 1.0 if c.lowpass_tau == 0 else 1.0 - math.exp(-period / c.lowpass_tau)
         prev = self._out
         self._out = np.clip(prev + g * (cn - prev), -c.max_output, c.max_output)
+        flown = self._out
+        if self.skill_on:  # the lag is known in advance; only the predicted disturbance is scaled
+            lag = self.lag_now(t_at)
+            d_hat = self._out - lag
+            self._planned.append((t_at, d_hat))
+            if len(self._planned) > 600:  # no fix scored them (an outage): the oldest are of no use
+                self._planned.popleft()
+            flown = np.clip(lag + self.skill * d_hat, -c.max_output, c.max_output)
         # The onboard carries C_N on along this rate until the next sample: the line through the last two samples
         # (what the loop model assumes between two echoes). A low-pass derivative here spikes and the loop
         # model, fed by the echoes, would not see it.
-        rate = np.clip((self._out - prev) / period, -c.max_rate, c.max_rate)
+        rate = np.clip((flown - self._flown) / period, -c.max_rate, c.max_rate)
+        self._flown = flown
         if not c.echo:
-            self._sent.append((t_at, self._out.copy(), rate))
+            self._sent.append((t_at, flown.copy(), rate))
             if len(self._sent) > 600:
                 del self._sent[:300]
-        return self._out.copy(), rate
+        return flown.copy(), rate
 
     @property
     def diverged(self) -> bool:
@@ -274,7 +326,11 @@ class RCTDA(LoopPredictor):
 
     def report(self) -> dict:
         """For the summary (services.parts.report), as the paper's RCT reports."""
-        return {"diverged": bool(self.diverged), "message": self.last_message}
+        out = {"diverged": bool(self.diverged), "message": self.last_message}
+        if self.skill_on:  # g per axis [x, y]: at the end, and the lowest it fell to
+            out["skill"] = [round(float(v), 4) for v in self.skill]
+            out["skill_min"] = [round(float(v), 4) for v in self.skill_min]
+        return out
 
 
 def _due(sample, t: float) -> bool:

@@ -28,6 +28,10 @@ class RCTDAConfig:
     common_clock: both ends share a clock (the delay estimator then need not estimate offset and drift).
     asym_std (s): prior on half the up/down delay asymmetry (NTP's symmetric-path assumption).
     jitter_init (s): the estimator's first guess of each direction's jitter.
+    skill_scale: fly the predicted disturbance scaled per axis by its skill at the horizon it is flown at,
+        g = E[d d_hat] / E[d_hat^2] clipped to [0, 1] (d rebuilt from the fixes, d_hat what was predicted for that
+        time); a prediction with no skill is not flown (rct-da then flies PD on the previewed path).
+    skill_tau (s): time constant of the exponentially weighted moments behind g.
     """
 
     lr: float = 0.3
@@ -50,6 +54,8 @@ class RCTDAConfig:
     common_clock: bool = False
     asym_std: float = 0.01
     jitter_init: float = 0.05
+    skill_scale: bool = True
+    skill_tau: float = 20.0  # s
 
     def __post_init__(self):
         for f in fields(self):
