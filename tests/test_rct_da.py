@@ -42,6 +42,27 @@ def test_circle_at_1s_each_way(circle_1s):
     assert np.max(np.abs(s["cn_x"])) > 0.05  # the compensation is really flown
 
 
+def test_the_vibration_keeps_its_skill(circle_1s):
+    skill = circle_1s[0]["rct"]
+    assert min(skill["skill"]) >= 0.95 and min(skill["skill_min"]) >= 0.8, skill  # flown nearly whole
+
+
+def test_a_force_with_no_skill_at_the_horizon_is_not_flown():
+    """A random force of 0.5 s correlation time, 2 s each way (horizon about 4.3 s): no prediction has skill there.
+    Flown whole, rct-da's prediction adds its error to the force's (several times PD's); scaled by g, rct-da is
+    about PD."""
+    tree = {"scenario": "circle", "duration": 60.0, "link": {"delay": 2.0},
+            "disturbance": {"amp_x": 0.0, "amp_y": 0.0, "noise_std": 0.3, "noise_tau": 0.5, "ramp_s": 5.0}}
+    pd = run(build(tree))[0]["error_cm"]
+    summary = run(build({**tree, "controller": "rct-da"}))[0]
+    whole = run(build({**tree, "controller": "rct-da", "rct_da": {"skill_scale": False}}))[0]["error_cm"]
+    assert max(summary["rct"]["skill"]) < 0.3, summary["rct"]
+    e = summary["error_cm"]
+    for axis in "xy":
+        assert e[axis]["rms"] <= 1.3 * pd[axis]["rms"] and e[axis]["max"] <= 2.5 * pd[axis]["max"], (axis, e, pd)
+        assert whole[axis]["rms"] > 2 * pd[axis]["rms"], (axis, whole, pd)  # the force is not predictable
+
+
 def test_circle_3s_jitter_loss_cuts_pd_to_a_third_per_axis():
     pd = fly("circle", "pd", LOSSY_3S)[0]["error_cm"]
     da = fly("circle", "rct-da", LOSSY_3S)[0]["error_cm"]
@@ -121,6 +142,8 @@ def test_clock_offset_leaves_pd_and_rct_unchanged():
 def test_bad_rct_da_option_names_the_field():
     with pytest.raises(OptionError, match="rct_da: .*lr"):
         build({"scenario": "step", "controller": "rct-da", "rct_da": {"lr": 5.0}})
+    with pytest.raises(OptionError, match="rct_da: skill_tau must be > 0"):
+        build({"scenario": "step", "controller": "rct-da", "rct_da": {"skill_tau": 0.0}})
     with pytest.raises(OptionError, match="rct_da: unknown key"):
         build({"scenario": "step", "controller": "rct-da", "rct_da": {"bogus": 1}})
     with pytest.raises(OptionError, match=r"rct_da.lr: set, but controller = 'pd' does not use \[rct_da\]"):

@@ -48,7 +48,7 @@ from .rct_da_config import RCTDAConfig
 
 HOLD_S = OnboardCore.HOLD_S  # how the onboard carries a path message without preview
 ESTIMATE_EVERY = 10  # ground samples between two DelayEstimate messages (1 s at 10 Hz)
-SKILL_PRIOR_M = 0.01  # m: g starts at 1, as if predictions of this size had been right; larger ones outweigh it
+SKILL_FLOOR_M = 0.01  # m: added to each moment's root, so a prediction smaller than this is flown as it is
 
 
 class LoopPredictor:
@@ -248,8 +248,8 @@ class RCTDA(LoopPredictor):
         self.skill_on = c.skill_scale and self.SKILL
         self.skill = np.ones(2)  # g per axis
         self.skill_min = np.ones(2)
-        self._dh = np.full(2, SKILL_PRIOR_M ** 2)  # E[d d_hat] (m^2)
-        self._hh = np.full(2, SKILL_PRIOR_M ** 2)  # E[d_hat^2] (m^2)
+        self._dh = np.zeros(2)  # E[d d_hat] (m^2)
+        self._hh = np.zeros(2)  # E[d_hat^2] (m^2)
         self._t_scored = None
         self._planned: deque = deque()  # (play time, d_hat): the disturbance each sample sent was flown against
 
@@ -272,7 +272,8 @@ class RCTDA(LoopPredictor):
             self._score(t_fix)
 
     def _score(self, t_fix: float) -> None:
-        """Update g with the disturbance rebuilt at t_fix against the prediction played then."""
+        """Update g with the disturbance rebuilt at t_fix against the prediction played then: the least-squares
+        gain E[d d_hat] / E[d_hat^2], each moment with SKILL_FLOOR_M^2 added (g = 1 until predictions are larger)."""
         q = self._planned
         while len(q) > 1 and q[1][0] <= t_fix + 1e-9:
             q.popleft()
@@ -283,8 +284,8 @@ class RCTDA(LoopPredictor):
             a = 1.0 - math.exp(-(t_fix - self._t_scored) / self.config.skill_tau)
             self._dh += a * (self.d_fix * d_hat - self._dh)
             self._hh += a * (d_hat * d_hat - self._hh)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                self.skill = np.where(self._hh > 0, np.clip(self._dh / self._hh, 0.0, 1.0), 1.0)
+            f = SKILL_FLOOR_M ** 2
+            self.skill = np.clip((self._dh + f) / (self._hh + f), 0.0, 1.0)
             self.skill_min = np.minimum(self.skill_min, self.skill)
         self._t_scored = t_fix
 
