@@ -34,6 +34,7 @@ def test_rct_da_mesh_equals_in_process_to_1e_9(tmp_path):
     for name in ("x", "y", "z", "vx", "vy", "lat", "lon", "col", "ped", "cn_x", "cn_y"):
         assert np.max(np.abs(series[name] - ref[name])) <= 1e-9, name
     assert summary["link"] == ref_summary["link"]
+    assert summary["services"]["ground"]["rct"]["skill"] == ref_summary["rct"]["skill"]  # g, as in process
     assert ref_summary["link"]["up"]["dropped"] > 0 and np.max(np.abs(ref["cn_x"])) > 0
     records = [json.loads(bytes(r[4])) for r in iter_records(os.path.join(out, "run.mcap"))
                if r[0].endswith("/ground/delay")]
