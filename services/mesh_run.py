@@ -40,6 +40,9 @@ BACKOFF_S = (0.2, 1.0, 3.0)  # before respawn 1, 2, 3
 REPORT_WAIT_S = 3.0  # after the services exit, how long to wait for reports still in flight
 POLL_S = 0.01  # the launcher's look at what has arrived
 LOGGER_GRACE_S = 3.0  # the logger's drain after every other service is done, before it is told to stop
+LOGGER_STOP_S = 10.0  # how long a told logger may take to finish before it is terminated
+LOGGER_STOP_EVERY_S = 1.0  # the stop is said again this often until the logger is gone
+ACK_INTERVAL_S = 0.05  # the least time between two acks of one service's done report
 OUT_OF_LIMITS = "out of limits"  # status of a flight whose watchdog tripped (deadlines, envelope)
 log = logging.getLogger("launcher")
 
@@ -90,6 +93,8 @@ class Run:
         self.series: dict[str, reports.Parts] = {}  # the Series parts each service sent
         self.faults: list[messages.Fault] = []
         self.respawns: dict[str, int] = {}
+        self._acked: dict[str, float] = {}  # service -> wall time of its last ack
+        self._logger_terminated = False
         self.segments = ["run.mcap"] if opts.logger else []
         self.epoch: float | None = None
         self.clock = WallClock()
@@ -213,6 +218,8 @@ class Run:
         if name == viewer_hook.ME:
             self._fault(name, f"lost ({describe(child.proc.returncode)}): no live view for the rest of the run")
             return "dropped"
+        if name == "logger" and self._logger_terminated:
+            return "dropped"  # the launcher's own SIGTERM, said as a fault when sent
         if self.opts.clock != "wall" or name in graph.AIRCRAFT or self.epoch is None:
             return "fail"
         n = self.respawns.get(name, 0)
@@ -243,7 +250,17 @@ class Run:
             if others and all(c.proc.poll() is not None for c in others):
                 break
         await asyncio.sleep(LOGGER_GRACE_S)
-        self._node.status(self.run_id, "launcher", "stop")
+        # Said again and again: on a flooded mesh one status can be lost. A logger that still has not finished
+        # is terminated (it closes its file on SIGTERM): an observer never holds the run's end.
+        logger = self.sup.children["logger"]
+        deadline = wall_seconds() + LOGGER_STOP_S
+        while logger.proc.poll() is None and wall_seconds() < deadline:
+            self._node.status(self.run_id, "launcher", "stop")
+            await asyncio.sleep(LOGGER_STOP_EVERY_S)
+        if logger.proc.poll() is None:
+            self._logger_terminated = True
+            self._fault("logger", f"still recording {LOGGER_STOP_S:g} s after it was told to stop: terminated")
+            self.sup.terminate("logger")
 
     # --- what arrives ---------------------------------------------------------------------------------------
     def _on_status(self, msg, progress: "Progress", key: str | None = None) -> None:
@@ -260,9 +277,16 @@ class Run:
             self.epoch = epoch
             self.clock.start(epoch)
             return
-        self.statuses.handle(msg, key, self.reports, progress)
-        if msg.state == "done" and msg.service in self.names:
-            self._node.status(self.run_id, "launcher", "received", msg.service)  # it may close now
+        if self.statuses.handle(msg, key, self.reports, progress) and msg.service in self.names:
+            self._ack(msg.service)  # it may close now
+
+    def _ack(self, service: str) -> None:
+        """Confirm a service's done report; at most once per ACK_INTERVAL_S, so that a flood of forged reports on an
+        open mesh is not answered with a flood of acks (the service repeats nothing: it waits REPORT_ACK_S)."""
+        now = wall_seconds()
+        if now - self._acked.get(service, float("-inf")) >= ACK_INTERVAL_S:
+            self._acked[service] = now
+            self._node.status(self.run_id, "launcher", "received", service)
 
     def _take(self, inputs) -> None:
         for sub in inputs:

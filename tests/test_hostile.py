@@ -215,3 +215,32 @@ def test_drain_ignores_absurd_and_unowned_counts():
     assert drain.done == set()
     assert drain.rejected.as_dict() == {m.key("r", graph.ctl("ground")): {
         "absurd count": 1, "not owner": 1, "service mismatch": 1}}
+
+
+class _Node:
+    def __init__(self):
+        self.said = []
+
+    def status(self, run, me, state, message=""):
+        self.said.append((me, state, message))
+
+
+def test_the_launcher_answers_only_the_done_reports_it_takes():
+    """A forged done is refused and not answered (it was: an open mesh's flood of them came back as a flood of
+    acks); a flood of well-formed ones is answered at most once per ACK_INTERVAL_S."""
+    from services.mesh.statuses import max_announced
+    from services.mesh_run import Run
+
+    run = Run(OPTS, "/nonexistent", "r", quiet=True)
+    run.statuses, run._node = StatusReader("r", run.names, max_count=max_announced(OPTS)), _Node()
+    key = m.key("r", graph.ctl("ground"))
+    forged = m.Status(stamp_ns=0, seq=0, service="ground", state="done",
+                      message=json.dumps({"published": {m.key("r", graph.REF_SENT): 10**9}}))
+    for _ in range(100):
+        run._on_status(forged, _Progress(), key)
+    assert run._node.said == [] and "ground" not in run.reports
+    real = m.Status(stamp_ns=0, seq=1, service="ground", state="done",
+                    message=json.dumps({"published": {m.key("r", graph.REF_SENT): 10}}))
+    for _ in range(100):
+        run._on_status(real, _Progress(), key)
+    assert run._node.said == [("launcher", "received", "ground")]

@@ -460,3 +460,58 @@ def test_a_forked_child_starts_and_ends_as_an_execd_one(tmp_path):
     assert seen["signals"]["SIGTERM"] == "0" and seen["signals"]["SIGPIPE"] == "1"  # defaults, as exec gives
     assert code[4] == 2  # restarted: its stdout log appended to
     assert raised[3] == "RuntimeError: boom" and forked["message"][3] == "bye"  # stderr through the launcher
+
+
+def test_a_logger_told_to_stop_settles_on_a_mesh_that_is_never_quiet():
+    """An outsider's flood never goes quiet: the told logger took what was in flight until it did, for ever."""
+    from services.logger.service import _settle
+
+    class Flood:
+        def drain(self):
+            return [object()]
+
+    taken = []
+    t0 = time.monotonic()
+    asyncio.run(asyncio.wait_for(_settle(Flood(), taken.extend, limit_s=0.3), 5))
+    assert taken and time.monotonic() - t0 < 2
+
+
+def test_a_logger_that_ignores_stop_is_told_again_then_terminated(monkeypatch):
+    """The launcher's stop is said until the logger is gone, and a logger that outlives LOGGER_STOP_S is
+    terminated: the run ends, with a fault, never waits on an observer."""
+    from services import mesh_run
+    from services.options import build
+
+    monkeypatch.setattr(mesh_run, "LOGGER_GRACE_S", 0.0)
+    monkeypatch.setattr(mesh_run, "LOGGER_STOP_S", 0.5)
+    monkeypatch.setattr(mesh_run, "LOGGER_STOP_EVERY_S", 0.05)
+
+    class Proc:
+        def __init__(self, code):
+            self.returncode = code
+
+        def poll(self):
+            return self.returncode
+
+    class Sup:
+        def __init__(self):
+            self.children = {"plant": argparse.Namespace(proc=Proc(0)), "logger": argparse.Namespace(proc=Proc(None))}
+            self.terminated = []
+
+        def terminate(self, name):
+            self.terminated.append(name)
+            self.children[name].proc.returncode = -15
+
+    class Node:
+        said = []
+
+        def status(self, run, me, state, message=""):
+            self.said.append(state)
+
+    run = mesh_run.Run(build({"scenario": "step", "duration": 1.0}), "/nonexistent", "r", quiet=True)
+    run.sup, run._node = Sup(), Node()
+    asyncio.run(asyncio.wait_for(run._stop_logger_when_alone(), 5))
+    assert run.sup.terminated == ["logger"] and Node.said.count("stop") >= 5
+    assert [f.source for f in run.faults] == ["logger"] and "terminated" in run.faults[0].what
+    verdict = asyncio.run(run._on_failure(argparse.Namespace(name="logger", proc=run.sup.children["logger"].proc)))
+    assert verdict == "dropped"

@@ -45,6 +45,7 @@ POLL_S = 0.002  # how often the FIFO is looked at
 FLUSH_PERIOD_S = 1.0
 ME = "logger"
 QUIET_S = 0.5  # a lossy segment's drain: every service done and nothing new for this long
+SETTLE_S = 1.0  # told to stop: what is still in flight is taken for at most this long
 VIEW_HZ = 10.0
 
 
@@ -162,13 +163,14 @@ async def record(shell) -> int:
                 if items:
                     last_item = wall_seconds()
                 flush(wall_seconds())
+                # Drained first: a logger behind a flood may take every done and the launcher's stop in one batch.
+                if drain.all_done and not drain.short(counts):
+                    break
                 if drain.stop:
                     await _settle(sub, consume)
                     reason = "stopped by launcher"
                     break
                 if drain.all_done:
-                    if not drain.short(counts):
-                        break
                     now = wall_seconds()
                     if gaps.any and now - last_item >= QUIET_S:
                         reason = "drained, with losses"
@@ -237,9 +239,11 @@ async def _poll(sub, timeout: float) -> list:
         waited += POLL_S
 
 
-async def _settle(sub, consume, quiet_s: float = 0.2) -> None:
-    """Take whatever is still in flight: stop once nothing arrived for `quiet_s`."""
-    while True:
+async def _settle(sub, consume, quiet_s: float = 0.2, limit_s: float = SETTLE_S) -> None:
+    """Take whatever is still in flight: stop once nothing arrived for `quiet_s`, or after `limit_s` (a mesh
+    flooded by an outsider is never quiet)."""
+    end = wall_seconds() + limit_s
+    while wall_seconds() < end:
         items = await _poll(sub, quiet_s)
         if not items:
             return

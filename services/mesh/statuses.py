@@ -43,18 +43,20 @@ class StatusReader:
         self.max_count = max_count
         self.rejected = Rejections(me)
 
-    def handle(self, msg, key: str | None, reports: dict, progress) -> None:
-        """Apply one status to `reports` (service -> done report) and `progress` (plant position updates)."""
+    def handle(self, msg, key: str | None, reports: dict, progress) -> bool:
+        """Apply one status to `reports` (service -> done report) and `progress` (plant position updates); True
+        when a done report was taken (a refused one is counted, and must not be answered)."""
         try:
             check_message(msg, messages.Status)
             if key is not None and key != messages.key(self.run, graph.ctl(msg.service)):
                 raise Rejected("service mismatch", f"{msg.service!r} on {key}")
             if msg.service not in self.services:
-                return  # another tool's status (e.g. a viewer): not the run's business
+                return False  # another tool's status (e.g. a viewer): not the run's business
             if msg.state == "done":
                 report = self.object(msg.message or "{}")
                 announced(self.run, msg.service, report, self.max_count)
                 reports[msg.service] = report
+                return True
             elif msg.state == "error":
                 reports.setdefault(msg.service, {})["error"] = msg.message
             elif msg.state == "running" and msg.service == "plant":
@@ -65,6 +67,7 @@ class StatusReader:
                 progress.update(msg.t, {"x": float(x), "y": float(y)})
         except Rejected as exc:
             self.rejected.reject(key or "ctl", exc)
+        return False
 
     @staticmethod
     def object(text: str) -> dict:

@@ -200,6 +200,12 @@ class Supervisor:
             os.close(fd)
         return child
 
+    def terminate(self, name: str) -> None:
+        """SIGTERM one live child's process group (its exit is then watched as any other)."""
+        child = self.children.get(name)
+        if child is not None and child.proc.poll() is None:
+            _killpg(child.proc.pid, signal.SIGTERM)
+
     def stop_all(self, grace: float | None = None) -> None:
         """SIGTERM every live child's process group, SIGKILL what is left after `grace` s, reap all. Idempotent."""
         with deferred_sigint():  # a second Ctrl-C must not leave a child behind
