@@ -1,5 +1,8 @@
 """The compiled kernels (services/jit.py) against their plain-Python and torch originals: the plant's RK4 gives the
 same bits, RCT's and rct-da's differ in the last bits only (the sums run in another order than torch's bmm)."""
+import math
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -60,3 +63,25 @@ def test_compiled_rct_follows_the_torch_one_in_every_form(cfg):
     assert nets[True].updates == nets[False].updates > 0
     assert np.max(np.abs(nets[False].weights())) > 0.01 and worst <= 1e-12
     assert np.max(np.abs(nets[True].weights() - nets[False].weights())) <= 1e-12
+
+
+def test_the_fused_plant_tick_flies_as_the_plain_plant():
+    """The whole tick in one call (plant/kernel.py tick_into): the same bits as the Python plant, with the
+    vibration on and off, and a non-finite command refused with the plain plant's error."""
+    from services.messages import Cmd
+    from services.plant.core import make_plant
+
+    for dist in ({}, {"enabled": False}, {"ramp_s": 0.0, "freq": 0.5}):
+        plants = {}
+        for k in ("compiled", "python"):
+            plants[k] = make_plant(build({"scenario": "circle", "kernels": k, "disturbance": dist}))
+        assert plants["compiled"]._stepper.tick is not None and plants["python"]._stepper is None
+        for i in range(300):  # 6 s of a command that saturates lat and lon for a while
+            cmd = Cmd(stamp_ns=0, seq=0, lat=0.3 * math.sin(0.05 * i), lon=-0.2, col=0.1, ped=0.05 * math.cos(i))
+            for plant in plants.values():
+                plant.advance(cmd)
+        assert plants["compiled"].state == plants["python"].state
+        assert abs(plants["python"].state.x) > 0.1  # it flew somewhere
+    with pytest.raises(ValueError, match="col must be finite"):  # a Cmd refuses it: a stand-in with its fields
+        plants["compiled"].advance(SimpleNamespace(lat=0.0, lon=0.0, col=math.nan, ped=0.0))
+    jit.enable(False)

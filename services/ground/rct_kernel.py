@@ -112,6 +112,11 @@ class Kernel:
         self.J = np.zeros((O, theta.shape[1]))
         self._forward = jit.compiled(forward)
         self._update = jit.compiled(update)
+        # The first calls load the kernels from numba's cache (or compile them): here, not in the flight's loop.
+        scratch = Kernel.__new__(Kernel)
+        scratch.__dict__.update(self.__dict__, theta=theta.copy(), h=self.h.copy(), d1=self.d1.copy(),
+                                s=self.s.copy(), Y=self.Y.copy(), J=self.J.copy())
+        scratch.step(np.zeros((N, I + 1, 2)), np.zeros(2), True)
 
     def forward(self, X2):
         """Y (N, O, 2) = [C_N, Ċ_N] for X2 (N, I+1, 2), in a buffer the next call reuses."""

@@ -38,8 +38,12 @@ class PlantCore:
         """Fly on the compiled step (services/plant/kernel.py): the same results, several times faster."""
         from .kernel import Stepper
 
-        self._stepper = Stepper(self.heli, self.state)
+        self._stepper = st = Stepper(self.heli, self.state)
         self._uses_state = getattr(self.disturbance, "uses_state", True)  # else no State is built per step
+        form = getattr(self.disturbance, "compiled_form", None)
+        form = form() if form is not None else None
+        if form is not None:  # the built-in vibration: the whole tick in one call
+            st.fuse(self.heli.limits, form)
 
     def advance(self, cmd: Cmd) -> None:
         """Fly one control tick with `cmd` held (zero-order hold), plant steps of heli.dt."""
@@ -59,9 +63,15 @@ class PlantCore:
         st = self._stepper
         if self.state is not st.last:  # set from outside (a checkpoint): take it
             st.s[:] = self.state
-        st.set_controls(self.heli.saturate(controls))
         h = self.heli.dt
         t0 = self.k * self.dt
+        if st.tick is not None:
+            if not st.tick(st.s, *controls, st.p, self._substeps, t0, h, st.k):
+                self.heli.saturate(controls)  # raises, naming the control
+            self.state = st.last = State._make(st.s.tolist())
+            self.k += 1
+            return
+        st.set_controls(self.heli.saturate(controls))
         sample, rk4, s, c, k = self.disturbance.sample, st.rk4, st.s, st.c, st.k
         for i in range(self._substeps):  # Stepper.step, inlined (two calls fewer per plant step)
             d0, d1, d2 = sample(t0 + i * h, State._make(s.tolist()) if self._uses_state else None)

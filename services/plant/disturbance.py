@@ -58,11 +58,7 @@ class Disturbance:
         c = self.config
         if not c.enabled:
             return (0.0, 0.0, 0.0)
-        x = min(t / c.ramp_s, 1.0) if c.ramp_s > 0 else 1.0
-        ramp = x * x * (3.0 - 2.0 * x)
-        wt = c.freq * t
-        dx = c.amp_x * ramp * math.sin(wt + self._phase[0])
-        dy = c.amp_y * ramp * math.sin(wt + self._phase[1])
+        ramp, dx, dy = vibration_at(t, c.amp_x, c.amp_y, c.freq, c.ramp_s, self._phase[0], self._phase[1])
         if c.noise_std > 0:
             n = self._noise_gen.standard_normal(2)
             self._noise[0] = self._a * self._noise[0] + self._b * float(n[0])
@@ -70,6 +66,22 @@ class Disturbance:
             dx += ramp * self._noise[0]
             dy += ramp * self._noise[1]
         return (dx, dy, 0.0)
+
+    def compiled_form(self) -> tuple | None:
+        """The parameters of `vibration_at` for the compiled plant, which evaluates it in its own loop
+        (services/plant/kernel.py); None when the random part is on (its draws stay here)."""
+        c = self.config
+        if c.noise_std > 0:
+            return None
+        return (1.0 if c.enabled else 0.0, c.amp_x, c.amp_y, c.freq, c.ramp_s, *self._phase)
+
+
+def vibration_at(t, amp_x, amp_y, freq, ramp_s, phase_x, phase_y):
+    """The slow part at t: (ramp, d_x, d_y), m/s^2. Plain Python that numba also compiles (plant/kernel.py)."""
+    x = min(t / ramp_s, 1.0) if ramp_s > 0 else 1.0
+    ramp = x * x * (3.0 - 2.0 * x)
+    wt = freq * t
+    return ramp, amp_x * ramp * math.sin(wt + phase_x), amp_y * ramp * math.sin(wt + phase_y)
 
 
 def vibration(config: DisturbanceConfig, ctx) -> Disturbance:

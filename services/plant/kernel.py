@@ -2,11 +2,13 @@
 no fastmath, so it gives the same bits as model.Helicopter.step (tests/test_kernels.py)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from services import jit
 
-from . import model
+from . import disturbance, model
 
 
 def rk4_into(s, c, d0, d1, d2, k, h, out):
@@ -30,6 +32,29 @@ def rk4_into(s, c, d0, d1, d2, k, h, out):
         out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
 
 
+def tick_into(s, lat, lon, col, ped, p, n, t0, h, k):
+    """One control tick in place on s: the controls saturated as Helicopter.saturate does, then n RK4 steps of h
+    from t0, each with the built-in vibration (Disturbance.compiled_form) sampled at its start as the Python plant
+    samples it. p: the four control limits, then the compiled form. False (s untouched) for a non-finite control:
+    the caller raises Helicopter.saturate's error."""
+    if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(col) and math.isfinite(ped)):
+        return False
+    c = np.empty(4)
+    i = 0
+    for value in (lat, lon, col, ped):
+        limit = p[i]
+        c[i] = -limit if value < -limit else limit if value > limit else value
+        i += 1
+    on = p[4] != 0.0
+    for i in range(n):
+        t = t0 + i * h
+        d0, d1 = 0.0, 0.0
+        if on:
+            _, d0, d1 = disturbance.vibration_at(t, p[5], p[6], p[7], p[8], p[9], p[10])
+        rk4_into(s, c, d0, d1, 0.0, k, h, s)
+    return True
+
+
 class Stepper:
     """One plant step at a time on a state held in an array: `step(dist)` with the controls of `set_controls`
     (already saturated, rad) and the world disturbance acceleration (m/s^2) held over the step."""
@@ -41,6 +66,15 @@ class Stepper:
         self.last = None  # the State last made from s
         self.c = np.zeros(4)
         self.rk4 = jit.compiled(rk4_into, uses=(model.deriv,))
+        self.tick = None  # the whole tick compiled, for the built-in vibration (`fuse`)
+        # The first call loads the kernel from numba's cache (or compiles it): here, not in the flight's loop.
+        self.rk4(self.s.copy(), self.c, 0.0, 0.0, 0.0, self.k, self.h, np.empty(12))
+
+    def fuse(self, limits, form) -> None:
+        """Fly each tick as one call (tick_into) with these control limits and Disturbance.compiled_form."""
+        self.p = np.array((*limits, *form), dtype=float)
+        self.tick = jit.compiled(tick_into, uses=(model.deriv, disturbance.vibration_at, rk4_into))
+        self.tick(self.s.copy(), 0.0, 0.0, 0.0, 0.0, self.p, 1, 0.0, self.h, self.k)  # loaded here (above)
 
     def set_controls(self, controls) -> None:
         self.c[:] = controls
