@@ -85,3 +85,18 @@ def test_the_fused_plant_tick_flies_as_the_plain_plant():
     with pytest.raises(ValueError, match="col must be finite"):  # a Cmd refuses it: a stand-in with its fields
         plants["compiled"].advance(SimpleNamespace(lat=0.0, lon=0.0, col=math.nan, ped=0.0))
     jit.enable(False)
+
+
+@pytest.mark.parametrize("delay", [0, 2, 3])
+def test_the_compiled_controller_gives_the_plain_ones_bits(delay):
+    """lqr_pd_law compiled and plain, over random states and references (some beyond v_max, headings past pi)."""
+    from services.onboard.controller import OnboardController, Reference
+
+    plain, compiled = OnboardController(delay=delay), OnboardController(delay=delay)
+    compiled.compile()
+    rng = np.random.default_rng(delay)
+    for _ in range(500):
+        s = tuple(rng.normal(0.0, 0.3, 12) * (1, 1, 1, 2, 2, 1, 0.3, 0.3, 8, 1, 1, 1))
+        ref = Reference(*rng.normal(0.0, 1.0, 9))
+        assert compiled.command(s, ref) == plain.command(s, ref)
+    assert compiled._in_flight.tolist() == plain._in_flight and len(plain._in_flight) == 2 * delay

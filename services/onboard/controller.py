@@ -12,8 +12,11 @@ model (natural frequencies below). All outputs are saturated to the actuator lim
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import dataclass
+
+import numpy as np
+
+from services import jit
 
 from services.plant.model import Helicopter
 from services.state import State
@@ -67,58 +70,79 @@ class OnboardController:
         self.design = lin or design(self.heli, dt, q=self.config.q, r=self.config.r, delay=delay)
         d = self.design
         self.dt = dt
-        self._K = [[float(v) for v in row[:6]] for row in d.K]
-        # Gains on the commands still in flight (oldest first) and those commands as deviations from trim.
-        self._Ku = [[float(v) for v in row[6:]] for row in d.K]
+        K = [[float(v) for v in row[:6]] for row in d.K]
+        # Gains on the commands still in flight (oldest first), lat's then lon's, and those commands as deviations
+        # from trim.
+        self._Ku = [float(v) for row in d.K for v in row[6:]]
         self._in_flight = [0.0] * (2 * d.delay)
-        self._trim_x = [d.trim_state[i] for i in LQR_STATES]  # theta phi q p u v
-        self._trim_u = tuple(float(v) for v in d.trim_controls)
+        trim_x = [float(d.trim_state[i]) for i in LQR_STATES]  # theta phi q p u v
+        trim_u = [float(v) for v in d.trim_controls]
         # Collective and pedal control effectiveness on w' and r' from the full linear model.
         b_col = float(d.B_full[5, 2])
         b_ped = float(d.B_full[11, 3])
         wn = self.config.alt_wn
-        self._kz, self._kvz = wn * wn / b_col, 2.0 * wn / b_col
+        kz, kvz = wn * wn / b_col, 2.0 * wn / b_col
         wn = self.config.yaw_wn
-        self._kpsi, self._kr = wn * wn / b_ped, 2.0 * wn / b_ped
-        self._limits = self.heli.limits
+        kpsi, kr = wn * wn / b_ped, 2.0 * wn / b_ped
+        # What lqr_pd_law reads, in its order: trim state and controls, K's two rows, the holds' gains, limits.
+        self._g = (*trim_x, *trim_u, *K[0], *K[1], kz, kvz, kpsi, kr, *self.heli.limits)
+        self._law = lqr_pd_law
 
     def command(self, s: State, ref: Reference):
         """Controls (lat, lon, col, ped), saturated, for plant state `s` (services.state) and reference `ref`."""
         cfg = self.config
         kp = cfg.kp
         x, y, z, u, v, w, phi, theta, psi, p, q, r = s
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
-        vD = -st * u + sf * ct * v + cf * ct * w  # world_velocity's down component
         vrn = ref.vx_d + ref.cn_dot_x + kp * (ref.x_d + ref.cn_x - x)
         vre = ref.vy_d + ref.cn_dot_y + kp * (ref.y_d + ref.cn_y - y)
-        speed = math.hypot(vrn, vre)
+        speed = math.hypot(vrn, vre)  # here, not in the law: numba's hypot differs from Python's in the last bit
         if speed > cfg.v_max:
             vrn, vre = vrn * cfg.v_max / speed, vre * cfg.v_max / speed
-        u_ref = cp * vrn + sp * vre
-        v_ref = -sp * vrn + cp * vre
-        t = self._trim_x
-        e0, e1, e2, e3 = theta - t[0], phi - t[1], q - t[2], p - t[3]
-        e4, e5 = u - t[4] - u_ref, v - t[5] - v_ref
-        # The sums written out, left to right: the same bits as sum() over the six products, at a third of the cost.
-        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5) = self._K
-        lat = self._trim_u[0] - (a0 * e0 + a1 * e1 + a2 * e2 + a3 * e3 + a4 * e4 + a5 * e5)
-        lon = self._trim_u[1] - (b0 * e0 + b1 * e1 + b2 * e2 + b3 * e3 + b4 * e4 + b5 * e5)
-        hist = self._in_flight
-        if hist:
-            lat -= sum(map(operator.mul, self._Ku[0], hist))
-            lon -= sum(map(operator.mul, self._Ku[1], hist))
-        # Altitude (z down) and heading: w' = b_col dcol, r' = b_ped dped.
-        col = self._trim_u[2] - self._kz * (z - ref.z_d) - self._kvz * vD
-        dpsi = (psi + math.pi) % (2.0 * math.pi) - math.pi
-        ped = self._trim_u[3] - self._kpsi * dpsi - self._kr * r
-        lim = self._limits
-        lat, lon = _clip(lat, lim[0]), _clip(lon, lim[1])
-        if hist:  # this command joins the ones in flight (what the plant will actually get)
-            del hist[:2]
-            hist += (lat - self._trim_u[0], lon - self._trim_u[1])
-        return (lat, lon, _clip(col, lim[2]), _clip(ped, lim[3]))
+        return self._law(z, u, v, w, phi, theta, psi, p, q, r, vrn, vre, ref.z_d, self._g, self._Ku, self._in_flight)
+
+    def compile(self) -> None:
+        """Run the law compiled (services/jit.py): the same operations in the same order, so the same bits."""
+        self._law = jit.compiled(lqr_pd_law, uses=(_clip,))
+        self._g, self._Ku = np.array(self._g), np.array(self._Ku, dtype=float)
+        self._in_flight = np.array(self._in_flight, dtype=float)
+        self._law(*[0.0] * 13, self._g, self._Ku, self._in_flight.copy())  # loaded here, not in the flight's loop
+
+
+def lqr_pd_law(z, u, v, w, phi, theta, psi, p, q, r, vrn, vre, z_d, g, Ku, hist):
+    """The LQR velocity loop and the altitude and heading holds: (lat, lon, col, ped), saturated, from the state,
+    the world velocity reference (vrn, vre, m/s) and the desired altitude z_d (m, down). g: OnboardController._g.
+    Ku: the gains on the commands in flight, lat's then lon's; hist: those commands (deviations from trim,
+    oldest first), updated in place. Plain Python that numba also compiles: keep the order of operations."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    vD = -st * u + sf * ct * v + cf * ct * w  # world_velocity's down component
+    u_ref = cp * vrn + sp * vre
+    v_ref = -sp * vrn + cp * vre
+    e0, e1, e2, e3 = theta - g[0], phi - g[1], q - g[2], p - g[3]
+    e4, e5 = u - g[4] - u_ref, v - g[5] - v_ref
+    # The sums written out, left to right: the order sum() uses (a third of its cost in Python).
+    lat = g[6] - (g[10] * e0 + g[11] * e1 + g[12] * e2 + g[13] * e3 + g[14] * e4 + g[15] * e5)
+    lon = g[7] - (g[16] * e0 + g[17] * e1 + g[18] * e2 + g[19] * e3 + g[20] * e4 + g[21] * e5)
+    n = len(hist)
+    if n:
+        a = b = 0.0
+        for i in range(n):
+            a += Ku[i] * hist[i]
+            b += Ku[n + i] * hist[i]
+        lat -= a
+        lon -= b
+    # Altitude (z down) and heading: w' = b_col dcol, r' = b_ped dped.
+    col = g[8] - g[22] * (z - z_d) - g[23] * vD
+    dpsi = (psi + math.pi) % (2.0 * math.pi) - math.pi
+    ped = g[9] - g[24] * dpsi - g[25] * r
+    lat, lon = _clip(lat, g[26]), _clip(lon, g[27])
+    if n:  # this command joins the ones in flight (what the plant will actually get)
+        for i in range(n - 2):
+            hist[i] = hist[i + 2]
+        hist[n - 2] = lat - g[6]
+        hist[n - 1] = lon - g[7]
+    return (lat, lon, _clip(col, g[28]), _clip(ped, g[29]))
 
 
 def _clip(value, limit):
@@ -127,5 +151,8 @@ def _clip(value, limit):
 
 def lqr_pd(config: ControllerConfig, ctx) -> OnboardController:
     """The built-in onboard controller part (services.parts.OnboardController), built with the run's
-    services.parts.Context."""
-    return OnboardController(Helicopter(ctx.plant, ctx.plant_dt), ctx.dt, config, delay=ctx.actuation_delay)
+    services.parts.Context; compiled where the run's kernels are (services/jit.py)."""
+    controller = OnboardController(Helicopter(ctx.plant, ctx.plant_dt), ctx.dt, config, delay=ctx.actuation_delay)
+    if jit.enabled():
+        controller.compile()
+    return controller

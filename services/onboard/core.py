@@ -1,6 +1,7 @@
 """The onboard service's core: latest reference received, failsafe, controller, GPS reports to the ground."""
 from __future__ import annotations
 
+from services import jit
 from services.clock import to_ns
 from services.messages import Cmd, Fault, Gps, Pose, Ref
 from services.plant.model import world_velocity
@@ -153,6 +154,7 @@ class OnboardCore:
 
 def make_onboard(opts) -> OnboardCore:
     """The onboard of the run (services.options.RunOptions), with the controller part the options name."""
+    jit.configure(opts)
     controller = opts.make_part("onboard")
     sensing = None
     if not opts.sensors.ideal:
