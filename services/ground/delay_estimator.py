@@ -74,7 +74,7 @@ class DelayEstimator:
         S = hph + max(var, 1e-12)
         K = PH / S
         self.x = x + K * innov
-        self.P = P - np.outer(K, PH)
+        self.P = P - K[:, None] * PH  # np.outer's products, without its wrapper
         self.P = 0.5 * (self.P + self.P.T)
         self.samples += 1
 

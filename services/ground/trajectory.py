@@ -55,6 +55,9 @@ class _Lap:
     def _turns(self, size: float, t: float, harmonics: int = 1):
         """Half of `size` (m), the rate w = 2 pi / period (rad/s) and (sin k w t, cos k w t) for k = 1 .. harmonics."""
         w = 2.0 * math.pi / self.period
+        if harmonics == 1:  # the circle, per tick: 1 * w is w, so the same bits without the generator
+            wt = w * t
+            return 0.5 * size, w, (math.sin(wt), math.cos(wt))
         return 0.5 * size, w, *((math.sin(k * w * t), math.cos(k * w * t)) for k in range(1, harmonics + 1))
 
 

@@ -102,7 +102,8 @@ class Link:
         """Delivery times (ascending) of one message sent at t_s: [] lost, two entries duplicated."""
         if not math.isfinite(t_s) or t_s < self._t_last:
             raise ValueError(f"send time must be finite and non-decreasing: got {t_s} after {self._t_last}")
-        if isinstance(nbytes, bool) or not isinstance(nbytes, (int, np.integer)) or nbytes < 0:
+        if type(nbytes) is not int and (isinstance(nbytes, bool) or not isinstance(nbytes, (int, np.integer))) \
+                or nbytes < 0:
             raise ValueError(f"nbytes must be a non-negative integer, got {nbytes!r}")
         self._t_last = t_s
         c = self.config
@@ -116,7 +117,7 @@ class Link:
             self.stats.loss_drops += 1
 
         out: list[float] = []
-        if copies and self._in_outage(t_s):
+        if copies and c.outages and self._in_outage(t_s):
             self.stats.outage_drops += copies  # a radio outage loses what is sent into it
             copies = 0
         for k in range(copies):
@@ -166,7 +167,7 @@ class Link:
             at_once = True
         if c.fifo:
             t_d = max(t_d, self._last_delivery)
-        if self._in_outage(t_d):
+        if c.outages and self._in_outage(t_d):
             self.stats.outage_drops += 1
             return None
         if c.rate > 0 and not at_once:

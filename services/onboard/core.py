@@ -117,7 +117,7 @@ class OnboardCore:
         w = self.comp = self.failsafe.update(k)
         if w < 1.0:
             self._blend_mission(k * self.dt, w)
-        for ev in self.failsafe.take_events():
+        for ev in self.failsafe.take_events() if self.failsafe.events else ():
             self.faults.append(Fault(stamp_ns=to_ns(ev.t), seq=self._fault_seq, source=ev.source, what=ev.what))
             self._fault_seq += 1
         if self.sensing is not None:
