@@ -1,5 +1,6 @@
 """The compiled kernels (services/jit.py) against their plain-Python and torch originals: the plant's RK4 gives the
-same bits, RCT's and rct-da's differ in the last bits only (the sums run in another order than torch's bmm)."""
+same bits, RCT's and rct-da's differ in the last bits only (the sums run in another order than torch's bmm and
+numpy's BLAS products: rct-da's loop model and delay estimator, which pi-smith and ilc share)."""
 import math
 from types import SimpleNamespace
 
@@ -13,7 +14,7 @@ from services.options import OptionError, build
 FLIGHT = {"scenario": "circle", "duration": 30.0}  # long enough for the network to learn a 1 cm compensation
 
 
-@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pd wind-field+turbulence"])
+@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pi-smith", "pd wind-field+turbulence"])
 def pair(request):
     controller, _, dist = request.param.partition(" ")  # a disturbance that reads the state, one that does not
     extra = {"disturbance_model": dist} if dist else {}
@@ -31,7 +32,7 @@ def test_compiled_flight_equals_the_plain_one(pair):
         assert all(np.array_equal(compiled[name], python[name]) for name in python)
     else:
         assert worst <= 1e-12
-    assert np.max(np.abs(python["cn_x"])) > (0.01 if controller != "pd" else -1)  # the network did learn
+    assert np.max(np.abs(python["cn_x"])) > (0.01 if controller != "pd" else -1)  # the compensator did act
 
 
 def test_kernels_option_is_checked_at_start():

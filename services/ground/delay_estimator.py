@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from services import jit
+
 H_DOWN = np.array([-1.0, 0.0, 1.0, -1.0])
 H_UP = np.array([1.0, 0.0, 1.0, 1.0])
 JITTER_GAIN = 1.0 / 16.0
@@ -44,6 +46,14 @@ class DelayEstimator:
         self._last_down = -1
         self._seen_up: set[int] = set()
         self.samples = 0
+        # Compiled (services/jit.py): predict and update as loops on x and P in place, summed in another order
+        # than BLAS's products (last bits); the plain path is the numpy one below.
+        self._kernels = None
+        if jit.enabled():
+            self._kernels = jit.compiled(predict_into), jit.compiled(update_into)
+            x, P = self.x.copy(), self.P.copy()  # loaded here, not in the flight's loop
+            self._kernels[0](x, P, self._q, 1.0, np.empty((4, 4)))
+            self._kernels[1](x, P, H_UP, 0.0, 1.0, 0, GATE, JITTER_GAIN, np.empty(4))
 
     # ---------------------------------------------------------------- measurements
 
@@ -62,6 +72,11 @@ class DelayEstimator:
 
     def _update(self, direction: str, H, z: float, t: float) -> None:
         self._predict(t)
+        if self._kernels is not None:
+            self._var[direction] = self._kernels[1](self.x, self.P, H, z, self._var[direction], self.samples, GATE,
+                                                    JITTER_GAIN, np.empty(4))
+            self.samples += 1
+            return
         x, P = self.x, self.P
         PH = P @ H
         hph = float(H @ PH)
@@ -87,6 +102,9 @@ class DelayEstimator:
             return  # out of order: use it at the state's time
         self._t = t
         self.x[0] += self.x[1] * dt
+        if self._kernels is not None:
+            self._kernels[0](self.x, self.P, self._q, dt, np.empty((4, 4)))
+            return
         F = np.eye(4)
         F[0, 1] = dt
         self.P = F @ self.P @ F.T + np.diag(self._q * dt)
@@ -145,3 +163,46 @@ class DelayEstimator:
                 "up_delay_s": up[0], "up_delay_std_s": up[1], "up_jitter_s": up[2],
                 "down_delay_s": down[0], "down_delay_std_s": down[1], "down_jitter_s": down[2],
                 "samples": self.samples}
+
+
+def predict_into(x, P, q, dt, FP):
+    """P = F P F^T + diag(q dt), F = I + dt e_0 e_1^T, in place (numba; DelayEstimator._predict, whose x it
+    leaves alone). FP: scratch 4 x 4."""
+    for i in range(4):
+        for j in range(4):
+            FP[i, j] = P[i, j] + dt * P[1, j] if i == 0 else P[i, j]
+    for i in range(4):
+        for j in range(4):
+            P[i, j] = FP[i, j] + dt * FP[i, 1] if j == 0 else FP[i, j]
+        P[i, i] += q[i] * dt
+
+
+def update_into(x, P, H, z, var_dir, samples, gate, gain, PH):
+    """DelayEstimator._update's measurement step in place on x and P (numba): returns the direction's jitter
+    variance after it. PH: scratch 4."""
+    hph = 0.0
+    hx = 0.0
+    for i in range(4):
+        a = 0.0
+        for j in range(4):
+            a += P[i, j] * H[j]
+        PH[i] = a
+    for i in range(4):
+        hph += H[i] * PH[i]
+        hx += H[i] * x[i]
+    innov = z - hx
+    var = var_dir
+    if samples > 20 and innov * innov > gate * gate * (var + hph):
+        var = innov * innov / (gate * gate)  # an outlier: weigh it as such, do not let it set the jitter
+    else:
+        var_dir += gain * (max(innov * innov - hph, 0.0) - var_dir)
+    S = hph + max(var, 1e-12)
+    for i in range(4):
+        k = PH[i] / S
+        x[i] += k * innov
+        for j in range(4):
+            P[i, j] -= k * PH[j]
+    for i in range(4):
+        for j in range(i + 1, 4):
+            P[i, j] = P[j, i] = 0.5 * (P[i, j] + P[j, i])
+    return var_dir

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import diskcache
+from services import diskcache, jit
 
 
 class LoopModel:
@@ -66,12 +66,26 @@ class LoopModel:
         self._force[:n + 2] = Bf
         self.z = np.zeros(N)
         self.dt = dt
+        # Compiled (services/jit.py): the two products as loops, summed in another order than BLAS (last bits).
+        self._advance = jit.compiled(advance_into) if jit.enabled() else None
+        if self._advance is not None:
+            self._advance(self.Phi, self.z, self.Gam, np.zeros(4), np.empty(N))  # loaded here, not in the loop
 
     def reset(self) -> None:
         self.z[:] = 0.0
 
     def advance(self, w) -> None:
+        if self._advance is not None:
+            z = np.empty(self._N)
+            self._advance(self.Phi, self.z, self.Gam, np.asarray(w, dtype=float), z)
+            self.z = z
+            return
         self.z = self.Phi @ self.z + self.Gam @ np.asarray(w, dtype=float)
+
+    def behind(self, x: float, y: float, vx: float, vy: float) -> np.ndarray:
+        """[x, y, vx, vy] less the model's position and velocity (m, m/s), without the copies of both."""
+        z = self.z
+        return np.array([x - z[6], y - z[7], vx - z[4], vy - z[5]])
 
     @property
     def position(self) -> np.ndarray:
@@ -94,6 +108,18 @@ class LoopModel:
 
     def stable(self) -> bool:
         return bool(np.max(np.abs(np.linalg.eigvals(self.Phi))) < 1.0)
+
+
+def advance_into(Phi, z, Gam, w, out):
+    """out = Phi z + Gam w, row by row (numba; LoopModel.advance)."""
+    for i in range(z.shape[0]):
+        a = 0.0
+        for j in range(z.shape[0]):
+            a += Phi[i, j] * z[j]
+        b = 0.0
+        for j in range(w.shape[0]):
+            b += Gam[i, j] * w[j]
+        out[i] = a + b
 
 
 def _expm(M):

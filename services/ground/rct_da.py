@@ -93,8 +93,7 @@ class LoopPredictor:
         while self._path_tick <= k:
             tk = self._path_tick * self.dt
             (x, y, _), (vx, vy, _), _ = path.sample(tk)
-            self._lag[self._path_tick] = np.array([x, y, vx, vy]) - np.concatenate(
-                (self.path_model.position, self.path_model.velocity))
+            self._lag[self._path_tick] = self.path_model.behind(x, y, vx, vy)
             if self._t_start is None or tk < self._t_start:  # the onboard hovers at the origin until then
                 x = y = vx = vy = 0.0
             w[:] = x, y, vx, vy
