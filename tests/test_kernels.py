@@ -97,7 +97,7 @@ def test_the_compiled_controller_gives_the_plain_ones_bits(delay):
     compiled.compile()
     rng = np.random.default_rng(delay)
     for _ in range(500):
-        s = tuple(rng.normal(0.0, 0.3, 12) * (1, 1, 1, 2, 2, 1, 0.3, 0.3, 8, 1, 1, 1))
-        ref = Reference(*rng.normal(0.0, 1.0, 9))
+        s = tuple((rng.normal(0.0, 0.3, 12) * (1, 1, 1, 2, 2, 1, 0.3, 0.3, 8, 1, 1, 1)).tolist())
+        ref = Reference(*rng.normal(0.0, 1.0, 9).tolist())
         assert compiled.command(s, ref) == plain.command(s, ref)
     assert compiled._in_flight.tolist() == plain._in_flight and len(plain._in_flight) == 2 * delay

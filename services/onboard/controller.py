@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from services import jit
-
 from services.plant.model import Helicopter
 from services.state import State
 
