@@ -1,6 +1,7 @@
 """The onboard service's core: latest reference received, failsafe, controller, GPS reports to the ground."""
 from __future__ import annotations
 
+from services import jit
 from services.clock import to_ns
 from services.messages import Cmd, Fault, Gps, Pose, Ref
 from services.plant.model import world_velocity
@@ -116,7 +117,7 @@ class OnboardCore:
         w = self.comp = self.failsafe.update(k)
         if w < 1.0:
             self._blend_mission(k * self.dt, w)
-        for ev in self.failsafe.take_events():
+        for ev in self.failsafe.take_events() if self.failsafe.events else ():
             self.faults.append(Fault(stamp_ns=to_ns(ev.t), seq=self._fault_seq, source=ev.source, what=ev.what))
             self._fault_seq += 1
         if self.sensing is not None:
@@ -153,6 +154,7 @@ class OnboardCore:
 
 def make_onboard(opts) -> OnboardCore:
     """The onboard of the run (services.options.RunOptions), with the controller part the options name."""
+    jit.configure(opts)
     controller = opts.make_part("onboard")
     sensing = None
     if not opts.sensors.ideal:
