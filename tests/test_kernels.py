@@ -1,5 +1,9 @@
 """The compiled kernels (services/jit.py) against their plain-Python and torch originals: the plant's RK4 gives the
-same bits, RCT's and rct-da's differ in the last bits only (the sums run in another order than torch's bmm)."""
+same bits, RCT's and rct-da's differ in the last bits only (the sums run in another order than torch's bmm and
+numpy's BLAS products: rct-da's loop model and delay estimator, which pi-smith and ilc share)."""
+import math
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -10,7 +14,7 @@ from services.options import OptionError, build
 FLIGHT = {"scenario": "circle", "duration": 30.0}  # long enough for the network to learn a 1 cm compensation
 
 
-@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pd wind-field+turbulence"])
+@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pi-smith", "pd wind-field+turbulence"])
 def pair(request):
     controller, _, dist = request.param.partition(" ")  # a disturbance that reads the state, one that does not
     extra = {"disturbance_model": dist} if dist else {}
@@ -28,7 +32,7 @@ def test_compiled_flight_equals_the_plain_one(pair):
         assert all(np.array_equal(compiled[name], python[name]) for name in python)
     else:
         assert worst <= 1e-12
-    assert np.max(np.abs(python["cn_x"])) > (0.01 if controller != "pd" else -1)  # the network did learn
+    assert np.max(np.abs(python["cn_x"])) > (0.01 if controller != "pd" else -1)  # the compensator did act
 
 
 def test_kernels_option_is_checked_at_start():
@@ -60,3 +64,40 @@ def test_compiled_rct_follows_the_torch_one_in_every_form(cfg):
     assert nets[True].updates == nets[False].updates > 0
     assert np.max(np.abs(nets[False].weights())) > 0.01 and worst <= 1e-12
     assert np.max(np.abs(nets[True].weights() - nets[False].weights())) <= 1e-12
+
+
+def test_the_fused_plant_tick_flies_as_the_plain_plant():
+    """The whole tick in one call (plant/kernel.py tick_into): the same bits as the Python plant, with the
+    vibration on and off, and a non-finite command refused with the plain plant's error."""
+    from services.messages import Cmd
+    from services.plant.core import make_plant
+
+    for dist in ({}, {"enabled": False}, {"ramp_s": 0.0, "freq": 0.5}):
+        plants = {}
+        for k in ("compiled", "python"):
+            plants[k] = make_plant(build({"scenario": "circle", "kernels": k, "disturbance": dist}))
+        assert plants["compiled"]._stepper.tick is not None and plants["python"]._stepper is None
+        for i in range(300):  # 6 s of a command that saturates lat and lon for a while
+            cmd = Cmd(stamp_ns=0, seq=0, lat=0.3 * math.sin(0.05 * i), lon=-0.2, col=0.1, ped=0.05 * math.cos(i))
+            for plant in plants.values():
+                plant.advance(cmd)
+        assert plants["compiled"].state == plants["python"].state
+        assert abs(plants["python"].state.x) > 0.1  # it flew somewhere
+    with pytest.raises(ValueError, match="col must be finite"):  # a Cmd refuses it: a stand-in with its fields
+        plants["compiled"].advance(SimpleNamespace(lat=0.0, lon=0.0, col=math.nan, ped=0.0))
+    jit.enable(False)
+
+
+@pytest.mark.parametrize("delay", [0, 2, 3])
+def test_the_compiled_controller_gives_the_plain_ones_bits(delay):
+    """lqr_pd_law compiled and plain, over random states and references (some beyond v_max, headings past pi)."""
+    from services.onboard.controller import OnboardController, Reference
+
+    plain, compiled = OnboardController(delay=delay), OnboardController(delay=delay)
+    compiled.compile()
+    rng = np.random.default_rng(delay)
+    for _ in range(500):
+        s = tuple((rng.normal(0.0, 0.3, 12) * (1, 1, 1, 2, 2, 1, 0.3, 0.3, 8, 1, 1, 1)).tolist())
+        ref = Reference(*rng.normal(0.0, 1.0, 9).tolist())
+        assert compiled.command(s, ref) == plain.command(s, ref)
+    assert compiled._in_flight.tolist() == plain._in_flight and len(plain._in_flight) == 2 * delay
