@@ -124,7 +124,9 @@ def test_a_force_that_does_not_repeat_hands_over_to_rct_da():
     tree.update(disturbance_model="vibration", disturbance={"freq": 2 * math.pi / 15, "ramp_s": 1.0},
                 duration=5 * PERIOD, link={"delay": 1.0})
     ilc, series = run_inprocess(build(tree))
-    _, ref = run_inprocess(build({**{k: v for k, v in tree.items() if k != "ilc"}, "controller": "rct-da"}))
+    # ilc's network is rct-da's without its skill gain (ILC.SKILL)
+    _, ref = run_inprocess(build({**{k: v for k, v in tree.items() if k != "ilc"}, "controller": "rct-da",
+                                  "rct_da": {**tree.get("rct_da", {}), "skill_scale": False}}))
     assert ilc["rct"]["ilc"]["rho"] > 1.1 and ilc["rct"]["ilc"]["repeat_weight"] == 0.0
     late = series["t"] >= 3 * PERIOD
     worst = [np.max(np.abs(s["x_d"][late] - s["x"][late])) for s in (series, ref)]
