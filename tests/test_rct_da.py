@@ -144,6 +144,8 @@ def test_bad_rct_da_option_names_the_field():
         build({"scenario": "step", "controller": "rct-da", "rct_da": {"lr": 5.0}})
     with pytest.raises(OptionError, match="rct_da: skill_tau must be > 0"):
         build({"scenario": "step", "controller": "rct-da", "rct_da": {"skill_tau": 0.0}})
+    with pytest.raises(OptionError, match="rct_da: skill_start must be <= 1"):
+        build({"scenario": "step", "controller": "rct-da", "rct_da": {"skill_start": 1.5}})
     with pytest.raises(OptionError, match="rct_da: unknown key"):
         build({"scenario": "step", "controller": "rct-da", "rct_da": {"bogus": 1}})
     with pytest.raises(OptionError, match=r"rct_da.lr: set, but controller = 'pd' does not use \[rct_da\]"):

@@ -245,9 +245,9 @@ class RCTDA(LoopPredictor):
         self._stepped = None  # its output after this sample's update (saves a forward pass)
         self._flown = np.zeros(2)  # C_N sent at the last sample (the low-passed output, scaled by the skill)
         self.skill_on = c.skill_scale and self.SKILL
-        self.skill = np.ones(2)  # g per axis
-        self.skill_min = np.ones(2)
-        self._dh = np.zeros(2)  # E[d d_hat] (m^2)
+        self.skill = np.full(2, c.skill_start)  # g per axis
+        self.skill_min = self.skill.copy()
+        self._dh = np.full(2, (c.skill_start - 1.0) * SKILL_FLOOR_M ** 2)  # E[d d_hat] (m^2): g starts there
         self._hh = np.zeros(2)  # E[d_hat^2] (m^2)
         self._t_scored = None
         self._planned: deque = deque()  # (play time, d_hat): the disturbance each sample sent was flown against

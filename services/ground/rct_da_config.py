@@ -32,6 +32,8 @@ class RCTDAConfig:
         g = E[d d_hat] / E[d_hat^2] clipped to [0, 1] (d rebuilt from the fixes, d_hat what was predicted for that
         time); a prediction with no skill is not flown (rct-da then flies PD on the previewed path).
     skill_tau (s): time constant of the exponentially weighted moments behind g.
+    skill_start: g before any prediction is scored, in [0, 1] (1: trusted until shown wrong; 0: flown only as
+        far as shown right, for a disturbance known to be gusty); its weight decays over skill_tau.
     """
 
     lr: float = 0.3
@@ -56,6 +58,7 @@ class RCTDAConfig:
     jitter_init: float = 0.05
     skill_scale: bool = True
     skill_tau: float = 20.0  # s
+    skill_start: float = 1.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -66,12 +69,14 @@ class RCTDAConfig:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
-            if f.name in ("lowpass_tau", "leak", "playout_margin", "playout_sigmas"):
+            if f.name in ("lowpass_tau", "leak", "playout_margin", "playout_sigmas", "skill_start"):
                 if v < 0:
                     raise ValueError(f"{f.name} must be >= 0, got {v!r}")
             elif v <= 0:
                 raise ValueError(f"{f.name} must be > 0, got {v!r}")
         if self.lr > 1.5:
             raise ValueError(f"lr must be <= 1.5 (an NLMS step above 2 diverges), got {self.lr!r}")
+        if self.skill_start > 1:
+            raise ValueError(f"skill_start must be <= 1, got {self.skill_start!r}")
         if self.leak >= 1:
             raise ValueError(f"leak must be < 1, got {self.leak!r}")
