@@ -176,3 +176,45 @@ def test_the_share_is_the_models_loop_gain_over_the_measured_one():
     ilc._local_gain(10, fresh, t)
     ilc._local_gain(3 * n // 4, fresh, t)
     assert ilc.gb[10] == pytest.approx(0.2) and ilc.gb[3 * n // 4] == pytest.approx(1.0)
+
+
+
+
+# s: down-link outages once K is flown. An outage also loses the samples in flight (1 s of them here), so the first
+# loses 2.5 s of samples, less than the lead; the second is a dead link.
+SHORT, DEAD = (16.0, 17.5), (24.0, 40.0)
+ALONE = {**TREE, "ilc": {**TREE["ilc"], "net_weight": 0.0}, "link": {"delay": 1.0}}  # K alone: its lead from the start
+
+
+@pytest.fixture(scope="module")
+def outages():
+    """K flown alone at 1 s each way: with the down link cut twice (30 s), and without (the first 20 s)."""
+    cut = run_inprocess(build({**ALONE, "duration": 30.0, "link": {"delay": 1.0, "down": {"outages": [SHORT, DEAD]}}}))
+    return cut, run_inprocess(build({**ALONE, "duration": 20.0}))
+
+
+def test_a_loss_shorter_than_the_preview_lead_is_flown_through_on_the_buffered_map(outages):
+    """K is known a lap ahead, so it is sent preview_lead (3 s) ahead: the onboard's buffer holds the next 3 s.
+    Losing 2.5 s of samples, it flies on exactly as without the loss until the samples in hand run out (they are
+    for up to 3 s after the last one arrived), then on the last one's rates across the samples lost, with K
+    flown throughout and no failsafe. Sent only the playout delay ahead, the failsafe tripped 0.5 s into the
+    outage and faded K out."""
+    (summary, series), (_, ref) = outages
+    assert summary["rct"]["ilc"]["preview_lead_s"] == 3.0
+    assert not [f for f in summary["faults"] if f["source"] == "down link" and f["t"] < DEAD[0]]
+    t = ref["t"]
+    held, across = (t >= SHORT[0] - 1.0) & (t < SHORT[0] + 2.9), (t >= SHORT[0]) & (t < SHORT[1] + 4.0)
+    cut = {name: series[name][:len(t)] for name in ("x", "y", "cn_x", "cn_y")}
+    for name, v in cut.items():
+        assert np.max(np.abs(v[held] - ref[name][held])) <= 1e-9, name
+    assert np.min(np.hypot(cut["cn_x"], cut["cn_y"])[across]) > 0.005  # the learnt compensation (0.8-2 cm), flown
+
+
+def test_a_dead_link_trips_the_failsafe_once_the_buffered_preview_runs_out(outages):
+    """The buffer is no excuse for a dead link: the failsafe trips the link timeout (0.5 s) after the play time of
+    the last sample in, i.e. 3.5 s into the outage (the samples in flight lost, the playout delay's margin gained),
+    where it tripped 0.5 s into it without the lead."""
+    summary, _ = outages[0]
+    trips = [f["t"] for f in summary["faults"] if f["source"] == "down link" and f["what"].startswith("silent")]
+    assert len(trips) == 1, summary["faults"]
+    assert 3.3 <= trips[0] - DEAD[0] <= 3.7, trips

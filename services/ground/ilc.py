@@ -43,6 +43,8 @@ LOCAL_S = 2.0  # s each side of a bin over which the loop's gain is measured fro
 LOCAL_DC = 1e-3  # m: a smaller change of the compensation flown tells nothing of the loop's gain
 LOCAL_MIN = 0.05  # the lowest share of the gain a bin falls to
 DECIDE = 0.2  # the repeat test is first made this far into the first pass over the map
+HOLE_S = 0.25  # s: a fix flown on a preview sample older than this was flown across lost samples (a hole)
+RECOVER_S = 1.0  # s after a hole whose fixes still carry the loop's response to it (the position loop's 1/kp)
 
 
 class PhaseMap:
@@ -127,6 +129,7 @@ class ILC(RCTDA):
         self._last = None  # (t, d) of the last fix learnt from
         self._t_at = 0.0  # when the output of this sample will be flown
         self._ca = np.zeros(2)  # the compensation the fix being learnt from was flown with
+        self._hole_until = -math.inf  # fixes up to this time were flown across a hole in the preview, or just after
         self._r, self._rv, self._r_prev = np.zeros(2), np.zeros(2), None  # the low-passed residual
         self._respawned = False
         self._wk, self._wn = 0.0, 0.0  # K's and the network's share of the output, each moved over blend_s
@@ -228,7 +231,8 @@ class ILC(RCTDA):
             self._t_map = t + self.period * (1.0 + c.k_after)
         if t - self.ts[b] > 0.5 * self.period:  # the first fix of this pass at the bin: the last pass's moves back
             self.E0[b], self.C0[b], self.ts0[b] = self.E[b], self.C[b], self.ts[b]
-        self.E[b], self.C[b], self.ts[b] = e, self._ca, t
+        if t > self._hole_until:  # across a hole, what was flown is not K but an extrapolation: not learnt from
+            self.E[b], self.C[b], self.ts[b] = e, self._ca, t
         half = (len(self.taps) - 1) // 2
         until = t - half * self.phase.bin_s
         if self._frontier is None:
@@ -320,6 +324,9 @@ class ILC(RCTDA):
     def observe(self, fix, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
         self._t_at = t_at
         self._ca = self.applied(fix, t_fix)
+        flown = self._sample(fix)
+        if isinstance(flown, tuple) and flown[0] >= 0 and t_fix - flown[0] > HOLE_S:
+            self._hole_until = t_fix + RECOVER_S
         if self._respawned and self._t_model is None:
             self._resume_model(fix, t_fix)
         if self.ilc.net_weight == 0:  # no network: only the loop model and the maps learn
@@ -337,12 +344,26 @@ class ILC(RCTDA):
         wk, wn = self._targets(t_at)
         self._wk += min(max(wk - self._wk, -step), step)
         self._wn += min(max(wn - self._wn, -step), step)
-        if self.phase is None:  # over position: the map of d is flown beside the network
+        if self.phase is None:  # over position: the map of d is flown beside the network (so no preview_lead)
             m, mr = self.map_at(t_at)
             return np.clip(cn + m, -lim, lim), np.clip(rate + mr, -rlim, rlim)
+        self._lead(period)
         k, kr = self.correction_at(t_at)
         return (np.clip(self._wn * cn + self._wk * k, -lim, lim),
                 np.clip(self._wn * rate + self._wk * kr, -rlim, rlim))
+
+    def _lead(self, period: float) -> None:
+        """The next sample's lead beyond the playout delay: preview_lead times K's share, once a whole pass over
+        the map has shown that the force repeats (the network's feedback cannot be sent ahead: its prediction would
+        reach that much further, so where the force does not repeat there is no lead; the test made within the
+        first pass can still change its mind). It moves by at most 0.4 of a sample period per sample: with the
+        playout delay's half, the play times sent keep increasing."""
+        last = max(self.passes, default=0)
+        whole = any(p[4] > 0 for j, p in self.passes.items() if j < last)
+        known = whole if self.ilc.net_weight < 0 else True
+        target = self.ilc.preview_lead * self.repeat_weight() if known and self.config.preview else 0.0
+        step = 0.4 * period
+        self.preview_lead += min(max(target - self.preview_lead, -step), step)
 
     # -- respawn ---------------------------------------------------------------------------------------------
 
@@ -372,6 +393,7 @@ class ILC(RCTDA):
         return {"version": STATE_VERSION, "bins": self.phase.n if self.phase else 0, "arrays": arrays,
                 "cells": cells, "t_map": self._t_map, "frontier": self._frontier, "t_start": self._t_start,
                 "rho": None if self.rho == math.inf else self.rho, "weights": [self._wk, self._wn],
+                "preview_lead": self.preview_lead,
                 "frozen": self.frozen, "leaking": self.leaking, "events": list(self.events),
                 "passes": {str(j): [p[0].tolist(), p[1], p[2].tolist(), p[3], p[4]] for j, p in self.passes.items()}}
 
@@ -382,7 +404,7 @@ class ILC(RCTDA):
         n = self.phase.n if self.phase else 0
         if state.get("bins") != n:
             raise ValueError(f"ilc map: {state.get('bins')!r} bins, expected {n}")
-        scalars = (state["t_map"], state["frontier"], state["t_start"], state["rho"])
+        scalars = (state["t_map"], state["frontier"], state["t_start"], state["rho"], state.get("preview_lead", 0.0))
         if not all(v is None or (isinstance(v, (int, float)) and math.isfinite(v)) for v in scalars):
             raise ValueError(f"ilc map: times {scalars!r} not finite numbers")
         passes = {int(j): [np.array(p[0], float), int(p[1]), np.array(p[2], float), float(p[3]), float(p[4])]
@@ -401,6 +423,7 @@ class ILC(RCTDA):
                                               float(t)]
         self._t_map, self._frontier, self._t_start = scalars[:3]
         self.rho = math.inf if scalars[3] is None else float(scalars[3])
+        self.preview_lead = min(max(float(scalars[4] or 0.0), 0.0), self.ilc.preview_lead)
         self._wk, self._wn = (float(v) for v in state["weights"])
         self.frozen, self.leaking = bool(state["frozen"]), bool(state["leaking"])
         self.events = [str(e) for e in state["events"]]
@@ -416,7 +439,8 @@ class ILC(RCTDA):
         ilc = {"period_s": self.period, "gain": self.ilc.gain, "lead_s": self.lead_s, "q_sigma": self.ilc.q_sigma,
                "stiffness": self.ilc.stiffness, "condition": round(self.condition, 6),
                "margin": round(1.0 - self.condition, 6), "rho": None if self.rho == math.inf else round(self.rho, 4),
-               "repeat_weight": round(self.repeat_weight(), 4), "frozen": self.frozen, "events": self.events,
+               "repeat_weight": round(self.repeat_weight(), 4), "preview_lead_s": round(self.preview_lead, 4),
+               "frozen": self.frozen, "events": self.events,
                "passes": passes}
         if self.phase is not None:  # the learnt maps, to plot against the true force
             ilc["map"] = {"phase_s": [round(i * self.phase.bin_s, 6) for i in range(self.phase.n)],

@@ -23,7 +23,7 @@ REG = 0.05  # Tikhonov term of the loop's inverse: L = conj(G) / (|G|^2 + REG), 
 
 
 _NON_NEGATIVE = ("q_sigma", "blend_s", "settle_s", "diverge_floor", "residual_share", "k_after", "stiffness",
-                 "repeat_low")
+                 "repeat_low", "preview_lead")
 _SIGNED = ("net_weight",)
 
 
@@ -51,6 +51,10 @@ class ILCConfig:
     residual_share: what the map leaves (what does not repeat) is low-passed over residual_share x the horizon
         (the round trip and the playout delay) before rct-da's network predicts it (0 = not).
     max_output (m): clamp on the whole compensation sent (network + learnt correction).
+    preview_lead (s): how much further ahead than rct-da's playout delay each sample is sent, times K's share, once
+        a whole pass has shown that the force repeats (K is known a pass ahead; the network's feedback is not, so
+        where it is flown there is no lead). The onboard's buffer then holds this much of the future: a loss burst
+        shorter than it does not trip the failsafe; a dead link still does, once the buffer runs out.
     """
 
     gain: float = 0.8
@@ -70,6 +74,7 @@ class ILCConfig:
     settle_s: float = 1.0
     residual_share: float = 1.0
     max_output: float = 1.0
+    preview_lead: float = 3.0
 
     def __post_init__(self):
         if self.on_diverge not in ("stop", "leak"):
@@ -88,7 +93,7 @@ class ILCConfig:
             if not ok:
                 raise ValueError(f"{f.name} must be {need}, got {v!r}")
         check_limits(self, {"k_after": ("<=", 100, " passes"), "map_gain": ("<=", 1, ""),
-                            "diverge_ratio": (">", 1, "")})
+                            "diverge_ratio": (">", 1, ""), "preview_lead": ("<=", 10, " s")})
         if self.repeat_high <= self.repeat_low:
             raise ValueError(f"repeat_high must be > repeat_low, got {self.repeat_high!r}")
 

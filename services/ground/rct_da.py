@@ -53,6 +53,8 @@ class LoopPredictor:
     `config` holds the predictor's settings (an RCTDAConfig: echo, model, path_model, predict, rate_*), `design`
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
+    preview_lead = 0.0  # s the next output is sent ahead beyond the playout delay (ilc's, for what it knows ahead)
+
     def __init__(self, config: RCTDAConfig, design, kp: float, dt: float):
         self.config = config
         self.model = LoopModel(design, kp)
@@ -359,7 +361,7 @@ class GroundCoreDA:
         t_g_ns = self.clock.ground_ns(to_ns(k * self.dt))
         now = self.estimator.heli_time(t_g_ns)
         self.playout_s = self.playout_delay()
-        t_at = now + self.playout_s
+        t_at = now + self.playout_s + self.rct.preview_lead
         est = self.estimator
         # When the C_N sent now will be flown: at t_at with the preview, on arrival without it.
         t_fly = t_at if self.rct.config.preview or not est.ready else now + max(est.direction("down")[0], 0.0)
