@@ -56,8 +56,9 @@ def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturb
     for j in range(laps):
         m = (t >= j * PERIOD) & (t < (j + 1) * PERIOD)
         per_lap.append([float(np.max(np.abs(ex[m]))) * 100, float(np.max(np.abs(ey[m]))) * 100])
+    trips = [x for x in f.summary["faults"] if x["source"] == "down link" and x["what"].startswith("silent")]
     row = {"method": method, "delay": delay, "link": link, "seed": seed, "disturbance": disturbance,
-           "lap_max_cm": per_lap}
+           "lap_max_cm": per_lap, "trips": len(trips), "trips_from_lap_3": sum(x["t"] >= 2 * PERIOD for x in trips)}
     if disturbance == ORACLE and oracle:
         row["disturbance"] = "wind-field+turbulence oracle"
     ilc = f.summary.get("rct", {}).get("ilc")
@@ -82,8 +83,9 @@ def table(rows: list) -> str:
     for r in rows:
         cells.setdefault(key(r), []).append(r)
     out = ["| disturbance | method | delay each way | link | seeds | max x / y from lap 4 (cm) | max per lap, "
-           "worse axis, worst seed (cm) | monotone | from lap 4 per seed, worse axis (cm) |",
-           "|---|---|---:|---|---:|---:|---|---|---|"]
+           "worse axis, worst seed (cm) | monotone | from lap 4 per seed, worse axis (cm) | failsafe trips per seed "
+           "(from lap 3) |",
+           "|---|---|---:|---|---:|---:|---|---|---|---|"]
     for k in sorted(cells):
         rs = sorted(cells[k], key=lambda r: r["seed"])
         laps = np.array([r["lap_max_cm"] for r in rs])  # seeds x laps x 2
@@ -94,7 +96,7 @@ def table(rows: list) -> str:
         name = {PLUGIN: "path wind (stand-in)"}.get(k[0], k[0])
         out.append(f"| {name} | {k[1]} | {k[2]:g} s | {k[3]} | {len(rs)} | {late[0]:.2f} / {late[1]:.2f} | "
                    f"{' '.join(f'{v:.2f}' for v in per_lap)} | {'yes' if mono else 'no'} | "
-                   f"{' '.join(f'{v:.1f}' for v in laps[:, 3:, :].max(axis=(1, 2)))} |")
+                   f"{' '.join(f'{v:.1f}' for v in laps[:, 3:, :].max(axis=(1, 2)))} | {_trips(rs)} |")
     ratios = []
     for k in sorted(cells):
         o = cells.get(("wind-field+turbulence oracle", *k[1:]))
@@ -109,6 +111,13 @@ def table(rows: list) -> str:
         out += ["", "| wind-field+turbulence against its oracle: method | delay each way | link | seeds | "
                 "worst seed's max from lap 4 over the oracle's (worse axis) |", "|---|---:|---|---:|---:|", *ratios]
     return "\n".join(out)
+
+
+def _trips(rows: list) -> str:
+    """Each seed's failsafe trips and, in brackets, those from lap 3 on ("-" for rows flown before they were kept)."""
+    if any("trips" not in r for r in rows):
+        return "-"
+    return " ".join(f"{r['trips']} ({r['trips_from_lap_3']})" for r in rows)
 
 
 def _fly(args):
@@ -213,7 +222,7 @@ def main(argv=None) -> int:
                 rows = [r for r in rows if (key(r), r["seed"]) != (key(row), row["seed"])] + [row]
                 late = np.array(row["lap_max_cm"])[3:].max(axis=0)
                 print(f"{row['disturbance']} {row['method']} {row['delay']:g} s {row['link']} seed {row['seed']}: "
-                      f"from lap 4 {late[0]:.2f} / {late[1]:.2f} cm", flush=True)
+                      f"from lap 4 {late[0]:.2f} / {late[1]:.2f} cm, failsafe trips {row['trips']}", flush=True)
                 with open(a.json, "w") as f:
                     json.dump(rows, f)
     print(table(rows))
