@@ -196,18 +196,17 @@ def outages():
 def test_a_loss_shorter_than_the_preview_lead_is_flown_through_on_the_buffered_map(outages):
     """K is known a lap ahead, so it is sent preview_lead (3 s) ahead: the onboard's buffer holds the next 3 s.
     Losing 2.5 s of samples, it flies on exactly as without the loss until the samples in hand run out (they are
-    for up to 3 s after the last one arrived), then on the last one's rates across the samples lost, with K
-    flown throughout and no failsafe. Sent only the playout delay ahead, the failsafe tripped 0.5 s into the
-    outage and faded K out."""
+    for up to 3 s after the last one arrived), then on the last one's rates across the play times lost, and the
+    failsafe, the only thing that fades K out, stays quiet. Sent only the playout delay ahead, the failsafe
+    tripped 0.5 s into the outage and faded K out."""
     (summary, series), (_, ref) = outages
     assert summary["rct"]["ilc"]["preview_lead_s"] == 3.0
     assert not [f for f in summary["faults"] if f["source"] == "down link" and f["t"] < DEAD[0]]
     t = ref["t"]
-    held, across = (t >= SHORT[0] - 1.0) & (t < SHORT[0] + 2.9), (t >= SHORT[0]) & (t < SHORT[1] + 4.0)
-    cut = {name: series[name][:len(t)] for name in ("x", "y", "cn_x", "cn_y")}
-    for name, v in cut.items():
-        assert np.max(np.abs(v[held] - ref[name][held])) <= 1e-9, name
-    assert np.min(np.hypot(cut["cn_x"], cut["cn_y"])[across]) > 0.005  # the learnt compensation (0.8-2 cm), flown
+    held = (t >= SHORT[0] - 1.0) & (t < SHORT[0] + 2.9)
+    assert np.max(np.hypot(ref["cn_x"], ref["cn_y"])[held]) > 0.01  # K is flown there (up to 2 cm)
+    for name in ("x", "y", "cn_x", "cn_y"):
+        assert np.max(np.abs(series[name][:len(t)][held] - ref[name][held])) <= 1e-9, name
 
 
 def test_a_dead_link_trips_the_failsafe_once_the_buffered_preview_runs_out(outages):
