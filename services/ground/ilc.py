@@ -10,7 +10,8 @@ compensation to fly there, from the true error e = path - fix of the passes befo
 
 C_j the compensation flown in pass j (K_j when K alone is flown), L the loop model's regularised inverse, Q a
 zero-phase Gaussian (the learnt band). K is flown ahead at its play time in rct-da's preview, so the loop from K
-to the error never passes through the link: a delay costs it nothing. What limits it is a force that depends on
+to the error never passes through the link: a delay costs it nothing. It is sent preview_lead (3 s) further ahead
+than the playout delay, so that the onboard's buffer outlasts a burst of loss (docs/ilc.md, "The lossy link"). What limits it is a force that depends on
 where the helicopter is: a wind field's gradient can be as stiff as the position loop, so the loop the learning
 sees is up to many times softer than the model's in places. Each bin's share of the gain is the model's loop gain
 over the one measured there from the pass before, and it weighs the error before the filter (so K stays smooth).
