@@ -32,6 +32,7 @@ import math
 
 import numpy as np
 
+from services.clock import from_ns
 from services.link.clock_model import make_clock
 
 from .ilc_config import ILCConfig, design_law, period_of
@@ -230,10 +231,8 @@ class ILC(RCTDA):
                 self.M[bi], self.seen[bi] = v, True
         if self._t_map is None:
             self._t_map = t + self.period * (1.0 + c.k_after)
-        if t - self.ts[b] > 0.5 * self.period:  # the first fix of this pass at the bin: the last pass's moves back
-            self.E0[b], self.C0[b], self.ts0[b] = self.E[b], self.C[b], self.ts[b]
         if t > self._hole_until:  # across a hole, what was flown is not K but an extrapolation: not learnt from
-            self.E[b], self.C[b], self.ts[b] = e, self._ca, t
+            self._keep(b, t, e, self._ca)
         half = (len(self.taps) - 1) // 2
         until = t - half * self.phase.bin_s
         if self._frontier is None:
@@ -243,6 +242,28 @@ class ILC(RCTDA):
             self._update_bin(self._frontier + i * self.phase.bin_s, t)
         if steps > 0:
             self._frontier += steps * self.phase.bin_s
+
+    def _keep(self, b: int, t: float, e, ca) -> None:
+        """This pass's error e and compensation flown ca (m) at bin b, from a fix of time t (s)."""
+        if t - self.ts[b] > 0.5 * self.period:  # the first fix of this pass at the bin: the last pass's moves back
+            self.E0[b], self.C0[b], self.ts0[b] = self.E[b], self.C[b], self.ts[b]
+        self.E[b], self.C[b], self.ts[b] = e, ca, t
+
+    def also(self, fix, t_fix: float, e) -> None:
+        """A fix the ground core did not learn from (it takes the freshest per sample: one that came late, after a
+        fresher one, or with another in the same sample period): its error and compensation flown go into K's
+        data if its bin has none this pass. It does not go through the loop model, which runs forward in time,
+        so M does not learn from it. With 0.2 s of jitter about a fifth of the fixes come so."""
+        if self.phase is None or fix.comp < 1.0 or self._t_start is None:
+            return
+        if t_fix < max(self._t_start + self.ilc.settle_s, self._settle_until) or t_fix <= self._hole_until:
+            return
+        flown = self._sample(fix)
+        if isinstance(flown, tuple) and flown[0] >= 0 and t_fix - flown[0] > HOLE_S:
+            return
+        b = self.phase.index(t_fix)
+        if t_fix - self.ts[b] > 0.5 * self.period:
+            self._keep(b, t_fix, np.asarray(e, float), self.applied(fix, t_fix))
 
     def _update_bin(self, t_u: float, now: float) -> None:
         """K at the bin of t_u for the next pass: the compensation flown there this pass + the taps over this
@@ -454,6 +475,31 @@ class ILC(RCTDA):
         return out
 
 
+class GroundCoreILC(GroundCoreDA):
+    """rct-da's ground (GroundCoreDA) flying ILC: every fix that arrives is learnt from, not only the freshest of
+    each sample period (ILC.also)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._arrived: list = []  # fixes accepted since the last sample
+
+    def on_gps(self, msg, t_rx_ns: int | None = None) -> None:
+        refused = sum(self.rejected.values())
+        super().on_gps(msg, t_rx_ns)
+        if sum(self.rejected.values()) == refused:
+            self._arrived.append(msg)
+
+    def tick(self, k: int):
+        taken = self._fix if self._fresh else None
+        for fix in self._arrived:
+            if fix is not taken and self.path is not None:
+                t_fix = from_ns(fix.stamp_ns - fix.age_ns)
+                (x, y, _), _, _ = self.path.sample(t_fix)
+                self.rct.also(fix, t_fix, (x - fix.x, y - fix.y))
+        self._arrived.clear()
+        return super().tick(k)
+
+
 def ilc_ground(config: ILCConfig, opts) -> GroundCoreDA:
     """The ilc part (services.parts.Ground): rct-da's ground ([rct_da], its network from [rct]) flying ILC."""
     from .rct import configure_torch
@@ -462,4 +508,4 @@ def ilc_ground(config: ILCConfig, opts) -> GroundCoreDA:
     design = opts.make_part("onboard").design
     learner = ILC(config, opts.path, opts.rct_da, opts.seed, opts.rct, design, opts.onboard.kp, opts.dt,
                   opts.dt * opts.gps_every)
-    return GroundCoreDA(opts.path, opts.dt, opts.gps_every, learner, make_clock(opts), opts.onboard.link_timeout)
+    return GroundCoreILC(opts.path, opts.dt, opts.gps_every, learner, make_clock(opts), opts.onboard.link_timeout)
