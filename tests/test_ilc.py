@@ -89,21 +89,22 @@ def test_it_learns_only_from_fixes_flown_with_its_compensation():
 
 def test_a_fix_that_came_after_a_fresher_one_is_learnt_from_too():
     """The ground core flies on the freshest fix of each sample period; with jitter a fifth of the fixes come late
-    or two in one period. K learns from every fix: here fix 450 comes after 451, and both bins get their error
-    (before, 450's bin kept the pass before's)."""
+    or two in one period. K learns from every fix: here fix 30 comes after 31, and both bins get their error
+    (before, 30's bin had none)."""
     ground = make_ground(build(TREE))
-    ilc = _fixes(450, 0, 0, 1.0, 0.0, ground=ground)
-    ground.tick(2250)  # nothing new at 45.0 s
+    ilc = _fixes(30, 0, 0, 1.0, 0.0, ground=ground)
+    ground.tick(150)  # nothing new at 3.0 s
     stamp = max(ilc._refs)  # the sample flown
-    for i in (451, 450):
+    for i in (31, 30):
         t = i * 0.1
         (x, y, _), (vx, vy, _), _ = ground.path.sample(t)
         ground.on_gps(Gps(stamp_ns=to_ns(t), seq=i, x=x + 0.01, y=y, z=0.0, vx=vx, vy=vy, vz=0.0, cn_x=0.0, cn_y=0.0,
-                          comp=1.0, ref_stamp_ns=stamp, rx_ref_stamp_ns=stamp, rx_ref_ns=to_ns(45.0)), to_ns(45.1))
-    ground.tick(2255)
-    for t in (45.0, 45.1):
+                          comp=1.0, ref_stamp_ns=stamp, rx_ref_stamp_ns=stamp, rx_ref_ns=to_ns(3.0)), to_ns(3.1))
+    ground.tick(155)
+    for t in (3.0, 3.1):
         b = ilc.phase.index(t)
         assert ilc.ts[b] == pytest.approx(t) and ilc.E[b][0] == pytest.approx(-0.01), t
+
 
 def test_the_learnt_map_survives_a_checkpoint(tmp_path):
     learnt = _fixes(450, 0, 0, 1.0, 0.0)
