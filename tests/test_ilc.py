@@ -88,8 +88,8 @@ def test_it_learns_only_from_fixes_flown_with_its_compensation():
 
 
 def test_a_fix_that_came_after_a_fresher_one_is_learnt_from_too():
-    """The ground core flies on the freshest fix of each sample period; with jitter a fifth of the fixes come late
-    or two in one period. K learns from every fix: here fix 30 comes after 31, and both bins get their error
+    """The ground core flies on the freshest fix of each sample period; with jitter one in seven comes late or
+    two in one period. K learns from every fix: here fix 30 comes after 31, and both bins get their error
     (before, 30's bin had none)."""
     ground = make_ground(build(TREE))
     ilc = _fixes(30, 0, 0, 1.0, 0.0, ground=ground)

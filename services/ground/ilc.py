@@ -11,10 +11,11 @@ compensation to fly there, from the true error e = path - fix of the passes befo
 C_j the compensation flown in pass j (K_j when K alone is flown), L the loop model's regularised inverse, Q a
 zero-phase Gaussian (the learnt band). K is flown ahead at its play time in rct-da's preview, so the loop from K
 to the error never passes through the link: a delay costs it nothing. It is sent preview_lead (3 s) further ahead
-than the playout delay, so that the onboard's buffer outlasts a burst of loss (docs/ilc.md, "The lossy link"). What limits it is a force that depends on
-where the helicopter is: a wind field's gradient can be as stiff as the position loop, so the loop the learning
-sees is up to many times softer than the model's in places. Each bin's share of the gain is the model's loop gain
-over the one measured there from the pass before, and it weighs the error before the filter (so K stays smooth).
+than the playout delay, so that the onboard's buffer outlasts a burst of loss (docs/ilc.md, "The lossy link").
+What limits it is a force that depends on where the helicopter is: a wind field's gradient can be as stiff as the
+position loop, so the loop the learning sees is up to many times softer than the model's in places. Each bin's share
+of the gain is the model's loop gain over the one measured there from the pass before, and it weighs the error
+before the filter (so K stays smooth).
 
 rct-da's network, the feedback across the round trip, learns what does not repeat: the rebuilt disturbance d less
 its map over the phase, M. A repeat test weighs the two: rho, the rms of d less the map of the passes before over
@@ -253,7 +254,7 @@ class ILC(RCTDA):
         """A fix the ground core did not learn from (it takes the freshest per sample: one that came late, after a
         fresher one, or with another in the same sample period): its error and compensation flown go into K's
         data if its bin has none this pass. It does not go through the loop model, which runs forward in time,
-        so M does not learn from it. With 0.2 s of jitter about a fifth of the fixes come so."""
+        so M does not learn from it. With 0.2 s of jitter about one in seven fixes comes so."""
         if self.phase is None or fix.comp < 1.0 or self._t_start is None:
             return
         if t_fix < max(self._t_start + self.ilc.settle_s, self._settle_until) or t_fix <= self._hole_until:
