@@ -86,6 +86,26 @@ def test_it_learns_only_from_fixes_flown_with_its_compensation():
     assert not np.array_equal(clean.M, flown.M) and not np.array_equal(clean.K, flown.K)
 
 
+
+def test_a_fix_that_came_after_a_fresher_one_is_learnt_from_too():
+    """The ground core flies on the freshest fix of each sample period; with jitter one in seven comes late or
+    two in one period. K learns from every fix: here fix 30 comes after 31, and both bins get their error
+    (before, 30's bin had none)."""
+    ground = make_ground(build(TREE))
+    ilc = _fixes(30, 0, 0, 1.0, 0.0, ground=ground)
+    ground.tick(150)  # nothing new at 3.0 s
+    stamp = max(ilc._refs)  # the sample flown
+    for i in (31, 30):
+        t = i * 0.1
+        (x, y, _), (vx, vy, _), _ = ground.path.sample(t)
+        ground.on_gps(Gps(stamp_ns=to_ns(t), seq=i, x=x + 0.01, y=y, z=0.0, vx=vx, vy=vy, vz=0.0, cn_x=0.0, cn_y=0.0,
+                          comp=1.0, ref_stamp_ns=stamp, rx_ref_stamp_ns=stamp, rx_ref_ns=to_ns(3.0)), to_ns(3.1))
+    ground.tick(155)
+    for t in (3.0, 3.1):
+        b = ilc.phase.index(t)
+        assert ilc.ts[b] == pytest.approx(t) and ilc.E[b][0] == pytest.approx(-0.01), t
+
+
 def test_the_learnt_map_survives_a_checkpoint(tmp_path):
     learnt = _fixes(450, 0, 0, 1.0, 0.0)
     ground = make_ground(build(TREE))
@@ -178,3 +198,44 @@ def test_the_share_is_the_models_loop_gain_over_the_measured_one():
     ilc._local_gain(10, fresh, t)
     ilc._local_gain(3 * n // 4, fresh, t)
     assert ilc.gb[10] == pytest.approx(0.2) and ilc.gb[3 * n // 4] == pytest.approx(1.0)
+
+
+
+
+# s: down-link outages once K is flown. An outage also loses the samples in flight (1 s of them here), so the first
+# loses 2.5 s of samples, less than the lead; the second is a dead link.
+SHORT, DEAD = (16.0, 17.5), (24.0, 40.0)
+ALONE = {**TREE, "ilc": {**TREE["ilc"], "net_weight": 0.0}, "link": {"delay": 1.0}}  # K alone: its lead from the start
+
+
+@pytest.fixture(scope="module")
+def outages():
+    """K flown alone at 1 s each way: with the down link cut twice (30 s), and without (the first 20 s)."""
+    cut = run_inprocess(build({**ALONE, "duration": 30.0, "link": {"delay": 1.0, "down": {"outages": [SHORT, DEAD]}}}))
+    return cut, run_inprocess(build({**ALONE, "duration": 20.0}))
+
+
+def test_a_loss_shorter_than_the_preview_lead_is_flown_through_on_the_buffered_map(outages):
+    """K is known a lap ahead, so it is sent preview_lead (3 s) ahead: the onboard's buffer holds the next 3 s.
+    Losing 2.5 s of samples, it flies on exactly as without the loss until the samples in hand run out (they are
+    for up to 3 s after the last one arrived), then on the last one's rates across the play times lost, and the
+    failsafe, the only thing that fades K out, stays quiet. Sent only the playout delay ahead, the failsafe
+    tripped 0.5 s into the outage and faded K out."""
+    (summary, series), (_, ref) = outages
+    assert summary["rct"]["ilc"]["preview_lead_s"] == 3.0
+    assert not [f for f in summary["faults"] if f["source"] == "down link" and f["t"] < DEAD[0]]
+    t = ref["t"]
+    held = (t >= SHORT[0] - 1.0) & (t < SHORT[0] + 2.9)
+    assert np.max(np.hypot(ref["cn_x"], ref["cn_y"])[held]) > 0.01  # K is flown there (up to 2 cm)
+    for name in ("x", "y", "cn_x", "cn_y"):
+        assert np.max(np.abs(series[name][:len(t)][held] - ref[name][held])) <= 1e-9, name
+
+
+def test_a_dead_link_trips_the_failsafe_once_the_buffered_preview_runs_out(outages):
+    """The buffer is no excuse for a dead link: the failsafe trips the link timeout (0.5 s) after the play time of
+    the last sample in, i.e. 3.5 s into the outage (the samples in flight lost, the playout delay's margin gained),
+    where it tripped 0.5 s into it without the lead."""
+    summary, _ = outages[0]
+    trips = [f["t"] for f in summary["faults"] if f["source"] == "down link" and f["what"].startswith("silent")]
+    assert len(trips) == 1, summary["faults"]
+    assert 3.3 <= trips[0] - DEAD[0] <= 3.7, trips

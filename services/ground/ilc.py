@@ -10,10 +10,12 @@ compensation to fly there, from the true error e = path - fix of the passes befo
 
 C_j the compensation flown in pass j (K_j when K alone is flown), L the loop model's regularised inverse, Q a
 zero-phase Gaussian (the learnt band). K is flown ahead at its play time in rct-da's preview, so the loop from K
-to the error never passes through the link: a delay costs it nothing. What limits it is a force that depends on
-where the helicopter is: a wind field's gradient can be as stiff as the position loop, so the loop the learning
-sees is up to many times softer than the model's in places. Each bin's share of the gain is the model's loop gain
-over the one measured there from the pass before, and it weighs the error before the filter (so K stays smooth).
+to the error never passes through the link: a delay costs it nothing. It is sent preview_lead (3 s) further ahead
+than the playout delay, so that the onboard's buffer outlasts a burst of loss (docs/ilc.md, "The lossy link").
+What limits it is a force that depends on where the helicopter is: a wind field's gradient can be as stiff as the
+position loop, so the loop the learning sees is up to many times softer than the model's in places. Each bin's share
+of the gain is the model's loop gain over the one measured there from the pass before, and it weighs the error
+before the filter (so K stays smooth).
 
 rct-da's network, the feedback across the round trip, learns what does not repeat: the rebuilt disturbance d less
 its map over the phase, M. A repeat test weighs the two: rho, the rms of d less the map of the passes before over
@@ -31,6 +33,7 @@ import math
 
 import numpy as np
 
+from services.clock import from_ns
 from services.link.clock_model import make_clock
 
 from .ilc_config import ILCConfig, design_law, period_of
@@ -43,6 +46,8 @@ LOCAL_S = 2.0  # s each side of a bin over which the loop's gain is measured fro
 LOCAL_DC = 1e-3  # m: a smaller change of the compensation flown tells nothing of the loop's gain
 LOCAL_MIN = 0.05  # the lowest share of the gain a bin falls to
 DECIDE = 0.2  # the repeat test is first made this far into the first pass over the map
+HOLE_S = 0.25  # s: a fix flown on a preview sample older than this was flown across lost samples (a hole)
+RECOVER_S = 1.0  # s after a hole whose fixes still carry the loop's response to it (the position loop's 1/kp)
 
 
 class PhaseMap:
@@ -129,6 +134,7 @@ class ILC(RCTDA):
         self._last = None  # (t, d) of the last fix learnt from
         self._t_at = 0.0  # when the output of this sample will be flown
         self._ca = np.zeros(2)  # the compensation the fix being learnt from was flown with
+        self._hole_until = -math.inf  # fixes up to this time were flown across a hole in the preview, or just after
         self._r, self._rv, self._r_prev = np.zeros(2), np.zeros(2), None  # the low-passed residual
         self._respawned = False
         self._wk, self._wn = 0.0, 0.0  # K's and the network's share of the output, each moved over blend_s
@@ -228,9 +234,8 @@ class ILC(RCTDA):
                 self.M[bi], self.seen[bi] = v, True
         if self._t_map is None:
             self._t_map = t + self.period * (1.0 + c.k_after)
-        if t - self.ts[b] > 0.5 * self.period:  # the first fix of this pass at the bin: the last pass's moves back
-            self.E0[b], self.C0[b], self.ts0[b] = self.E[b], self.C[b], self.ts[b]
-        self.E[b], self.C[b], self.ts[b] = e, self._ca, t
+        if t > self._hole_until:  # across a hole, what was flown is not K but an extrapolation: not learnt from
+            self._keep(b, t, e, self._ca)
         half = (len(self.taps) - 1) // 2
         until = t - half * self.phase.bin_s
         if self._frontier is None:
@@ -240,6 +245,28 @@ class ILC(RCTDA):
             self._update_bin(self._frontier + i * self.phase.bin_s, t)
         if steps > 0:
             self._frontier += steps * self.phase.bin_s
+
+    def _keep(self, b: int, t: float, e, ca) -> None:
+        """This pass's error e and compensation flown ca (m) at bin b, from a fix of time t (s)."""
+        if t - self.ts[b] > 0.5 * self.period:  # the first fix of this pass at the bin: the last pass's moves back
+            self.E0[b], self.C0[b], self.ts0[b] = self.E[b], self.C[b], self.ts[b]
+        self.E[b], self.C[b], self.ts[b] = e, ca, t
+
+    def also(self, fix, t_fix: float, e) -> None:
+        """A fix the ground core did not learn from (it takes the freshest per sample: one that came late, after a
+        fresher one, or with another in the same sample period): its error and compensation flown go into K's
+        data if its bin has none this pass. It does not go through the loop model, which runs forward in time,
+        so M does not learn from it. With 0.2 s of jitter about one in seven fixes comes so."""
+        if self.phase is None or fix.comp < 1.0 or self._t_start is None:
+            return
+        if t_fix < max(self._t_start + self.ilc.settle_s, self._settle_until) or t_fix <= self._hole_until:
+            return
+        flown = self._sample(fix)
+        if isinstance(flown, tuple) and flown[0] >= 0 and t_fix - flown[0] > HOLE_S:
+            return
+        b = self.phase.index(t_fix)
+        if t_fix - self.ts[b] > 0.5 * self.period:
+            self._keep(b, t_fix, np.asarray(e, float), self.applied(fix, t_fix))
 
     def _update_bin(self, t_u: float, now: float) -> None:
         """K at the bin of t_u for the next pass: the compensation flown there this pass + the taps over this
@@ -322,6 +349,9 @@ class ILC(RCTDA):
     def observe(self, fix, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
         self._t_at = t_at
         self._ca = self.applied(fix, t_fix)
+        flown = self._sample(fix)
+        if isinstance(flown, tuple) and flown[0] >= 0 and t_fix - flown[0] > HOLE_S:
+            self._hole_until = t_fix + RECOVER_S
         if self._respawned and self._t_model is None:
             self._resume_model(fix, t_fix)
         if self.ilc.net_weight == 0:  # no network: only the loop model and the maps learn
@@ -339,12 +369,26 @@ class ILC(RCTDA):
         wk, wn = self._targets(t_at)
         self._wk += min(max(wk - self._wk, -step), step)
         self._wn += min(max(wn - self._wn, -step), step)
-        if self.phase is None:  # over position: the map of d is flown beside the network
+        if self.phase is None:  # over position: the map of d is flown beside the network (so no preview_lead)
             m, mr = self.map_at(t_at)
             return np.clip(cn + m, -lim, lim), np.clip(rate + mr, -rlim, rlim)
+        self._lead(period)
         k, kr = self.correction_at(t_at)
         return (np.clip(self._wn * cn + self._wk * k, -lim, lim),
                 np.clip(self._wn * rate + self._wk * kr, -rlim, rlim))
+
+    def _lead(self, period: float) -> None:
+        """The next sample's lead beyond the playout delay: preview_lead times K's share, once a whole pass over
+        the map has shown that the force repeats (the network's feedback cannot be sent ahead: its prediction would
+        reach that much further, so where the force does not repeat there is no lead; the test made within the
+        first pass can still change its mind). It moves by at most 0.4 of a sample period per sample: with the
+        playout delay's half, the play times sent keep increasing."""
+        last = max(self.passes, default=0)
+        whole = any(p[4] > 0 for j, p in self.passes.items() if j < last)
+        known = whole if self.ilc.net_weight < 0 else True
+        target = self.ilc.preview_lead * self.repeat_weight() if known and self.config.preview else 0.0
+        step = 0.4 * period
+        self.preview_lead += min(max(target - self.preview_lead, -step), step)
 
     # -- respawn ---------------------------------------------------------------------------------------------
 
@@ -374,6 +418,7 @@ class ILC(RCTDA):
         return {"version": STATE_VERSION, "bins": self.phase.n if self.phase else 0, "arrays": arrays,
                 "cells": cells, "t_map": self._t_map, "frontier": self._frontier, "t_start": self._t_start,
                 "rho": None if self.rho == math.inf else self.rho, "weights": [self._wk, self._wn],
+                "preview_lead": self.preview_lead,
                 "frozen": self.frozen, "leaking": self.leaking, "events": list(self.events),
                 "passes": {str(j): [p[0].tolist(), p[1], p[2].tolist(), p[3], p[4]] for j, p in self.passes.items()}}
 
@@ -384,7 +429,7 @@ class ILC(RCTDA):
         n = self.phase.n if self.phase else 0
         if state.get("bins") != n:
             raise ValueError(f"ilc map: {state.get('bins')!r} bins, expected {n}")
-        scalars = (state["t_map"], state["frontier"], state["t_start"], state["rho"])
+        scalars = (state["t_map"], state["frontier"], state["t_start"], state["rho"], state.get("preview_lead", 0.0))
         if not all(v is None or (isinstance(v, (int, float)) and math.isfinite(v)) for v in scalars):
             raise ValueError(f"ilc map: times {scalars!r} not finite numbers")
         passes = {int(j): [np.array(p[0], float), int(p[1]), np.array(p[2], float), float(p[3]), float(p[4])]
@@ -403,6 +448,7 @@ class ILC(RCTDA):
                                               float(t)]
         self._t_map, self._frontier, self._t_start = scalars[:3]
         self.rho = math.inf if scalars[3] is None else float(scalars[3])
+        self.preview_lead = min(max(float(scalars[4] or 0.0), 0.0), self.ilc.preview_lead)
         self._wk, self._wn = (float(v) for v in state["weights"])
         self.frozen, self.leaking = bool(state["frozen"]), bool(state["leaking"])
         self.events = [str(e) for e in state["events"]]
@@ -418,7 +464,8 @@ class ILC(RCTDA):
         ilc = {"period_s": self.period, "gain": self.ilc.gain, "lead_s": self.lead_s, "q_sigma": self.ilc.q_sigma,
                "stiffness": self.ilc.stiffness, "condition": round(self.condition, 6),
                "margin": round(1.0 - self.condition, 6), "rho": None if self.rho == math.inf else round(self.rho, 4),
-               "repeat_weight": round(self.repeat_weight(), 4), "frozen": self.frozen, "events": self.events,
+               "repeat_weight": round(self.repeat_weight(), 4), "preview_lead_s": round(self.preview_lead, 4),
+               "frozen": self.frozen, "events": self.events,
                "passes": passes}
         if self.phase is not None:  # the learnt maps, to plot against the true force
             ilc["map"] = {"phase_s": [round(i * self.phase.bin_s, 6) for i in range(self.phase.n)],
@@ -431,6 +478,31 @@ class ILC(RCTDA):
         return out
 
 
+class GroundCoreILC(GroundCoreDA):
+    """rct-da's ground (GroundCoreDA) flying ILC: every fix that arrives is learnt from, not only the freshest of
+    each sample period (ILC.also)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._arrived: list = []  # fixes accepted since the last sample
+
+    def on_gps(self, msg, t_rx_ns: int | None = None) -> None:
+        refused = sum(self.rejected.values())
+        super().on_gps(msg, t_rx_ns)
+        if sum(self.rejected.values()) == refused:
+            self._arrived.append(msg)
+
+    def tick(self, k: int):
+        taken = self._fix if self._fresh else None
+        for fix in self._arrived:
+            if fix is not taken and self.path is not None:
+                t_fix = from_ns(fix.stamp_ns - fix.age_ns)
+                (x, y, _), _, _ = self.path.sample(t_fix)
+                self.rct.also(fix, t_fix, (x - fix.x, y - fix.y))
+        self._arrived.clear()
+        return super().tick(k)
+
+
 def ilc_ground(config: ILCConfig, opts) -> GroundCoreDA:
     """The ilc part (services.parts.Ground): rct-da's ground ([rct_da], its network from [rct]) flying ILC."""
     from .rct import configure_torch
@@ -439,4 +511,4 @@ def ilc_ground(config: ILCConfig, opts) -> GroundCoreDA:
     design = opts.make_part("onboard").design
     learner = ILC(config, opts.path, opts.rct_da, opts.seed, opts.rct, design, opts.onboard.kp, opts.dt,
                   opts.dt * opts.gps_every)
-    return GroundCoreDA(opts.path, opts.dt, opts.gps_every, learner, make_clock(opts), opts.onboard.link_timeout)
+    return GroundCoreILC(opts.path, opts.dt, opts.gps_every, learner, make_clock(opts), opts.onboard.link_timeout)
