@@ -94,8 +94,9 @@ def _fly_and_kill(out, fresh: bool):
 
 # The 1x respawn pair passed 1 of 4 runs when written (the delay estimate was not in the checkpoint, and the
 # pair tripped the deadline watchdog on a loaded machine), 3 of 3 since the estimate is checkpointed and the
-# aircraft fly at real-time priority. It costs about 65 s of 1x flight, so make test still leaves it out until
-# it has a longer record; ROTORLINK_MANUAL=1 runs it (docs/ilc.md, "Respawn").
+# aircraft fly at real-time priority, and 6 of 6 with the preview lead. Its first run inside a whole suite
+# failed: beside the other 1x flights the ground without its checkpoint was not worse (12.65 -> 12.80 cm). So
+# make test still leaves it out (about 65 s of 1x flight); ROTORLINK_MANUAL=1 runs it (docs/ilc.md, "Respawn").
 manual = pytest.mark.skipif(not os.environ.get("ROTORLINK_MANUAL"), reason="1x respawn pair: ROTORLINK_MANUAL=1")
 
 
