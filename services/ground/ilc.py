@@ -261,12 +261,16 @@ class ILC(RCTDA):
             return
         if t_fix < max(self._t_start + self.ilc.settle_s, self._settle_until) or t_fix <= self._hole_until:
             return
-        flown = self._sample(fix)
-        if isinstance(flown, tuple) and flown[0] >= 0 and t_fix - flown[0] > HOLE_S:
+        if self._across_hole(fix, t_fix):
             return
         b = self.phase.index(t_fix)
         if t_fix - self.ts[b] > 0.5 * self.period:
             self._keep(b, t_fix, np.asarray(e, float), self.applied(fix, t_fix))
+
+    def _across_hole(self, fix, t_fix: float) -> bool:
+        """The fix at t_fix was flown on a preview sample older than HOLE_S: across lost samples."""
+        flown = self._sample(fix)
+        return isinstance(flown, tuple) and flown[0] >= 0 and t_fix - flown[0] > HOLE_S
 
     def _update_bin(self, t_u: float, now: float) -> None:
         """K at the bin of t_u for the next pass: the compensation flown there this pass + the taps over this
@@ -349,8 +353,7 @@ class ILC(RCTDA):
     def observe(self, fix, t_fix: float, e, edot, t_at: float, xd, vd, ad, learn: bool) -> None:
         self._t_at = t_at
         self._ca = self.applied(fix, t_fix)
-        flown = self._sample(fix)
-        if isinstance(flown, tuple) and flown[0] >= 0 and t_fix - flown[0] > HOLE_S:
+        if self._across_hole(fix, t_fix):
             self._hole_until = t_fix + RECOVER_S
         if self._respawned and self._t_model is None:
             self._resume_model(fix, t_fix)
