@@ -51,9 +51,10 @@ class DelayEstimator:
         self._kernels = None
         if jit.enabled():
             self._kernels = jit.compiled(predict_into), jit.compiled(update_into)
+            self._FP, self._PH = np.empty((4, 4)), np.empty(4)  # the kernels' scratch, written before it is read
             x, P = self.x.copy(), self.P.copy()  # loaded here, not in the flight's loop
-            self._kernels[0](x, P, self._q, 1.0, np.empty((4, 4)))
-            self._kernels[1](x, P, H_UP, 0.0, 1.0, 0, GATE, JITTER_GAIN, np.empty(4))
+            self._kernels[0](x, P, self._q, 1.0, self._FP)
+            self._kernels[1](x, P, H_UP, 0.0, 1.0, 0, GATE, JITTER_GAIN, self._PH)
 
     # ---------------------------------------------------------------- measurements
 
@@ -74,7 +75,7 @@ class DelayEstimator:
         self._predict(t)
         if self._kernels is not None:
             self._var[direction] = self._kernels[1](self.x, self.P, H, z, self._var[direction], self.samples, GATE,
-                                                    JITTER_GAIN, np.empty(4))
+                                                    JITTER_GAIN, self._PH)
             self.samples += 1
             return
         x, P = self.x, self.P
@@ -103,7 +104,7 @@ class DelayEstimator:
         self._t = t
         self.x[0] += self.x[1] * dt
         if self._kernels is not None:
-            self._kernels[0](self.x, self.P, self._q, dt, np.empty((4, 4)))
+            self._kernels[0](self.x, self.P, self._q, dt, self._FP)
             return
         F = np.eye(4)
         F[0, 1] = dt
