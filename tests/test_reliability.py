@@ -75,7 +75,9 @@ def test_a_hung_logger_and_observer_do_not_hold_the_aircraft(hung_observers):
     assert code == 0 and summary["status"] == "completed", err[-3000:]
     assert len(ran) == 2  # both were stopped, for 15 s
     n = round(HUNG_S / 0.02)
-    assert misses(summary, "plant") <= n / 1000 and misses(summary, "onboard") <= n / 1000
+    assert misses(summary, "plant") <= n / 1000 and misses(summary, "onboard") <= n / 1000, (
+        {k: (v.get("deadline_misses"), v.get("priority")) for k, v in summary["services"].items()},
+        summary["faults"])
     # As an outsider with observer credentials, the stopped peer changed the flight by no more than 1x does.
     assert tolerance_ok(summary["error_cm"], ref["error_cm"]), (summary["error_cm"], ref["error_cm"])
     t = fixes[:, 0] * 1e-9
