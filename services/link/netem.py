@@ -3,6 +3,7 @@
 `Link.send(t_s, nbytes)` returns the delivery times of one message. Per message it draws exactly
 `DRAWS_PER_MESSAGE` uniforms in a fixed order (duplicate, loss, GE loss-in-state, then reorder and delay for the
 original and for a duplicate), whether or not they are used, so a seed fixes the whole run whatever the config.
+They are drawn BLOCK messages at a time: numpy's Generator gives the same stream in blocks as one call per message.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from .config import LinkConfig
 from .crandom import CorrelatedUniform
 
 DRAWS_PER_MESSAGE = 7
+BLOCK = 256  # messages whose draws are taken in one call (a call per message cost a third of `send`)
 
 # Delay histogram bins: counts[i] holds delays in [EDGES[i], EDGES[i+1]); the last count holds delays >= EDGES[-1].
 HIST_EDGES_S = (0.0, 0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0)
@@ -97,6 +99,9 @@ class Link:
         self._last_first = -math.inf  # latest first-copy delivery among earlier messages (for `reordered`)
         self._t_last = -math.inf
         self.stats = LinkStatsCounter()
+        self._u: list[float] = []  # the block of uniforms being used, and the next message's first one
+        self._ui = 0
+        self._may_lose = c.loss_model != "bernoulli" or c.loss > 0  # else `_lost` is False and draws nothing
 
     def send(self, t_s: float, nbytes: int = 100) -> list[float]:
         """Delivery times (ascending) of one message sent at t_s: [] lost, two entries duplicated."""
@@ -107,24 +112,30 @@ class Link:
             raise ValueError(f"nbytes must be a non-negative integer, got {nbytes!r}")
         self._t_last = t_s
         c = self.config
-        u = self._rng.random(DRAWS_PER_MESSAGE).tolist()
-        self.stats.sent += 1
+        u, i = self._u, self._ui
+        if i == len(u):
+            self._u = u = self._rng.random(DRAWS_PER_MESSAGE * BLOCK).tolist()
+            i = 0
+        self._ui = i + DRAWS_PER_MESSAGE
+        stats = self.stats
+        stats.sent += 1
 
-        duplicated = c.duplicate > 0 and self._dup.next(u[0]) < c.duplicate / 100.0
-        lost = self._lost(u[1], u[2])
-        copies = 0 if lost else (2 if duplicated else 1)
-        if lost:
-            self.stats.loss_drops += 1
-
-        out: list[float] = []
-        if copies and c.outages and self._in_outage(t_s):
-            self.stats.outage_drops += copies  # a radio outage loses what is sent into it
+        duplicated = c.duplicate > 0 and self._dup.next(u[i]) < c.duplicate / 100.0
+        if self._may_lose and self._lost(u[i + 1], u[i + 2]):
+            stats.loss_drops += 1
             copies = 0
+        else:
+            copies = 2 if duplicated else 1
+        if copies and c.outages and self._in_outage(t_s):
+            stats.outage_drops += copies  # a radio outage loses what is sent into it
+            copies = 0
+        out: list[float] = []
         for k in range(copies):
-            t_d = self._enqueue(t_s, nbytes, u[3 + 2 * k], u[4 + 2 * k])
+            t_d = self._enqueue(t_s, nbytes, u[i + 3 + 2 * k], u[i + 4 + 2 * k])
             if t_d is not None:
                 out.append(t_d)
-        out.sort()
+        if len(out) > 1:
+            out.sort()
         self._account(t_s, out)
         return out
 
@@ -184,16 +195,19 @@ class Link:
         if not out:
             s.dropped += 1
             return
+        first = out[0]
         if len(out) > 1:
             s.duplicated += 1
-        if out[0] < self._last_first:
+        if first < self._last_first:
             s.reordered += 1
-        self._last_first = max(self._last_first, out[0])
+        else:
+            self._last_first = first
+        counts = s.hist_counts
         for t_d in out:
             delay = t_d - t_s
             s.delivered += 1
             s.delay_sum_s += delay
-            s.hist_counts[bisect.bisect_right(HIST_EDGES_S, delay) - 1] += 1
+            counts[bisect.bisect_right(HIST_EDGES_S, delay) - 1] += 1
 
     def stats_dict(self) -> dict:
         """The LinkStats payload fields (without direction, stamp_ns, seq)."""
