@@ -26,9 +26,10 @@ class _Msg(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     def __post_init__(self):
         if self.seq < 0:
             raise ValueError(f"seq must be >= 0, got {self.seq}")
-        # One C-level sum over the float fields: non-finite iff some field is (this runs for every message).
-        values = float_values(self)
-        if values is None or not math.isfinite(sum(values)):
+        # One C-level sum over the float fields: non-finite iff some field is (this runs for every message, so
+        # float_values is inlined: a type not in _FLOAT_GETTERS yet is looked at field by field).
+        getter = _FLOAT_GETTERS.get(type(self))
+        if getter is None or not _isfinite(sum(getter(_astuple(self)))):
             for name in self.__struct_fields__:
                 value = getattr(self, name)
                 if isinstance(value, float) and not math.isfinite(value):
@@ -44,8 +45,9 @@ def float_values(msg) -> tuple | None:
     return None if getter is None else getter(msgspec.structs.astuple(msg))
 
 
-_FLOAT_GETTERS: dict = {}
+_FLOAT_GETTERS: dict = {}  # message type -> its float fields' getter (None: look field by field)
 _UNSEEN = object()
+_astuple, _isfinite = msgspec.structs.astuple, math.isfinite
 
 
 def _float_getter(cls):
@@ -208,6 +210,8 @@ KINDS: dict[str, type[_Msg]] = {
     "status": Status,
     "tap": Tap,
 }
+
+_FLOAT_GETTERS.update((cls, _float_getter(cls)) for cls in KINDS.values())  # every message's, from the start
 
 _encoder = msgspec.json.Encoder()
 _decoders = {kind: msgspec.json.Decoder(cls) for kind, cls in KINDS.items()}

@@ -91,7 +91,9 @@ def check_message(msg, cls, *, max_abs: float = MAX_ABS) -> None:
     if type(seq) is not int or not 0 <= seq <= MAX_SEQ:
         raise Rejected("bad seq", repr(seq))
     floats = messages.float_values(msg)  # one C-level pass for the common case; the loop below names the culprit
-    if floats is not None and (not floats or (math.isfinite(sum(floats)) and max(map(abs, floats)) <= max_abs)):
+    # A finite sum means every value is finite; then the bounds are on the least and the greatest.
+    if floats is not None and (not floats or (math.isfinite(sum(floats)) and -max_abs <= min(floats)
+                                              and max(floats) <= max_abs)):
         return
     for name in msg.__struct_fields__:
         v = getattr(msg, name)
