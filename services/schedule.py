@@ -80,8 +80,7 @@ class OnboardNode:
             out.append((GPS_SENT, gps))
         if core.faults:
             out += [(FAULTS_AIR, f) for f in core.take_faults()]
-        ref = core.ref
-        self._cn.append((ref.cn_x, ref.cn_y))
+        self._cn.append(core.cn)
         return out
 
     @property

@@ -14,10 +14,14 @@ from services.options import OptionError, build
 FLIGHT = {"scenario": "circle", "duration": 30.0}  # long enough for the network to learn a 1 cm compensation
 
 
-@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pi-smith", "pd wind-field+turbulence"])
+# The down link cut for 2 s: the onboard's compiled steady tick hands over to the failsafe and back.
+CUT = {"link": {"down": {"outages": [[10.0, 12.0]]}}}
+
+
+@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pi-smith", "pd wind-field+turbulence", "pd cut"])
 def pair(request):
     controller, _, dist = request.param.partition(" ")  # a disturbance that reads the state, one that does not
-    extra = {"disturbance_model": dist} if dist else {}
+    extra = CUT if dist == "cut" else {"disturbance_model": dist} if dist else {}
     ran = {k: run(build({**FLIGHT, **extra, "controller": controller, "kernels": k}))[1]
            for k in ("compiled", "python")}
     jit.enable(False)  # as a process that has flown nothing yet: later tests build torch RCTs
@@ -101,3 +105,34 @@ def test_the_compiled_controller_gives_the_plain_ones_bits(delay):
         ref = Reference(*rng.normal(0.0, 1.0, 9).tolist())
         assert compiled.command(s, ref) == plain.command(s, ref)
     assert compiled._in_flight.tolist() == plain._in_flight and len(plain._in_flight) == 2 * delay
+
+
+def test_the_compiled_hypot_gives_pythons_bits():
+    """controller.py_hypot compiled against math.hypot (CPython's own algorithm, not libm's), over magnitudes
+    from subnormal to 1e6, and at zero, infinity and NaN."""
+    from services.onboard.controller import py_hypot
+
+    hypot = jit.compiled(py_hypot)
+    rng = np.random.default_rng(5)
+    n = 20000
+    a = (rng.normal(size=n) * 10.0 ** rng.integers(-8, 7, n)).tolist()
+    b = (rng.normal(size=n) * 10.0 ** rng.integers(-8, 7, n)).tolist()
+    special = [0.0, -0.0, 5e-324, 1e-310, 1.0, math.inf, -math.inf]
+    pairs = list(zip(a, b)) + [(x, y) for x in special for y in special + [3.0]]
+    got = [hypot(x, y) for x, y in pairs]
+    want = [math.hypot(x, y) for x, y in pairs]
+    assert [g for g, w in zip(got, want) if g != w] == []
+    assert math.isnan(hypot(math.nan, 1.0)) and hypot(math.nan, math.inf) == math.inf
+    assert sum(x != y for x, y in zip(np.hypot(a, b).tolist(), want[:n])) > 0  # libm's is not Python's here
+
+
+def test_the_onboard_flies_its_steady_tick_compiled():
+    """Where the kernels are compiled, the paper's onboard flies the steady tick in one call (core.fuse); with
+    sensors, the mission on board or another controller it keeps the plain tick."""
+    from services.onboard.core import make_onboard
+
+    fused = {k: make_onboard(build({"scenario": "circle", "kernels": k}))._fused is not None
+             for k in ("compiled", "python")}
+    noisy = make_onboard(build({"scenario": "circle", "kernels": "compiled", "sensors": {"gps_std": 0.5}}))
+    jit.enable(False)
+    assert fused == {"compiled": True, "python": False} and noisy._fused is None

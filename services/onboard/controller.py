@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services import jit
-from services.plant.model import Helicopter
+from services.plant.model import Helicopter, world_velocity
 from services.state import State
 
 from .linear import LQR_STATES, Q_DEFAULT, R_DEFAULT, Design, design
@@ -106,6 +106,17 @@ class OnboardController:
         self._in_flight = np.array(self._in_flight, dtype=float)
         self._law(*[0.0] * 13, self._g, self._Ku, self._in_flight.copy())  # loaded here, not in the flight's loop
 
+    def fused(self, hold_s: float):
+        """The onboard's steady tick as one compiled call, `tick(s, ticks, rv, fv)` (lqr_pd_tick), for a
+        controller that has been compiled; None if it has not."""
+        if isinstance(self._g, tuple):
+            return None
+        kernel = jit.compiled(lqr_pd_tick, uses=(_clip, lqr_pd_law, py_hypot, world_velocity))
+        c = np.array((self.dt, hold_s, self.config.kp, self.config.v_max), dtype=float)
+        g, Ku, hist = self._g, self._Ku, self._in_flight
+        kernel((0.0,) * 12, 0, np.zeros(9), c, g, Ku, hist.copy(), np.zeros(9))  # loaded here (compile above)
+        return lambda s, ticks, rv, fv: kernel(s, ticks, rv, c, g, Ku, hist, fv)
+
 
 def lqr_pd_law(z, u, v, w, phi, theta, psi, p, q, r, vrn, vre, z_d, g, Ku, hist):
     """The LQR velocity loop and the altitude and heading holds: (lat, lon, col, ped), saturated, from the state,
@@ -146,6 +157,86 @@ def lqr_pd_law(z, u, v, w, phi, theta, psi, p, q, r, vrn, vre, z_d, g, Ku, hist)
 
 def _clip(value, limit):
     return -limit if value < -limit else limit if value > limit else value
+
+
+def lqr_pd_tick(s, ticks, rv, c, g, Ku, hist, fv):
+    """The onboard's steady tick (services/onboard/core.py) in one call: the last path message carried along its
+    rates for `ticks` control ticks (at most c[1] s), then command()'s velocity reference and lqr_pd_law. s: the
+    state (12, services.state); rv: the message's x_d y_d z_d vx_d vy_d cn_x cn_y cn_dot_x cn_dot_y; c: dt (s),
+    hold (s), kp (1/s), v_max (m/s); fv: the reference flown, written in rv's order. Returns the controls, the
+    compensation flown (m) and the world velocity (m/s, the fix's). Plain Python that numba also compiles: keep the order of operations."""
+    x, y, z, u, v, w, phi, theta, psi, p, q, r = s
+    t = ticks * c[0]
+    tau = c[1] if c[1] < t else t  # min(t, hold), as Python's min picks
+    fv[0], fv[1], fv[2] = rv[0] + rv[3] * tau, rv[1] + rv[4] * tau, rv[2]
+    fv[3], fv[4] = rv[3], rv[4]
+    fv[5], fv[6] = rv[5] + rv[7] * tau, rv[6] + rv[8] * tau
+    fv[7], fv[8] = rv[7], rv[8]
+    kp, v_max = c[2], c[3]
+    vrn = fv[3] + fv[7] + kp * (fv[0] + fv[5] - x)
+    vre = fv[4] + fv[8] + kp * (fv[1] + fv[6] - y)
+    speed = py_hypot(vrn, vre)
+    if speed > v_max:
+        vrn, vre = vrn * v_max / speed, vre * v_max / speed
+    lat, lon, col, ped = lqr_pd_law(z, u, v, w, phi, theta, psi, p, q, r, vrn, vre, fv[2], g, Ku, hist)
+    vn, ve, vd = world_velocity(s)
+    return lat, lon, col, ped, fv[5], fv[6], vn, ve, vd
+
+
+_T27 = 134217729.0  # 2**27 + 1, Veltkamp's constant: splits a double into two halves
+
+
+def py_hypot(a, b):
+    """math.hypot(a, b) as CPython 3.11 computes it (vector_norm: a scaled sum of squares in double-double, then
+    one correction of the root), for numba, whose hypot is libm's and differs in the last bit for about 0.2 % of
+    inputs. tests/test_kernels.py holds it to Python's bits."""
+    a, b = abs(a), abs(b)
+    if math.isinf(a) or math.isinf(b):
+        return math.inf
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    big = a if a > b else b
+    if big == 0.0:
+        return big
+    tiny = 1.0
+    _, e = math.frexp(big)
+    if e < -1023:  # subnormals: made normal first
+        a, b, tiny = a / 2.2250738585072014e-308, b / 2.2250738585072014e-308, 2.2250738585072014e-308
+        _, e = math.frexp(big / 2.2250738585072014e-308)
+    scale = math.ldexp(1.0, -e)
+    csum, frac1, frac2, frac3 = 1.0, 0.0, 0.0, 0.0
+    for x in (a, b):
+        x = x * scale
+        t = x * _T27
+        hi = t - (t - x)
+        lo = x - hi
+        x = hi * hi
+        old = csum
+        csum += x
+        frac1 += (old - csum) + x
+        x = 2.0 * hi * lo
+        old = csum
+        csum += x
+        frac2 += (old - csum) + x
+        frac3 += lo * lo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2 + frac3))
+    t = h * _T27
+    hi = t - (t - h)
+    lo = h - hi
+    x = -hi * hi
+    old = csum
+    csum += x
+    frac1 += (old - csum) + x
+    x = -2.0 * hi * lo
+    old = csum
+    csum += x
+    frac2 += (old - csum) + x
+    x = -lo * lo
+    old = csum
+    csum += x
+    frac3 += (old - csum) + x
+    x = csum - 1.0 + (frac1 + frac2 + frac3)
+    return tiny * ((h + x / (2.0 * h)) / scale)
 
 
 def lqr_pd(config: ControllerConfig, ctx) -> OnboardController:

@@ -1,6 +1,8 @@
 """The onboard service's core: latest reference received, failsafe, controller, GPS reports to the ground."""
 from __future__ import annotations
 
+import numpy as np
+
 from services import jit
 from services.clock import to_ns
 from services.messages import Cmd, Fault, Gps, Pose, Ref
@@ -46,7 +48,12 @@ class OnboardCore:
         self.received = Reference()  # hover at the start point until the first path message arrives
         if path is not None:
             self.received.x_d, self.received.y_d, self.received.z_d = path.sample(0.0)[0]
-        self.ref = Reference()  # what is flown at this tick
+        self._ref = Reference()  # what is flown at this tick (`ref`)
+        self.cn = (0.0, 0.0)  # the compensation flown at this tick (m, x and y)
+        self._fused = None  # the steady tick compiled (`fuse`), and its arrays: the last message, the flown ref
+        self._rv = np.zeros(9)
+        self._fv = np.zeros(9)
+        self._fv_fresh = False  # _fv holds this tick's reference, not yet copied into _ref
         self.comp = 1.0  # weight on the ground's messages at this tick (failsafe)
         self.faults: list[Fault] = []
         self._fault_seq = 0
@@ -85,7 +92,30 @@ class OnboardCore:
         r = self.received
         r.x_d, r.y_d, r.z_d, r.vx_d, r.vy_d = msg.x_d, msg.y_d, msg.z_d, msg.vx_d, msg.vy_d
         r.cn_x, r.cn_y, r.cn_dot_x, r.cn_dot_y = msg.cn_x, msg.cn_y, msg.cn_dot_x, msg.cn_dot_y
+        if self._fused is not None:
+            self._rv[:] = (msg.x_d, msg.y_d, msg.z_d, msg.vx_d, msg.vy_d, msg.cn_x, msg.cn_y, msg.cn_dot_x,
+                           msg.cn_dot_y)
         self.refs_used += 1
+
+    def fuse(self) -> None:
+        """Fly the steady tick as one compiled call where the controller offers one (controller.lqr_pd_tick):
+        ideal sensors, the path from the link, no preview due and the failsafe linked. The same bits."""
+        fused = getattr(self.controller, "fused", None)
+        if fused is None or self.sensing is not None or self.mission:
+            return
+        self._fused = fused(self.HOLD_S)
+        if self._fused is not None:
+            r = self.received
+            self._rv[:] = (r.x_d, r.y_d, r.z_d, r.vx_d, r.vy_d, r.cn_x, r.cn_y, r.cn_dot_x, r.cn_dot_y)
+
+    @property
+    def ref(self) -> Reference:
+        """What is flown at this tick."""
+        if self._fv_fresh:
+            f = self._ref
+            (f.x_d, f.y_d, f.z_d, f.vx_d, f.vy_d, f.cn_x, f.cn_y, f.cn_dot_x, f.cn_dot_y) = self._fv.tolist()
+            self._fv_fresh = False
+        return self._ref
 
     def _stale(self, msg: Ref, t_rx_ns: int) -> bool:
         if msg.at_ns >= 0:
@@ -102,9 +132,12 @@ class OnboardCore:
 
     def tick(self, k: int, pose: Pose):
         """Command for this tick and, every gps_every ticks, the GPS fix to send down the link (else None)."""
+        if self._fused is not None and self.playout.idle and self.failsafe.steady(k):
+            return self._tick_fused(k, pose)
         s = state_of(pose)
         tau = min((k - self._ref_tick) * self.dt, self.HOLD_S)
-        r, f = self.received, self.ref
+        self._fv_fresh = False
+        r, f = self.received, self._ref
         f.x_d, f.y_d, f.z_d = r.x_d + r.vx_d * tau, r.y_d + r.vy_d * tau, r.z_d
         f.vx_d, f.vy_d = r.vx_d, r.vy_d
         f.cn_x, f.cn_y = r.cn_x + r.cn_dot_x * tau, r.cn_y + r.cn_dot_y * tau
@@ -127,6 +160,7 @@ class OnboardCore:
             self.sensing.commanded(pose.stamp_ns, lat, lon, f.cn_x, f.cn_y)
         cmd = Cmd(stamp_ns=pose.stamp_ns, seq=self._cmd_seq, lat=lat, lon=lon, col=col, ped=ped)
         self._cmd_seq += 1
+        self.cn = (f.cn_x, f.cn_y)
         gps = None
         if k % self.gps_every == 0:
             (x, y, z), (vx, vy, vz), age, (cn_x, cn_y) = (
@@ -138,9 +172,27 @@ class OnboardCore:
             self._gps_seq += 1
         return cmd, gps
 
+    def _tick_fused(self, k: int, pose: Pose):
+        """`tick` when nothing but the path message and the controller acts (see `fuse`): the same results."""
+        lat, lon, col, ped, cn_x, cn_y, vn, ve, vd = self._fused(state_of(pose), k - self._ref_tick, self._rv,
+                                                                 self._fv)
+        self._fv_fresh = True
+        self.comp = 1.0
+        stamp = pose.stamp_ns
+        cmd = Cmd(stamp_ns=stamp, seq=self._cmd_seq, lat=lat, lon=lon, col=col, ped=ped)
+        self._cmd_seq += 1
+        self.cn = (cn_x, cn_y)
+        if k % self.gps_every:
+            return cmd, None
+        gps = Gps(stamp_ns=stamp, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vn, vy=ve, vz=vd,
+                  cn_x=cn_x, cn_y=cn_y, comp=1.0, ref_stamp_ns=self._ref_stamp, rx_ref_stamp_ns=self._rx[0],
+                  rx_ref_ns=self._rx[1], age_ns=0)
+        self._gps_seq += 1
+        return cmd, gps
+
     def _blend_mission(self, t: float, w: float) -> None:
         """Fly w x the ground's reference + (1 - w) x the mission on PD (no compensation)."""
-        f = self.ref
+        f = self._ref
         (xm, ym, zm), (vxm, vym, _), _ = self.path.sample(t)
         v = 1.0 - w
         f.x_d, f.y_d, f.z_d = w * f.x_d + v * xm, w * f.y_d + v * ym, w * f.z_d + v * zm
@@ -162,5 +214,8 @@ def make_onboard(opts) -> OnboardCore:
 
         # The state estimator runs on the built-in controller's linear model.
         sensing = Sensing(opts.sensors, opts.seed, controller.design, opts.dt)
-    return OnboardCore(controller, opts.gps_every, opts.path, opts.onboard.link_timeout, opts.onboard.fallback_tau,
+    core = OnboardCore(controller, opts.gps_every, opts.path, opts.onboard.link_timeout, opts.onboard.fallback_tau,
                        sensing, opts.onboard.path == "mission")
+    if jit.enabled():
+        core.fuse()
+    return core

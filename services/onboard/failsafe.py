@@ -66,6 +66,14 @@ class Failsafe:
         self.w = 1.0 if p >= 1.0 else p * p * (3.0 - 2.0 * p)
         return self.w
 
+    def steady(self, k: int) -> bool:
+        """Whether update(k) would give 1.0 and change nothing (linked and not silent, or nothing received yet):
+        the onboard's compiled tick may then skip it."""
+        last = self._last_arrival
+        if last is None:
+            return self.w == 1.0
+        return self.state == "linked" and k - last <= self.timeout_ticks
+
     def take_events(self) -> list[Event]:
         out, self.events = self.events, []
         return out

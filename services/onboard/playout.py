@@ -30,6 +30,11 @@ class Playout:
         self._at.insert(i, msg.at_ns)
         self._msgs.insert(i, msg)
 
+    @property
+    def idle(self) -> bool:
+        """No preview sample has come: `fill` does nothing."""
+        return self.current is None and not self._at
+
     def fill(self, t_ns: int, ref) -> bool:
         """Write the sample for time t_ns into `ref` (a controller Reference); False before the first is due."""
         i = bisect.bisect_right(self._at, t_ns)
