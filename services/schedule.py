@@ -29,6 +29,9 @@ class PlantNode:
         self.actuation = ActuationDelay(opts.actuation_delay, core.hold_command())
         self.outputs = (POSE,)
         self._rows: list[tuple] = []  # a tuple a tick (an array's row assignment costs more than the append)
+        # A plant that records its rows itself (compiled) writes them into this table, `_n` of them so far.
+        self._table = np.empty((opts.n_ticks, PLANT_ROW)) if core.records else None
+        self._n = 0
         self.flown = core.state  # the state at the last tick flown, before the tick (what its row records)
         self.on_time = True  # that tick flew its own command (wall clock: else a deadline miss)
 
@@ -42,13 +45,23 @@ class PlantNode:
         cmd, self.on_time = actuation.take(k)
         core = self.core
         s = self.flown = core.state
-        self._rows.append((k * self.dt, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped))
-        core.advance(cmd)
+        table = self._table
+        if table is None:
+            self._rows.append((k * self.dt, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped))
+            core.advance(cmd)
+            return []
+        n = self._n
+        if n == len(table):  # a run longer than its options said (never in lockstep)
+            self._table = table = np.concatenate([table, np.empty_like(table)])
+        core.advance(cmd, table, n, k * self.dt)
+        self._n = n + 1
         return []
 
     @property
     def rows(self) -> np.ndarray:
         """The ticks flown so far, one row each (reports.PLANT_COLUMNS)."""
+        if self._table is not None:
+            return self._table[:self._n].copy()
         return np.array(self._rows, dtype=float).reshape(-1, PLANT_ROW)
 
     def report(self):

@@ -45,11 +45,17 @@ class PlantCore:
         if form is not None:  # the built-in vibration: the whole tick in one call
             st.fuse(self.heli.limits, form)
 
-    def advance(self, cmd: Cmd) -> None:
-        """Fly one control tick with `cmd` held (zero-order hold), plant steps of heli.dt."""
+    @property
+    def records(self) -> bool:
+        """Whether `advance` writes the tick's row itself: the whole tick compiled in one call (`compile`)."""
+        return self._stepper is not None and self._stepper.tick is not None
+
+    def advance(self, cmd: Cmd, rows=None, i: int = 0, t: float = 0.0) -> None:
+        """Fly one control tick with `cmd` held (zero-order hold), plant steps of heli.dt. rows (where `records`):
+        an array whose row i gets t, the state before the tick and the command (reports.PLANT_COLUMNS)."""
         controls = (cmd.lat, cmd.lon, cmd.col, cmd.ped)
         if self._stepper is not None:
-            self._advance_compiled(controls)
+            self._advance_compiled(controls, rows, i, t)
             return
         s = self.state
         h = self.heli.dt
@@ -59,14 +65,16 @@ class PlantCore:
         self.state = s
         self.k += 1
 
-    def _advance_compiled(self, controls) -> None:
+    def _advance_compiled(self, controls, rows, i, t) -> None:
         st = self._stepper
         if self.state is not st.last:  # set from outside (a checkpoint): take it
             st.s[:] = self.state
         h = self.heli.dt
         t0 = self.k * self.dt
         if st.tick is not None:
-            if not st.tick(st.s, *controls, st.p, self._substeps, t0, h, st.k):
+            if rows is None:
+                rows, i = st.scratch, 0
+            if not st.tick(st.s, *controls, st.p, self._substeps, t0, h, st.k, rows, i, t):
                 self.heli.saturate(controls)  # raises, naming the control
             self.state = st.last = State._make(st.s.tolist())
             self.k += 1

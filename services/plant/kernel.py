@@ -32,13 +32,19 @@ def rk4_into(s, c, d0, d1, d2, k, h, out):
         out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
 
 
-def tick_into(s, lat, lon, col, ped, p, n, t0, h, k):
+def tick_into(s, lat, lon, col, ped, p, n, t0, h, k, rows, i, t):
     """One control tick in place on s: the controls saturated as Helicopter.saturate does, then n RK4 steps of h
     from t0, each with the built-in vibration (Disturbance.compiled_form) sampled at its start as the Python plant
-    samples it. p: the four control limits, then the compiled form. False (s untouched) for a non-finite control:
+    samples it. p: the four control limits, then the compiled form. Row i of `rows` (reports.PLANT_COLUMNS) gets
+    the time t, the state before the tick and the command as given. False (s untouched) for a non-finite control:
     the caller raises Helicopter.saturate's error."""
     if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(col) and math.isfinite(ped)):
         return False
+    row = rows[i]
+    row[0] = t
+    for j in range(12):
+        row[1 + j] = s[j]
+    row[13], row[14], row[15], row[16] = lat, lon, col, ped
     c = np.empty(4)
     i = 0
     for value in (lat, lon, col, ped):
@@ -74,7 +80,8 @@ class Stepper:
         """Fly each tick as one call (tick_into) with these control limits and Disturbance.compiled_form."""
         self.p = np.array((*limits, *form), dtype=float)
         self.tick = jit.compiled(tick_into, uses=(model.deriv, disturbance.vibration_at, rk4_into))
-        self.tick(self.s.copy(), 0.0, 0.0, 0.0, 0.0, self.p, 1, 0.0, self.h, self.k)  # loaded here (above)
+        self.scratch = np.empty((1, 17))  # the row of a tick that no one records
+        self.tick(self.s.copy(), 0.0, 0.0, 0.0, 0.0, self.p, 1, 0.0, self.h, self.k, self.scratch, 0, 0.0)  # loaded
 
     def set_controls(self, controls) -> None:
         self.c[:] = controls
