@@ -43,7 +43,7 @@ class PlantCore:
         form = getattr(self.disturbance, "compiled_form", None)
         form = form() if form is not None else None
         if form is not None:  # the built-in vibration: the whole tick in one call
-            st.fuse(self.heli.limits, form)
+            st.fuse(self.heli.limits, form, self._substeps)
 
     @property
     def records(self) -> bool:
@@ -53,39 +53,39 @@ class PlantCore:
     def advance(self, cmd: Cmd, rows=None, i: int = 0, t: float = 0.0) -> None:
         """Fly one control tick with `cmd` held (zero-order hold), plant steps of heli.dt. rows (where `records`):
         an array whose row i gets t, the state before the tick and the command (reports.PLANT_COLUMNS)."""
-        controls = (cmd.lat, cmd.lon, cmd.col, cmd.ped)
-        if self._stepper is not None:
-            self._advance_compiled(controls, rows, i, t)
-            return
-        s = self.state
-        h = self.heli.dt
-        t0 = self.k * self.dt
-        for i in range(self._substeps):
-            s = self.heli.step(s, controls, self.disturbance.sample(t0 + i * h, s))
-        self.state = s
-        self.k += 1
-
-    def _advance_compiled(self, controls, rows, i, t) -> None:
         st = self._stepper
-        if self.state is not st.last:  # set from outside (a checkpoint): take it
-            st.s[:] = self.state
-        h = self.heli.dt
-        t0 = self.k * self.dt
-        if st.tick is not None:
-            if rows is None:
-                rows, i = st.scratch, 0
-            if not st.tick(st.s, *controls, st.p, self._substeps, t0, h, st.k, rows, i, t):
-                self.heli.saturate(controls)  # raises, naming the control
-            self.state = st.last = State._make(st.s.tolist())
+        if st is None:
+            controls = (cmd.lat, cmd.lon, cmd.col, cmd.ped)
+            s = self.state
+            h = self.heli.dt
+            t0 = self.k * self.dt
+            for j in range(self._substeps):
+                s = self.heli.step(s, controls, self.disturbance.sample(t0 + j * h, s))
+            self.state = s
             self.k += 1
             return
-        st.set_controls(self.heli.saturate(controls))
-        sample, rk4, s, c, k = self.disturbance.sample, st.rk4, st.s, st.c, st.k
-        for i in range(self._substeps):  # Stepper.step, inlined (two calls fewer per plant step)
-            d0, d1, d2 = sample(t0 + i * h, State._make(s.tolist()) if self._uses_state else None)
-            rk4(s, c, d0, d1, d2, k, h, s)
+        if self.state is not st.last:  # set from outside (a checkpoint): take it
+            st.s[:] = self.state
+        if st.tick is not None:  # the whole tick in one call
+            if rows is None:
+                rows, i = st.scratch, 0
+            if not st.tick(cmd.lat, cmd.lon, cmd.col, cmd.ped, self.k * self.dt, rows, i, t):
+                self.heli.saturate((cmd.lat, cmd.lon, cmd.col, cmd.ped))  # raises, naming the control
+        else:
+            self._steps_compiled((cmd.lat, cmd.lon, cmd.col, cmd.ped))
         self.state = st.last = State._make(st.s.tolist())
         self.k += 1
+
+    def _steps_compiled(self, controls) -> None:
+        """The tick's plant steps on the compiled RK4, the disturbance sampled in Python at each step's start."""
+        st = self._stepper
+        st.set_controls(self.heli.saturate(controls))
+        h = self.heli.dt
+        t0 = self.k * self.dt
+        sample, rk4, s, c, k = self.disturbance.sample, st.rk4, st.s, st.c, st.k
+        for j in range(self._substeps):  # Stepper.step, inlined (two calls fewer per plant step)
+            d0, d1, d2 = sample(t0 + j * h, State._make(s.tolist()) if self._uses_state else None)
+            rk4(s, c, d0, d1, d2, k, h, s)
 
 
 class ActuationDelay:

@@ -2,6 +2,7 @@
 no fastmath, so it gives the same bits as model.Helicopter.step (tests/test_kernels.py)."""
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,7 +33,7 @@ def rk4_into(s, c, d0, d1, d2, k, h, out):
         out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
 
 
-def tick_into(s, lat, lon, col, ped, p, n, t0, h, k, rows, i, t):
+def tick_into(s, p, n, h, k, lat, lon, col, ped, t0, rows, i, t):
     """One control tick in place on s: the controls saturated as Helicopter.saturate does, then n RK4 steps of h
     from t0, each with the built-in vibration (Disturbance.compiled_form) sampled at its start as the Python plant
     samples it. p: the four control limits, then the compiled form. Row i of `rows` (reports.PLANT_COLUMNS) gets
@@ -76,12 +77,14 @@ class Stepper:
         # The first call loads the kernel from numba's cache (or compiles it): here, not in the flight's loop.
         self.rk4(self.s.copy(), self.c, 0.0, 0.0, 0.0, self.k, self.h, np.empty(12))
 
-    def fuse(self, limits, form) -> None:
-        """Fly each tick as one call (tick_into) with these control limits and Disturbance.compiled_form."""
+    def fuse(self, limits, form, n: int) -> None:
+        """Fly each tick of n plant steps as one call, `tick(lat, lon, col, ped, t0, rows, i, t)` (tick_into on s),
+        with these control limits and Disturbance.compiled_form."""
         self.p = np.array((*limits, *form), dtype=float)
-        self.tick = jit.compiled(tick_into, uses=(model.deriv, disturbance.vibration_at, rk4_into))
+        kernel = jit.compiled(tick_into, uses=(model.deriv, disturbance.vibration_at, rk4_into))
         self.scratch = np.empty((1, 17))  # the row of a tick that no one records
-        self.tick(self.s.copy(), 0.0, 0.0, 0.0, 0.0, self.p, 1, 0.0, self.h, self.k, self.scratch, 0, 0.0)  # loaded
+        kernel(self.s.copy(), self.p, 1, self.h, self.k, 0.0, 0.0, 0.0, 0.0, 0.0, self.scratch, 0, 0.0)  # loaded
+        self.tick = functools.partial(kernel, self.s, self.p, n, self.h, self.k)
 
     def set_controls(self, controls) -> None:
         self.c[:] = controls
