@@ -18,7 +18,8 @@ FLIGHT = {"scenario": "circle", "duration": 30.0}  # long enough for the network
 CUT = {"link": {"down": {"outages": [[10.0, 12.0]]}}}
 
 
-@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pi-smith", "pd wind-field+turbulence", "pd cut"])
+@pytest.fixture(scope="module", params=["pd", "rct", "rct-da", "pi-smith", "pd wind-field+turbulence", "pd cut",
+                                        "pd wind-field"])
 def pair(request):
     controller, _, dist = request.param.partition(" ")  # a disturbance that reads the state, one that does not
     extra = CUT if dist == "cut" else {"disturbance_model": dist} if dist else {}

@@ -42,7 +42,7 @@ class PlantCore:
         self._uses_state = getattr(self.disturbance, "uses_state", True)  # else no State is built per step
         form = getattr(self.disturbance, "compiled_form", None)
         form = form() if form is not None else None
-        if form is not None:  # the built-in vibration: the whole tick in one call
+        if form is not None:  # the built-in vibration or wind field: the whole tick in one call
             st.fuse(self.heli.limits, form, self._substeps)
 
     @property

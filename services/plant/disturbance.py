@@ -73,7 +73,7 @@ class Disturbance:
         c = self.config
         if c.noise_std > 0:
             return None
-        return (1.0 if c.enabled else 0.0, c.amp_x, c.amp_y, c.freq, c.ramp_s, *self._phase)
+        return (1.0 if c.enabled else 0.0, c.amp_x, c.amp_y, c.freq, c.ramp_s, *self._phase)  # 1: the vibration
 
 
 def vibration_at(t, amp_x, amp_y, freq, ramp_s, phase_x, phase_y):

@@ -9,7 +9,7 @@ import numpy as np
 
 from services import jit
 
-from . import disturbance, model
+from . import disturbance, model, wind
 
 
 def rk4_into(s, c, d0, d1, d2, k, h, out):
@@ -35,8 +35,8 @@ def rk4_into(s, c, d0, d1, d2, k, h, out):
 
 def tick_into(s, p, n, h, k, lat, lon, col, ped, t0, rows, i, t):
     """One control tick in place on s: the controls saturated as Helicopter.saturate does, then n RK4 steps of h
-    from t0, each with the built-in vibration (Disturbance.compiled_form) sampled at its start as the Python plant
-    samples it. p: the four control limits, then the compiled form. Row i of `rows` (reports.PLANT_COLUMNS) gets
+    from t0, each with the built-in vibration or wind field (their compiled_form) sampled at its start as the
+    Python plant samples it. p: the four control limits, then the compiled form. Row i of `rows` (reports.PLANT_COLUMNS) gets
     the time t, the state before the tick and the command as given. False (s untouched) for a non-finite control:
     the caller raises Helicopter.saturate's error."""
     if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(col) and math.isfinite(ped)):
@@ -52,12 +52,14 @@ def tick_into(s, p, n, h, k, lat, lon, col, ped, t0, rows, i, t):
         limit = p[i]
         c[i] = -limit if value < -limit else limit if value > limit else value
         i += 1
-    on = p[4] != 0.0
+    form = p[4]  # 0: none, 1: the vibration (Disturbance.compiled_form), 2: the wind field (WindField's)
     for i in range(n):
         t = t0 + i * h
         d0, d1 = 0.0, 0.0
-        if on:
+        if form == 1.0:
             _, d0, d1 = disturbance.vibration_at(t, p[5], p[6], p[7], p[8], p[9], p[10])
+        elif form == 2.0:
+            d0, d1 = wind.field_at(s[0], s[1], p, 5)
         rk4_into(s, c, d0, d1, 0.0, k, h, s)
     return True
 
@@ -81,7 +83,7 @@ class Stepper:
         """Fly each tick of n plant steps as one call, `tick(lat, lon, col, ped, t0, rows, i, t)` (tick_into on s),
         with these control limits and Disturbance.compiled_form."""
         self.p = np.array((*limits, *form), dtype=float)
-        kernel = jit.compiled(tick_into, uses=(model.deriv, disturbance.vibration_at, rk4_into))
+        kernel = jit.compiled(tick_into, uses=(model.deriv, disturbance.vibration_at, wind.field_at, rk4_into))
         self.scratch = np.empty((1, 17))  # the row of a tick that no one records
         kernel(self.s.copy(), self.p, 1, self.h, self.k, 0.0, 0.0, 0.0, 0.0, 0.0, self.scratch, 0, 0.0)  # loaded
         self.tick = functools.partial(kernel, self.s, self.p, n, self.h, self.k)

@@ -57,6 +57,29 @@ class WindField:
         dx, dy = self.at(state[0], state[1])
         return (dx, dy, 0.0)
 
+    def compiled_form(self) -> tuple:
+        """The field for the compiled plant, which evaluates it in its own loop with field_at
+        (services/plant/kernel.py): the gain, the number of modes M, then kx, ky and the phase of each wave,
+        north's M first."""
+        waves = [v for axis in self._modes for wave in axis for v in wave]
+        return (2.0, self._gain, float(self.config.modes), *waves)  # 2: the wind field (kernel.tick_into)
+
+
+def field_at(x, y, form, o):
+    """WindField.at from its compiled form, starting at form[o] (the gain): the same sums in the same order, as
+    Python's sum() adds floats (left to right from 0). Plain Python that numba compiles (plant/kernel.py)."""
+    g, m = form[o], int(form[o + 1])
+    i = o + 2
+    north = 0.0
+    for _ in range(m):
+        north += math.cos(form[i] * x + form[i + 1] * y + form[i + 2])
+        i += 3
+    east = 0.0
+    for _ in range(m):
+        east += math.cos(form[i] * x + form[i + 1] * y + form[i + 2])
+        i += 3
+    return g * north, g * east
+
 
 def wind_field(config: WindFieldConfig, ctx) -> WindField:
     """The built-in wind-field disturbance part (services.parts.Disturbance)."""
