@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import compose, graph, messages, parts, reports
+from services import compose, graph, jit, messages, parts, reports
 from services.clock import to_ns, wall_seconds
 from services.metrics import tracking_error
 from services.options import RunOptions
@@ -19,14 +19,25 @@ from services.plant.model import world_velocity
 from services.schedule import GroundNode, LinkNode, OnboardNode, PlantNode
 from services.state import N_STATE, SERIES
 
-def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray) -> dict:
+def to_series(opts: RunOptions, rows: np.ndarray, cn: np.ndarray, compiled: bool = False) -> dict:
     """The time series (columns services.state.SERIES) from the plant's per-tick rows (reports.PLANT_COLUMNS) and
-    the compensation the onboard applied: one definition for the in-process loop and the mesh (mesh_run.py)."""
+    the compensation the onboard applied: one definition for the in-process loop and the mesh (mesh_run.py).
+    compiled: the world velocities, and a path's positions where it has them, by compiled kernels (the same
+    bits, services/jit.py)."""
     cols = dict(zip(reports.PLANT_COLUMNS, rows.T))
     states = rows[:, 1:1 + N_STATE]
     path = opts.path
-    desired = np.array([path.sample(tk)[0] for tk in cols["t"]]).reshape(-1, 3)
-    vel = np.array([world_velocity(st) for st in states]).reshape(-1, 3)
+    positions = getattr(path, "positions", None) if compiled else None
+    if positions is not None:
+        desired = positions(cols["t"])
+    else:
+        desired = np.array([path.sample(tk)[0] for tk in cols["t"].tolist()]).reshape(-1, 3)
+    if compiled:
+        from services.plant.kernel import world_velocities
+
+        vel = world_velocities(states)
+    else:
+        vel = np.array([world_velocity(st) for st in states.tolist()]).reshape(-1, 3)
     cols.update(x_d=desired[:, 0], y_d=desired[:, 1], z_d=desired[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
                 cn_x=cn[:, 0], cn_y=cn[:, 1])
     return {name: np.ascontiguousarray(cols[name]) for name in SERIES}
@@ -139,7 +150,7 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
                 suffix, columns, data = node.report()
                 for part in reports.split(node.name, columns, data, t_end):
                     tap.on(suffix, part, t_end)
-    series = to_series(opts, rows, cn)
+    series = to_series(opts, rows, cn, jit.enabled())
     summary = make_summary(opts, series, wall, "in-process")
     summary["link"] = {d: end.receiver.link.stats_dict() for d, end in links.items()}
     summary["faults"] = fault_list(faults)

@@ -8,6 +8,8 @@ import csv
 import math
 from dataclasses import dataclass, fields
 
+import numpy as np
+
 
 def _check(obj, non_negative=()) -> None:
     """Every float field finite and > 0 (>= 0 for `non_negative`); the error names the field."""
@@ -73,6 +75,23 @@ class Circle(_Lap):
     def sample(self, t: float):
         r, w, (s, c) = self._turns(self.diameter, t)
         return (r * s, r * (1.0 - c), 0.0), (r * w * c, r * w * s, 0.0), (-r * w * w * s, r * w * w * c, 0.0)
+
+    def positions(self, t):
+        """sample(t_i)[0] for every time of the array t (s), compiled: an array (len(t), 3), m. The same bits."""
+        from services import jit
+
+        out = np.zeros((len(t), 3))
+        jit.compiled(circle_positions_into)(np.ascontiguousarray(t, dtype=float), 0.5 * self.diameter,
+                                            2.0 * math.pi / self.period, out)
+        return out
+
+
+def circle_positions_into(t, r, w, out):
+    """Circle.sample's position at each t[i] into out[i, :2] (its arithmetic, for numba)."""
+    for i in range(len(t)):
+        wt = w * t[i]
+        out[i, 0] = r * math.sin(wt)
+        out[i, 1] = r * (1.0 - math.cos(wt))
 
 
 @dataclass(frozen=True)

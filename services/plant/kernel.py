@@ -64,6 +64,20 @@ def tick_into(s, p, n, h, k, lat, lon, col, ped, t0, rows, i, t):
     return True
 
 
+def world_velocities_into(states, out):
+    """model.world_velocity of each row of states (n, >= 9) into out (n, 3)."""
+    for i in range(states.shape[0]):
+        r = states[i]
+        out[i, 0], out[i, 1], out[i, 2] = model.world_velocity((r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8]))
+
+
+def world_velocities(states) -> np.ndarray:
+    """The world-frame velocity (m/s) of each state, compiled: the same bits as model.world_velocity."""
+    out = np.empty((len(states), 3))
+    jit.compiled(world_velocities_into, uses=(model.world_velocity,))(np.ascontiguousarray(states), out)
+    return out
+
+
 class Stepper:
     """One plant step at a time on a state held in an array: `step(dist)` with the controls of `set_controls`
     (already saturated, rad) and the world disturbance acceleration (m/s^2) held over the step."""
