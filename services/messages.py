@@ -26,14 +26,35 @@ class _Msg(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     def __post_init__(self):
         if self.seq < 0:
             raise ValueError(f"seq must be >= 0, got {self.seq}")
-        # One C-level sum over the float fields: non-finite iff some field is (this runs for every message, so
-        # float_values is inlined: a type not in _FLOAT_GETTERS yet is looked at field by field).
-        getter = _FLOAT_GETTERS.get(type(self))
-        if getter is None or not _isfinite(sum(getter(_astuple(self)))):
+        values = float_values(self)  # one C-level sum over the float fields: non-finite iff some field is
+        if values is None or not math.isfinite(sum(values)):
             for name in self.__struct_fields__:
                 value = getattr(self, name)
                 if isinstance(value, float) and not math.isfinite(value):
                     raise ValueError(f"field {name!r} must be finite, got {value}")
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "__post_init__" not in cls.__dict__:  # a type with a check of its own calls _Msg's itself (Tap)
+            cls.__post_init__ = _finite_check(cls)
+
+
+def _finite_check(cls):
+    """The check above for one message type, as one expression over its float fields (it runs for every message
+    built or decoded, and this costs a third of the generic one): the same verdicts, since a sum of floats is
+    finite iff each is (an overflow falls to the generic check, which decides). A type with a field that might
+    hold a float another way (a union) keeps the generic check."""
+    names = {}
+    for klass in reversed(cls.__mro__):
+        names.update(getattr(klass, "__annotations__", {}))
+    kinds = {name: t if isinstance(t, str) else getattr(t, "__name__", repr(t)) for name, t in names.items()}
+    if not all(k in ("float", "int", "str", "bytes", "bool") or k.startswith("list[") for k in kinds.values()):
+        return _Msg.__post_init__
+    floats = " + ".join(f"self.{name}" for name, k in kinds.items() if k == "float") or "0.0"
+    code = f"def __post_init__(self):\n    if self.seq < 0 or not _isfinite({floats}):\n        _generic(self)\n"
+    scope = {"_isfinite": math.isfinite, "_generic": _Msg.__post_init__}
+    exec(code, scope)  # noqa: S102 - generated from the type's own field names, nothing from outside
+    return scope["__post_init__"]
 
 
 def float_values(msg) -> tuple | None:
@@ -47,7 +68,6 @@ def float_values(msg) -> tuple | None:
 
 _FLOAT_GETTERS: dict = {}  # message type -> its float fields' getter (None: look field by field)
 _UNSEEN = object()
-_astuple, _isfinite = msgspec.structs.astuple, math.isfinite
 
 
 def _float_getter(cls):
@@ -210,8 +230,6 @@ KINDS: dict[str, type[_Msg]] = {
     "status": Status,
     "tap": Tap,
 }
-
-_FLOAT_GETTERS.update((cls, _float_getter(cls)) for cls in KINDS.values())  # every message's, from the start
 
 _encoder = msgspec.json.Encoder()
 _decoders = {kind: msgspec.json.Decoder(cls) for kind, cls in KINDS.items()}

@@ -91,3 +91,25 @@ def test_every_channel_of_live(live_wall_run):
         assert (ch["encoding"], ch["schemaEncoding"]) == ("json", "jsonschema"), topic
         check(json.loads(ch["schema"]), [d for _, d, _ in by.get(topic, [])[:PER_CHANNEL]], topic)
     assert set(by) >= set(core.CHANNELS) - {core.FAULT, core.LOG}  # messages of every channel were checked
+
+
+@pytest.mark.parametrize("kind", sorted(m.KINDS))
+def test_every_message_refuses_a_non_finite_float_in_any_field(kind):
+    """Each type's own finite check (messages._finite_check) gives the generic check's verdicts: a NaN or an
+    infinity in any float field, or a negative seq, is refused; the rest is taken."""
+    import math
+
+    import msgspec
+
+    cls = m.KINDS[kind]
+    fields = msgspec.structs.fields(cls)
+    value = {int: 1, float: 1.0, str: "a", bytes: b""}
+    good = {f.name: value.get(f.type, []) for f in fields}
+    cls(**good)
+    floats = [f.name for f in fields if f.type is float]
+    for name in floats:
+        for bad in (math.nan, math.inf, -math.inf):
+            with pytest.raises(ValueError, match=f"field '{name}' must be finite"):
+                cls(**{**good, name: bad})
+    with pytest.raises(ValueError, match="seq must be >= 0"):
+        cls(**{**good, "seq": -1})
