@@ -11,6 +11,7 @@ model (natural frequencies below). All outputs are saturated to the actuator lim
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -107,15 +108,15 @@ class OnboardController:
         self._law(*[0.0] * 13, self._g, self._Ku, self._in_flight.copy())  # loaded here, not in the flight's loop
 
     def fused(self, hold_s: float):
-        """The onboard's steady tick as one compiled call, `tick(s, ticks, rv, fv)` (lqr_pd_tick), for a
+        """The onboard's steady tick as one compiled call, `tick(rv, fv, s, ticks)` (lqr_pd_tick), for a
         controller that has been compiled; None if it has not."""
         if isinstance(self._g, tuple):
             return None
         kernel = jit.compiled(lqr_pd_tick, uses=(_clip, lqr_pd_law, py_hypot, world_velocity))
         c = np.array((self.dt, hold_s, self.config.kp, self.config.v_max), dtype=float)
         g, Ku, hist = self._g, self._Ku, self._in_flight
-        kernel((0.0,) * 12, 0, np.zeros(9), c, g, Ku, hist.copy(), np.zeros(9))  # loaded here (compile above)
-        return lambda s, ticks, rv, fv: kernel(s, ticks, rv, c, g, Ku, hist, fv)
+        kernel(c, g, Ku, hist.copy(), np.zeros(9), np.zeros(9), (0.0,) * 12, 0)  # loaded here (compile above)
+        return functools.partial(kernel, c, g, Ku, hist)
 
 
 def lqr_pd_law(z, u, v, w, phi, theta, psi, p, q, r, vrn, vre, z_d, g, Ku, hist):
@@ -159,7 +160,7 @@ def _clip(value, limit):
     return -limit if value < -limit else limit if value > limit else value
 
 
-def lqr_pd_tick(s, ticks, rv, c, g, Ku, hist, fv):
+def lqr_pd_tick(c, g, Ku, hist, rv, fv, s, ticks):
     """The onboard's steady tick (services/onboard/core.py) in one call: the last path message carried along its
     rates for `ticks` control ticks (at most c[1] s), then command()'s velocity reference and lqr_pd_law. s: the
     state (12, services.state); rv: the message's x_d y_d z_d vx_d vy_d cn_x cn_y cn_dot_x cn_dot_y; c: dt (s),

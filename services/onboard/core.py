@@ -174,8 +174,8 @@ class OnboardCore:
 
     def _tick_fused(self, k: int, pose: Pose):
         """`tick` when nothing but the path message and the controller acts (see `fuse`): the same results."""
-        lat, lon, col, ped, cn_x, cn_y, vn, ve, vd = self._fused(state_of(pose), k - self._ref_tick, self._rv,
-                                                                 self._fv)
+        lat, lon, col, ped, cn_x, cn_y, vn, ve, vd = self._fused(self._rv, self._fv, state_of(pose),
+                                                                 k - self._ref_tick)
         self._fv_fresh = True
         self.comp = 1.0
         stamp = pose.stamp_ns
