@@ -133,7 +133,8 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
                 elif how is _LINK:  # over the link, as the mesh's receiving end (services/mesh/linkend.py) has it
                     if tap is not None:
                         tap.on(key, msg, msg.stamp_ns)
-                    for suffix, copy, t_ns in where.arrive(msg, len(messages.encode(msg))):
+                    nbytes = len(messages.encode(msg)) if where.sized else 0  # the wire size, where it counts
+                    for suffix, copy, t_ns in where.arrive(msg, nbytes):
                         if tap is not None:
                             tap.on(suffix, copy, t_ns)
                     continue

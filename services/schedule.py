@@ -156,14 +156,18 @@ class LinkNode:
         self.every = opts.gps_every  # the sender puts one message every gps_every ticks (seq = tick // every)
         self.total = opts.n_samples  # messages the sender puts in the run
         self.due = receiver.deliveries.due_timed  # the reader's VISIBLE input at tick k: [(msg, delivery ns), ...]
+        self.sized = receiver.link.config.rate > 0  # a message's size changes its delivery (else it is unused)
 
     def arrive(self, msg, nbytes: int, now_ns: int | None = None, put_ns: int | None = None) -> list:
         """[(key, message, t_ns), ...]; raises Rejected (counted) for a message the link must not take."""
         rx = self.receiver
         copies = rx.arrive(msg, nbytes, now_ns, put_ns)
-        out = [(self.delivered, msg, t_d_ns) for t_d_ns in copies]
-        if not copies:
-            out.append((self.lost, rx.lost_notice(msg), msg.stamp_ns))
+        if len(copies) == 1:
+            out = [(self.delivered, msg, copies[0])]
+        elif copies:
+            out = [(self.delivered, msg, t_d_ns) for t_d_ns in copies]
+        else:
+            out = [(self.lost, rx.lost_notice(msg), msg.stamp_ns)]
         if rx.stats_due():
             out.append(self.final())
         return out

@@ -118,7 +118,7 @@ class LinkReceiver:
         t_s_ns = msg.stamp_ns if self._send_ns is None else self._send_ns(msg.stamp_ns)
         if put_ns is not None:
             t_s_ns = max(t_s_ns, put_ns if now_ns is None else min(put_ns, now_ns))
-        copies = [to_ns(t) for t in self.link.send(from_ns(t_s_ns), nbytes)]
+        copies = list(map(to_ns, self.link.send(from_ns(t_s_ns), nbytes)))
         for t_d_ns in copies:
             self.deliveries.add(msg, t_d_ns, t_s_ns)
         self.arrived_through = max(self.arrived_through, msg.seq) if not self.strict_seq else msg.seq

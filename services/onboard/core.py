@@ -119,11 +119,11 @@ class OnboardCore:
 
     def _stale(self, msg: Ref, t_rx_ns: int) -> bool:
         if msg.at_ns >= 0:
-            return t_rx_ns - msg.at_ns > to_ns(Playout.PATH_HOLD_S)  # later than the playout would fly it
+            return t_rx_ns - msg.at_ns > _PATH_HOLD_NS  # later than the playout would fly it
         age = t_rx_ns - msg.stamp_ns
         if self._age_floor is None or age < self._age_floor:
             self._age_floor = age
-        return age - self._age_floor > to_ns(self.HOLD_S)
+        return age - self._age_floor > _HOLD_NS
 
     @property
     def stale(self) -> int:
@@ -202,6 +202,9 @@ class OnboardCore:
     def take_faults(self) -> list[Fault]:
         out, self.faults = self.faults, []
         return out
+
+
+_HOLD_NS, _PATH_HOLD_NS = to_ns(OnboardCore.HOLD_S), to_ns(Playout.PATH_HOLD_S)
 
 
 def make_onboard(opts) -> OnboardCore:
