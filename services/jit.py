@@ -47,3 +47,13 @@ def compiled(fn, uses=()):
                 _registered.add(dep)
         got = _compiled[fn] = njit(cache=True)(fn)
     return got
+
+
+def entry(kernel):
+    """The compiled code of a kernel already called once, without numba's dispatch on its arguments' types (for
+    a 12-tuple that dispatch costs as much as the call): for a per-tick kernel called with the same types every
+    time. The kernel itself where it has no single compiled form (plain Python, or several signatures)."""
+    overloads = getattr(kernel, "overloads", None)
+    if not overloads or len(overloads) != 1:
+        return kernel
+    return getattr(next(iter(overloads.values())), "entry_point", kernel)

@@ -116,7 +116,7 @@ class OnboardController:
         c = np.array((self.dt, hold_s, self.config.kp, self.config.v_max), dtype=float)
         g, Ku, hist = self._g, self._Ku, self._in_flight
         kernel(c, g, Ku, hist.copy(), np.zeros(9), np.zeros(9), (0.0,) * 12, 0)  # loaded here (compile above)
-        return functools.partial(kernel, c, g, Ku, hist)
+        return functools.partial(jit.entry(kernel), c, g, Ku, hist)
 
 
 def lqr_pd_law(z, u, v, w, phi, theta, psi, p, q, r, vrn, vre, z_d, g, Ku, hist):

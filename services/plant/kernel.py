@@ -100,7 +100,7 @@ class Stepper:
         kernel = jit.compiled(tick_into, uses=(model.deriv, disturbance.vibration_at, wind.field_at, rk4_into))
         self.scratch = np.empty((1, 17))  # the row of a tick that no one records
         kernel(self.s.copy(), self.p, 1, self.h, self.k, 0.0, 0.0, 0.0, 0.0, 0.0, self.scratch, 0, 0.0)  # loaded
-        self.tick = functools.partial(kernel, self.s, self.p, n, self.h, self.k)
+        self.tick = functools.partial(jit.entry(kernel), self.s, self.p, n, self.h, self.k)
 
     def set_controls(self, controls) -> None:
         self.c[:] = controls
