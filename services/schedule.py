@@ -85,8 +85,8 @@ class OnboardNode:
 
     def tick(self, k: int, inputs: dict) -> list:
         core = self.core
-        for msg, t_d_ns in inputs[REF]:
-            core.on_ref(msg, k, t_d_ns)
+        for msg, t_d_ns in inputs[REF]:  # from the link's receiving end (LinkNode), which checked each
+            core.on_ref(msg, k, t_d_ns, True)
         cmd, gps = core.tick(k, inputs[POSE])
         out = [(CMD, cmd)]
         if gps is not None:

@@ -67,14 +67,16 @@ class OnboardCore:
         self._rx = (-1, -1)  # the last path message to arrive: its stamp and arrival time (ns), echoed in fixes
         self._age_floor: int | None = None  # the least age on arrival (ns) of the paper's path messages so far
 
-    def on_ref(self, msg: Ref, k: int, t_rx_ns: int | None = None) -> None:
+    def on_ref(self, msg: Ref, k: int, t_rx_ns: int | None = None, checked: bool = False) -> None:
         """A path message visible at tick k, arrived at t_rx_ns (this clock; default the tick). The freshest by
-        sender stamp wins: order of arrival, duplicates and stale copies don't matter."""
-        try:
-            check_message(msg, Ref)
-        except Rejected as exc:  # hostile or broken: counted, never flown
-            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-            return
+        sender stamp wins: order of arrival, duplicates and stale copies don't matter. checked: the message comes
+        from the link's receiving end, which has judged it with the same check (services/link/delivery.py)."""
+        if not checked:
+            try:
+                check_message(msg, Ref)
+            except Rejected as exc:  # hostile or broken: counted, never flown
+                self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+                return
         t_rx_ns = round(k * self.dt * 1e9) if t_rx_ns is None else t_rx_ns
         if self._stale(msg, t_rx_ns):
             self.rejected["stale"] = self.rejected.get("stale", 0) + 1
