@@ -105,15 +105,14 @@ def run(opts: RunOptions, tap: Observer | None = None) -> tuple[dict, dict]:
     nodes, links = make_nodes(opts)
     faults: list = []
     plan, route = _wiring(nodes, links, faults)
+    between = [p for p in plan if not p[0]]  # the ticks between two of the ground's samples run these steps
     get = route.get
     n, dt, every = opts.n_ticks, opts.dt, opts.gps_every
     if tap is not None:
         tap.start(nodes)
     t0 = wall_seconds()
     for k in range(n):
-        for sampled, step, inputs, visible, mail in plan:
-            if sampled and k % every:
-                continue
+        for _, step, inputs, visible, mail in (between if k % every else plan):
             for key, due in visible:
                 inputs[key] = due(k)
             out = step(k, inputs)
