@@ -52,7 +52,7 @@ class PlantNode:
             return []
         n = self._n
         if n == len(table):  # a run longer than its options said (never in lockstep)
-            self._table = table = np.concatenate([table, np.empty_like(table)])
+            self._table = table = np.concatenate([table, np.empty((max(n, 1), PLANT_ROW))])
         core.advance(cmd, table, n, k * self.dt)
         self._n = n + 1
         return []

@@ -165,7 +165,8 @@ def lqr_pd_tick(c, g, Ku, hist, rv, fv, s, ticks):
     rates for `ticks` control ticks (at most c[1] s), then command()'s velocity reference and lqr_pd_law. s: the
     state (12, services.state); rv: the message's x_d y_d z_d vx_d vy_d cn_x cn_y cn_dot_x cn_dot_y; c: dt (s),
     hold (s), kp (1/s), v_max (m/s); fv: the reference flown, written in rv's order. Returns the controls, the
-    compensation flown (m) and the world velocity (m/s, the fix's). Plain Python that numba also compiles: keep the order of operations."""
+    compensation flown (m) and the world velocity (m/s, the fix's). Plain Python that numba also compiles: keep
+    the order of operations."""
     x, y, z, u, v, w, phi, theta, psi, p, q, r = s
     t = ticks * c[0]
     tau = c[1] if c[1] < t else t  # min(t, hold), as Python's min picks

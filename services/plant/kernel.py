@@ -33,15 +33,15 @@ def rk4_into(s, c, d0, d1, d2, k, h, out):
         out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
 
 
-def tick_into(s, p, n, h, k, lat, lon, col, ped, t0, rows, i, t):
+def tick_into(s, p, n, h, k, lat, lon, col, ped, t0, rows, at, t):
     """One control tick in place on s: the controls saturated as Helicopter.saturate does, then n RK4 steps of h
     from t0, each with the built-in vibration or wind field (their compiled_form) sampled at its start as the
-    Python plant samples it. p: the four control limits, then the compiled form. Row i of `rows` (reports.PLANT_COLUMNS) gets
-    the time t, the state before the tick and the command as given. False (s untouched) for a non-finite control:
-    the caller raises Helicopter.saturate's error."""
+    Python plant samples it. p: the four control limits, then the compiled form. Row `at` of `rows`
+    (reports.PLANT_COLUMNS) gets the time t, the state before the tick and the command as given. False (s and rows
+    untouched) for a non-finite control: the caller raises Helicopter.saturate's error."""
     if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(col) and math.isfinite(ped)):
         return False
-    row = rows[i]
+    row = rows[at]
     row[0] = t
     for j in range(12):
         row[1 + j] = s[j]
@@ -68,7 +68,8 @@ def world_velocities_into(states, out):
     """model.world_velocity of each row of states (n, >= 9) into out (n, 3)."""
     for i in range(states.shape[0]):
         r = states[i]
-        out[i, 0], out[i, 1], out[i, 2] = model.world_velocity((r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8]))
+        state = (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8])
+        out[i, 0], out[i, 1], out[i, 2] = model.world_velocity(state)
 
 
 def world_velocities(states) -> np.ndarray:
