@@ -29,6 +29,9 @@ class PlantNode:
         self.actuation = ActuationDelay(opts.actuation_delay, core.hold_command())
         self.outputs = (POSE,)
         self._rows: list[tuple] = []  # a tuple a tick (an array's row assignment costs more than the append)
+        # A plant that records its rows itself (compiled) writes them into this table, `_n` of them so far.
+        self._table = np.empty((opts.n_ticks, PLANT_ROW)) if core.records else None
+        self._n = 0
         self.flown = core.state  # the state at the last tick flown, before the tick (what its row records)
         self.on_time = True  # that tick flew its own command (wall clock: else a deadline miss)
 
@@ -42,13 +45,23 @@ class PlantNode:
         cmd, self.on_time = actuation.take(k)
         core = self.core
         s = self.flown = core.state
-        self._rows.append((k * self.dt, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped))
-        core.advance(cmd)
+        table = self._table
+        if table is None:
+            self._rows.append((k * self.dt, *s, cmd.lat, cmd.lon, cmd.col, cmd.ped))
+            core.advance(cmd)
+            return []
+        n = self._n
+        if n == len(table):  # a run longer than its options said (never in lockstep)
+            self._table = table = np.concatenate([table, np.empty((max(n, 1), PLANT_ROW))])
+        core.advance(cmd, table, n, k * self.dt)
+        self._n = n + 1
         return []
 
     @property
     def rows(self) -> np.ndarray:
         """The ticks flown so far, one row each (reports.PLANT_COLUMNS)."""
+        if self._table is not None:
+            return self._table[:self._n].copy()
         return np.array(self._rows, dtype=float).reshape(-1, PLANT_ROW)
 
     def report(self):
@@ -72,16 +85,15 @@ class OnboardNode:
 
     def tick(self, k: int, inputs: dict) -> list:
         core = self.core
-        for msg, t_d_ns in inputs[REF]:
-            core.on_ref(msg, k, t_d_ns)
+        for msg, t_d_ns in inputs[REF]:  # from the link's receiving end (LinkNode), which checked each
+            core.on_ref(msg, k, t_d_ns, True)
         cmd, gps = core.tick(k, inputs[POSE])
         out = [(CMD, cmd)]
         if gps is not None:
             out.append((GPS_SENT, gps))
         if core.faults:
             out += [(FAULTS_AIR, f) for f in core.take_faults()]
-        ref = core.ref
-        self._cn.append((ref.cn_x, ref.cn_y))
+        self._cn.append(core.cn)
         return out
 
     @property
@@ -144,14 +156,18 @@ class LinkNode:
         self.every = opts.gps_every  # the sender puts one message every gps_every ticks (seq = tick // every)
         self.total = opts.n_samples  # messages the sender puts in the run
         self.due = receiver.deliveries.due_timed  # the reader's VISIBLE input at tick k: [(msg, delivery ns), ...]
+        self.sized = receiver.link.config.rate > 0  # a message's size changes its delivery (else it is unused)
 
     def arrive(self, msg, nbytes: int, now_ns: int | None = None, put_ns: int | None = None) -> list:
         """[(key, message, t_ns), ...]; raises Rejected (counted) for a message the link must not take."""
         rx = self.receiver
         copies = rx.arrive(msg, nbytes, now_ns, put_ns)
-        out = [(self.delivered, msg, t_d_ns) for t_d_ns in copies]
-        if not copies:
-            out.append((self.lost, rx.lost_notice(msg), msg.stamp_ns))
+        if len(copies) == 1:
+            out = [(self.delivered, msg, copies[0])]
+        elif copies:
+            out = [(self.delivered, msg, t_d_ns) for t_d_ns in copies]
+        else:
+            out = [(self.lost, rx.lost_notice(msg), msg.stamp_ns)]
         if rx.stats_due():
             out.append(self.final())
         return out
