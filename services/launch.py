@@ -33,6 +33,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default runs/<scenario>-<controller>-<time>/)")
     p.add_argument("--in-process", action="store_true", help="run the cores in one process (reference loop)")
     p.add_argument("--clock", help="sim (virtual time, lockstep, default) or wall (1x real time); mesh only")
+    p.add_argument("--processes", help="mesh: which services share a process: auto (default: the aircraft "
+                   "composed in sim clock, one each at 1x), separate, aircraft, station, or a [processes] table "
+                   "in --config (docs/mesh.md)")
     p.add_argument("--config", help="TOML file with any of the options below")
     p.add_argument("--link-config", help="TOML file with the [link] table only (netem-style parameters)")
     p.add_argument("--no-logger", action="store_true", help="mesh: do not record the run to MCAP")
@@ -67,7 +70,7 @@ def tree_from_args(args) -> dict:
     if args.link_config:
         tree = merge(tree, {"link": load_toml(args.link_config, "--link-config")})
     tree["scenario"] = args.scenario
-    for name in ("controller", "seed", "duration", "out", "clock"):
+    for name in ("controller", "seed", "duration", "out", "clock", "processes"):
         value = getattr(args, name)
         if value is not None:
             tree[name] = value

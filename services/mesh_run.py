@@ -22,7 +22,7 @@ import sys
 import threading
 import uuid
 
-from services import graph, messages, reports, watchdog
+from services import graph, messages, processes, reports, watchdog
 from services.clock import WallClock, to_ns, wall_seconds
 from services.inprocess import fault_list, make_summary, to_series
 from services.mesh import placement, security
@@ -89,6 +89,9 @@ class Run:
                  secure: bool = True):
         self.opts, self.out, self.run_id, self.quiet, self.live, self.secure = opts, out, run_id, quiet, live, secure
         self.names = service_names(opts.logger, bool(opts.mavlink.endpoint))
+        self.groups = opts.process_groups(self.names)  # composed processes: name -> services (docs/mesh.md)
+        self.procs = dict(processes.layout(self.names, self.groups))  # every process, in launch order
+        self.process_of = {m: p for p, members in self.procs.items() for m in members}
         self.reports: dict[str, dict] = {}  # done status bodies
         self.series: dict[str, reports.Parts] = {}  # the Series parts each service sent
         self.faults: list[messages.Fault] = []
@@ -109,13 +112,13 @@ class Run:
         options_path = os.path.join(out, "options.json")
         with open(options_path, "w") as f:
             json.dump(opts.to_tree(), f, indent=1)
-        topo = unix_mesh(out, ["launcher", *viewer_hook.names(self.live), *self.names])
+        topo = unix_mesh(out, ["launcher", *viewer_hook.names(self.live), *self.procs])
         sup = self.sup = Supervisor(out, grace=1.0, spawn=opts.spawn_mode, preload=self._preload())
         self.statuses = StatusReader(self.run_id, [*self.names, *viewer_hook.names(self.live)],
                                      max_count=max_announced(opts))
         t0 = self.t0 = wall_seconds()
         try:
-            sec = security.RunSecurity(out, self.run_id, topo, self.secure)
+            sec = security.RunSecurity(out, self.run_id, topo, self.secure, self.groups)
             if opts.mavlink.endpoint and opts.mavlink.signing:
                 from services.mavlink import key as mavlink_key  # pymavlink: only a run that serves MAVLink
 
@@ -147,10 +150,11 @@ class Run:
                     try:
                         await viewer_hook.start(sup, ctl, self.live, self._common, self._endpoints["viewer"],
                                                 lambda msg: self._on_status(msg, progress),
-                                                meanwhile=lambda: start(n for n in self.names if n != "plant"))
+                                                meanwhile=lambda: start(p for p in self.procs
+                                                                        if p != self.process_of["plant"]))
                     except RuntimeError as exc:
                         raise MeshError(str(exc), self.partial("aborted")) from None
-                start(self.names)
+                start(self.procs)
                 waiting = asyncio.ensure_future(sup.wait(self._on_failure))
                 watchdog = asyncio.ensure_future(self._stop_logger_when_alone())
                 try:
@@ -185,17 +189,21 @@ class Run:
         """What the fork server imports once: each service's module (what it imports at the top: torch and the
         other lazy imports stay in the service that needs them)."""
         names = [n for n in graph.SERVICES if n in self.names] + (["viewer"] if self.live else [])
-        return [f"services.{n}.service" for n in names]
+        return [f"services.{n}.service" for n in names]  # not mesh.host: runpy warns of a module run preloaded
 
     def _placement(self):
         """(start-up, loop) CPU sets per service: lockstep only (at 1x the loop idles; the OS places it)."""
         if self.opts.placement == "off" or self.opts.clock != "sim":
             return {}, {}
         torch = self.opts.controller != "pd"  # rct, rct-da, or a plug-in compensator that may use it
-        return placement.plan(self.names, placement.available(), "ground" if torch else None)
+        start, loop = placement.plan(self.names, placement.available(), "ground" if torch else None)
+        return _per_process(start, self.procs), _per_process(loop, self.procs)
 
     def _command(self, name: str, rejoin: bool = False) -> tuple[str, list[str]]:
         args = [*self._common, *self._endpoints[name]]
+        if name in self.groups:  # each member is given what its own process would be given
+            return "services.mesh.host", ["--group", name, "--members", ",".join(self.groups[name]), *args,
+                                          "--ack-reports"]
         if name == "logger":
             extra = ["record", "--ack-reports"]
             if rejoin:
@@ -218,14 +226,20 @@ class Run:
         if name == viewer_hook.ME:
             self._fault(name, f"lost ({describe(child.proc.returncode)}): no live view for the rest of the run")
             return "dropped"
-        if name == "logger" and self._logger_terminated:
+        if name == self.process_of.get("logger") and self._logger_terminated:
             return "dropped"  # the launcher's own SIGTERM, said as a fault when sent
-        if self.opts.clock != "wall" or name in graph.AIRCRAFT or self.epoch is None:
+        members = self.procs.get(name, (name,))
+        if self.opts.clock != "wall" or set(members) & set(graph.AIRCRAFT) or self.epoch is None:
             return "fail"
+        if name in self.groups:  # one failure domain; its services would have to rejoin together
+            self._fault(name, f"lost ({describe(child.proc.returncode)}): a composed process is not respawned; "
+                              f"flying on without {', '.join(members)}")
+            return "dropped"
         n = self.respawns.get(name, 0)
         children = self.sup.children
         # The flight is over: a respawn could only wait at the barrier for an aircraft that is gone.
-        if any(a in children and children[a].proc.poll() is not None for a in graph.AIRCRAFT):
+        if any(self.process_of[a] in children and children[self.process_of[a]].proc.poll() is not None
+               for a in graph.AIRCRAFT):
             self._fault(name, f"lost ({describe(child.proc.returncode)}) after the flight: not respawned")
             return "dropped"
         if n >= MAX_RESPAWNS:
@@ -246,13 +260,13 @@ class Run:
             return
         while True:
             await asyncio.sleep(0.2)
-            others = [c for n, c in self.sup.children.items() if n != "logger"]
+            others = [c for n, c in self.sup.children.items() if n != self.process_of["logger"]]
             if others and all(c.proc.poll() is not None for c in others):
                 break
         await asyncio.sleep(LOGGER_GRACE_S)
         # Said again and again: on a flooded mesh one status can be lost. A logger that still has not finished
         # is terminated (it closes its file on SIGTERM): an observer never holds the run's end.
-        logger = self.sup.children["logger"]
+        logger = self.sup.children[self.process_of["logger"]]
         deadline = wall_seconds() + LOGGER_STOP_S
         while logger.proc.poll() is None and wall_seconds() < deadline:
             self._node.status(self.run_id, "launcher", "stop")
@@ -260,7 +274,7 @@ class Run:
         if logger.proc.poll() is None:
             self._logger_terminated = True
             self._fault("logger", f"still recording {LOGGER_STOP_S:g} s after it was told to stop: terminated")
-            self.sup.terminate("logger")
+            self.sup.terminate(self.process_of["logger"])
 
     # --- what arrives ---------------------------------------------------------------------------------------
     def _on_status(self, msg, progress: "Progress", key: str | None = None) -> None:
@@ -365,7 +379,9 @@ class Run:
         self._logger_losses()
         summary.update(self._fault_part())
         summary["timeline"] = self._timeline()
-        summary["spawn"] = {n: c.spawn for n, c in self.sup.children.items()}  # fork or exec, per service
+        summary["spawn"] = {m: c.spawn for n, c in self.sup.children.items()  # fork or exec, per service
+                            for m in self.procs.get(n, (n,))}
+        summary["processes"] = {p: list(members) for p, members in self.procs.items()}  # how they were grouped
         trips = watchdog.tripped(self.faults)
         if trips:  # the aircraft flew, but not as it must: not "completed" (docs/reliability.md)
             summary["status"] = OUT_OF_LIMITS
@@ -387,10 +403,12 @@ class Run:
         """Per service, when each phase began (wall s from the launcher's start): spawned, main (imports done),
         session, built (cores made), ready (barrier passed), loop_end, done, exited. Where start-up goes."""
         out = {}
-        for name, child in self.sup.children.items():
-            phases = self.reports.get(name, {}).get("phases")
-            marks = {"spawned": child.started, **(phases if isinstance(phases, dict) else {}), "exited": child.exited}
-            out[name] = {k: round(v - self.t0, 4) for k, v in marks.items() if isinstance(v, (int, float))}
+        for proc, child in self.sup.children.items():
+            for name in self.procs.get(proc, (proc,)):
+                phases = self.reports.get(name, {}).get("phases")
+                marks = {"spawned": child.started, **(phases if isinstance(phases, dict) else {}),
+                         "exited": child.exited}
+                out[name] = {k: round(v - self.t0, 4) for k, v in marks.items() if isinstance(v, (int, float))}
         return out
 
     @property
@@ -414,6 +432,16 @@ class Run:
         if sup is not None:
             out["stopped_by_sigkill"] = list(sup.forced)
         return out
+
+
+def _per_process(cpus: dict[str, set[int]], procs: dict[str, tuple[str, ...]]) -> dict[str, set[int]]:
+    """A composed process runs where any of its services would (the union of their CPU sets)."""
+    out = {}
+    for p, members in procs.items():
+        sets = [cpus[m] for m in members if m in cpus]
+        if sets:
+            out[p] = set().union(*sets)
+    return out
 
 
 def series_from_log(opts: RunOptions, path: str) -> dict:

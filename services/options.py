@@ -15,7 +15,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 
-from services import jit, parts
+from services import jit, parts, processes as process_groups
 from services.ground.rct_config import RCTConfig
 from services.ground.rct_da_config import RCTDAConfig
 from services.link.config import LinkPair
@@ -58,6 +58,7 @@ class RunOptions:
     placement: str = "auto"  # mesh, sim clock: pin the services to cores (services/mesh/placement.py), or "off"
     spawn: str = "auto"  # mesh: fork the services from a preloaded fork server, or exec each; auto: fork in sim clock
     kernels: str = "auto"  # auto: compiled (numba) in process, plain Python on the mesh; or compiled, python
+    processes: object = "auto"  # mesh: which services share an OS process (services/processes.py): a preset or a table
     plant: XCellParams = field(default_factory=XCellParams)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     onboard: ControllerConfig = field(default_factory=ControllerConfig)
@@ -117,6 +118,14 @@ class RunOptions:
             raise OptionError(f"spawn: unknown {self.spawn!r}; choose one of {', '.join(SPAWNS)}")
         if self.mode == "in-process" and self.spawn != "auto":
             raise OptionError("spawn: only a mesh run starts service processes")
+        try:
+            composed = process_groups.check(self.processes)
+        except ValueError as exc:
+            raise OptionError(str(exc)) from None
+        if self.mavlink.targets == "mavlink" and any("ground" in m for m in composed.values()):
+            raise OptionError("processes: the ground's seat is the MAVLink relay in this run; it keeps its process")
+        if self.mode == "in-process" and self.processes != process_groups.AUTO:
+            raise OptionError("processes: only a mesh run starts service processes")
         if self.mode == "in-process" and not self.logger:
             raise OptionError("logger: only a mesh run has a logger; the in-process loop would ignore it")
         if self.mavlink.endpoint and self.mode != "mesh":
@@ -156,6 +165,10 @@ class RunOptions:
     def spawn_mode(self) -> str:
         """fork or exec: auto forks in sim clock; at 1x each service keeps an interpreter of its own."""
         return self.spawn if self.spawn != "auto" else ("fork" if self.clock == "sim" else "exec")
+
+    def process_groups(self, names) -> dict[str, tuple[str, ...]]:
+        """The groups of services that share a process in a run of these services (services/processes.py)."""
+        return process_groups.groups(self.processes, self.clock, names)
 
     @property
     def run_seconds(self) -> float:

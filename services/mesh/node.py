@@ -86,6 +86,7 @@ class Subscription:
         self._q: collections.deque[Received] = collections.deque()
         self._waiter: asyncio.Future | None = None
         self._loop = node._loop
+        self._thread = threading.get_ident()  # the loop's (a subscription is made in it)
         self.received = 0
         self.wakeups = 0  # cross-thread wake-ups actually issued (for benchmarks)
         self._z = None
@@ -100,6 +101,9 @@ class Subscription:
         waiter = self._waiter
         if waiter is not None:
             self._waiter = None
+            if threading.get_ident() == self._thread:  # a put of this process's own loop (composed services)
+                _wake(waiter)
+                return
             self.wakeups += 1
             self._loop.call_soon_threadsafe(_wake, waiter)
 
@@ -299,12 +303,16 @@ class Node:
         z = self.session.declare_publisher(key, congestion_control=congestion_control, express=express)
         return Pub(z, key)
 
-    def subscribe(self, key_expr: str, *, decode: bool = True, blocking: bool = False):
-        """An asyncio Subscription, or with `blocking` a BlockingSubscription (lockstep inputs)."""
+    def subscribe(self, key_expr: str, *, decode: bool = True, blocking: bool = False, direct: bool = False):
+        """An asyncio Subscription, or with `blocking` a BlockingSubscription (lockstep inputs). `direct`: zenoh
+        calls the subscription in the thread that has the sample, with no thread of its own in between; a put of
+        this session is then delivered inside the put itself, which wakes a reader on the same loop without a
+        thread switch (composed services, docs/mesh.md)."""
         if blocking:
             return BlockingSubscription(self, key_expr, decode)
         sub = Subscription(self, key_expr, decode)
-        sub._z = self.session.declare_subscriber(key_expr, sub._on_sample)
+        handler = zenoh.handlers.Callback(sub._on_sample, indirect=False) if direct else sub._on_sample
+        sub._z = self.session.declare_subscriber(key_expr, handler)
         return sub
 
     def on_sample(self, key_expr: str, handler: Callable[[Received], None]) -> None:

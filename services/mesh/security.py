@@ -43,13 +43,19 @@ def identities() -> list[str]:
     return list(dict.fromkeys([LAUNCHER, *graph.SERVICES, *graph.OBSERVERS]))
 
 
-def owned(name: str) -> list[str]:
-    """Key suffixes `name` may put: the data keys it owns and its own status."""
+def owned(name: str, groups: dict | None = None) -> list[str]:
+    """Key suffixes `name` may put: the data keys it owns and its own status; a composed process's identity (one
+    of `groups`, name -> members) owns what its members own."""
+    if groups and name in groups:
+        return list(dict.fromkeys(k for m in groups[name] for k in owned(m)))
     return [*graph.published_by(name), graph.ctl(name)]
 
 
-def reads(name: str) -> list[str]:
-    """Key suffixes (or expressions) `name` may subscribe to: its inputs and every status (start-up barrier)."""
+def reads(name: str, groups: dict | None = None) -> list[str]:
+    """Key suffixes (or expressions) `name` may subscribe to: its inputs and every status (start-up barrier); a
+    composed process's identity reads what its members read."""
+    if groups and name in groups:
+        return list(dict.fromkeys(k for m in groups[name] for k in reads(m)))
     if name in graph.OBSERVERS:
         return ["**"]
     return [*graph.read_by(name), graph.ctl("*")]
@@ -79,10 +85,13 @@ def _zid() -> str:
     return f"{secrets.randbelow(15) + 1:x}{secrets.token_hex(15)}{secrets.randbelow(16):x}"
 
 
-def make_credentials(out: str) -> str:
-    """Fresh random credentials for every identity in `<out>/auth/` (0700 dir, 0600 files); returns the dir."""
+def make_credentials(out: str, groups: dict | None = None) -> str:
+    """Fresh random credentials for every identity in `<out>/auth/` (0700 dir, 0600 files); returns the dir.
+    `groups` (name -> members): the run's composed processes, an identity each (docs/mesh.md)."""
     auth = _private_dir(os.path.join(out, AUTH_DIR))
     ids = {n: {"password": secrets.token_hex(16), "zid": _zid()} for n in identities()}
+    for g, members in (groups or {}).items():
+        ids[g] = {"password": secrets.token_hex(16), "zid": _zid(), "members": list(members)}
     _write_private(os.path.join(auth, IDENTITIES), json.dumps(ids, indent=1))
     _write_private(os.path.join(auth, USERS), "".join(f"{n}:{v['password']}\n" for n, v in ids.items()))
     return auth
@@ -106,9 +115,16 @@ def load_credentials(auth_dir: str) -> dict:
             ids = json.load(f)
         if not all(isinstance(v.get("password"), str) and isinstance(v.get("zid"), str) for v in ids.values()):
             raise ValueError("every identity needs a password and a zid")
+        if not all(set(v.get("members", ())) <= set(graph.SERVICES) for v in ids.values()):
+            raise ValueError(f"a composed identity's members are services ({', '.join(graph.SERVICES)})")
     except (OSError, ValueError, AttributeError) as exc:
         raise SecurityError(f"{path}: {exc}") from None
     return ids
+
+
+def composed(auth_dir: str) -> dict[str, list[str]]:
+    """The run's composed processes (identity -> its services), from its credentials."""
+    return {n: v["members"] for n, v in load_credentials(auth_dir).items() if "members" in v}
 
 
 def write_endpoints(out: str, endpoints: dict[str, dict]) -> str:
@@ -146,22 +162,22 @@ def _endpoint_owners(auth_dir: str) -> dict[str, str]:
 
 # --- zenoh settings ---------------------------------------------------------------------------------------------
 
-def acl(me: str, run: str, subjects: dict[str, list[dict]]) -> dict:
+def acl(me: str, run: str, subjects: dict[str, list[dict]], groups: dict | None = None) -> dict:
     """The access_control block of `me`: for each identity and the subjects that recognise it, ingress puts on
     what it owns and subscriptions on what it reads; egress of what `me` owns and reads. Default deny."""
     def keys(suffixes):
         return [messages.key(run, s) for s in suffixes]
 
     rules = [{"id": "out", "permission": "allow", "flows": ["egress"], "messages": ["put"],
-              "key_exprs": keys(owned(me))},
+              "key_exprs": keys(owned(me, groups))},
              {"id": "out-sub", "permission": "allow", "flows": ["egress"], "messages": ["declare_subscriber"],
-              "key_exprs": keys(reads(me))}]
+              "key_exprs": keys(reads(me, groups))}]
     subs, policies = [], []
     for name, matchers in subjects.items():
         rules.append({"id": f"put-{name}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                      "key_exprs": keys(owned(name))})
+                      "key_exprs": keys(owned(name, groups))})
         rules.append({"id": f"sub-{name}", "permission": "allow", "flows": ["ingress"],
-                      "messages": ["declare_subscriber"], "key_exprs": keys(reads(name))})
+                      "messages": ["declare_subscriber"], "key_exprs": keys(reads(name, groups))})
         ids = []
         for i, m in enumerate(matchers):
             subs.append({"id": f"{name}-{i}", **m})
@@ -212,19 +228,21 @@ def settings(me: str, run: str, *, auth_dir: str | None = None, tls_dir: str | N
     neither credentials nor certificates are given: an open mesh, as before)."""
     if not (auth_dir or tls_dir):
         return {}
-    if me not in identities():
-        raise SecurityError(f"unknown identity {me!r}: expected one of {identities()}")
+    groups = composed(auth_dir) if auth_dir else {}
+    known = [*identities(), *groups]
+    if me not in known:
+        raise SecurityError(f"unknown identity {me!r}: expected one of {known}")
     if tls_dir and not auth_dir:
         plain = [e for e in (*listen, *connect) if not e.startswith("tls/")]
         if plain:  # such a link would carry no identity, and the access control would deny everything on it
             raise SecurityError(f"--tls-dir: endpoint {plain[0]!r} is not tls/HOST:PORT (or add --auth-dir)")
-    subjects: dict[str, list[dict]] = {n: [] for n in identities() if n != me}
+    subjects: dict[str, list[dict]] = {n: [] for n in known if n != me}
     out: dict = {}
     if auth_dir:
         out.update(_usrpwd(me, auth_dir, connect, subjects))
     if tls_dir:
         out.update(_tls(me, tls_dir, subjects))
-    out["access_control"] = acl(me, run, subjects)
+    out["access_control"] = acl(me, run, subjects, groups)
     out["scouting/gossip/enabled"] = False  # explicit endpoints only: never connect to a peer someone gossiped
     return out
 
@@ -252,10 +270,10 @@ def read_secret(out: str, name: str) -> str:
 class RunSecurity:
     """What the launcher sets up for one run: credentials (unless `secure` is off) and endpoints.json."""
 
-    def __init__(self, out: str, run: str, topo, secure: bool = True):
+    def __init__(self, out: str, run: str, topo, secure: bool = True, groups: dict | None = None):
         self.run = run
         self.topo = topo
-        self.auth_dir = make_credentials(out) if secure else None
+        self.auth_dir = make_credentials(out, groups) if secure else None
         write_endpoints(out, {n: {"run": run, "listen": e.listen, "connect": e.connect}
                               for n, e in topo.services.items()})
 

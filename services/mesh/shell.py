@@ -25,6 +25,7 @@ import signal
 import sys
 import threading
 import time
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,7 @@ from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
 from services.mesh import placement
 from services.mesh.node import BLOCK, DROP, Node, Pub, Subscription, run_service
 from services.mesh.tap import TapSender
+from services.mesh import security
 from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
@@ -120,12 +122,15 @@ class CountingPub:
 class Shell:
     """One service's connection to the run: node, options, clock and bookkeeping."""
 
-    def __init__(self, name: str, args, node: Node, observer: bool = False):
+    def __init__(self, name: str, args, node: Node, observer: bool = False, composed: bool = False):
         self.name = name
         self.args = args
         self.node = node
         self.run = args.run
         self.observer = observer  # the logger, the viewer: outside the schedule, they record or show the flight
+        # Sharing its process, node and event loop with other services (docs/mesh.md, "Composed processes"): no
+        # read blocks the loop, and the shell checks the keys this service's identity may put and read.
+        self.composed = composed
         self.tree, self.opts = read_options(args.options)
         try:
             self.cpus = placement.parse(getattr(args, "cpus", None))
@@ -152,7 +157,7 @@ class Shell:
         # event loop: no Python signal handler would run there. A flight service keeps nothing it must write at a
         # stop, so SIGTERM ends the process at once (the launcher removes the sockets) and a stop never waits. An
         # observer keeps run_service's handler: SIGTERM cancels its body, which closes its file first.
-        if not self.observer:
+        if not self.observer and not composed:  # a composed process's host decides (run_composed)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
         if getattr(args, "ack_reports", False):
             self._acks = node.subscribe(self.key(graph.ctl("launcher")))
@@ -163,6 +168,7 @@ class Shell:
     def publisher(self, suffix: str, required: bool = True, block: bool = False) -> CountingPub:
         """`required`: the start-up barrier waits until some subscriber matches it (not for optional outputs).
         In wall clock a put never waits on a congested link (DROP) unless `block` (after the flight)."""
+        self._owns(suffix, security.owned(self.name), "put")
         tap = None
         if self.lockstep and suffix in graph.TAPPED and self.opts.logger and "logger" in self.expected:
             if self._tap is None:
@@ -180,8 +186,17 @@ class Shell:
             self._tap.flush()
 
     def subscribe(self, suffix: str):
-        """A lockstep input: read blocking in sim mode (see BlockingSubscription), through the bridge in wall mode."""
-        return self.node.subscribe(self.key(suffix), blocking=self.lockstep)
+        """A lockstep input: read blocking in sim mode (see BlockingSubscription), through the bridge in wall mode.
+        Composed, through the bridge in both, called in the thread that has the sample (Node.subscribe)."""
+        self._owns(suffix, security.reads(self.name), "read")
+        return self.node.subscribe(self.key(suffix), blocking=self.lockstep and not self.composed,
+                                   direct=self.composed)
+
+    def _owns(self, suffix: str, allowed: list[str], what: str) -> None:
+        """Composed: zenoh's access control sees the process's identity, which may put and read what all its
+        services may; each service is held to its own rules here."""
+        if self.composed and suffix not in allowed:
+            raise security.SecurityError(f"{self.name} may not {what} {suffix!r} (services/graph.py)")
 
     async def start(self) -> None:
         """Start-up barrier; on the wall clock also a common t = 0, announced by the plant (the pace-maker). An
@@ -338,29 +353,29 @@ def _nice(tid: int) -> None:
 
 class _Watchdog:
     """Lockstep reads block in zenoh (no timeout there): a thread ends the process, naming what it waited for,
-    when one wait outlasts STALL_S. The launcher stops a failed run sooner; this covers a service run by hand."""
+    when one wait outlasts STALL_S. The launcher stops a failed run sooner; this covers a service run by hand.
+    One wait per reader (the subscription): a composed process has several at once."""
 
     def __init__(self):
-        self.what: str | None = None
-        self.since = 0.0
+        self.waits: dict[int, tuple[str, float]] = {}
         self._thread: threading.Thread | None = None
 
-    def arm(self, what: str) -> None:
-        self.what, self.since = what, wall_seconds()
+    def arm(self, reader, what: str) -> None:
+        self.waits[id(reader)] = (what, wall_seconds())
         if self._thread is None:
             self._thread = threading.Thread(target=self._watch, name="lockstep-watchdog", daemon=True)
             self._thread.start()
 
-    def disarm(self) -> None:
-        self.what = None
+    def disarm(self, reader) -> None:
+        self.waits.pop(id(reader), None)
 
     def _watch(self) -> None:
         while True:
             time.sleep(1.0)
-            what = self.what
-            if what is not None and wall_seconds() - self.since > STALL_S:
-                print(f"error: no {what} for {STALL_S:.0f} s: a peer has stopped", file=sys.stderr, flush=True)
-                os._exit(3)
+            for what, since in list(self.waits.values()):
+                if wall_seconds() - since > STALL_S:
+                    print(f"error: no {what} for {STALL_S:.0f} s: a peer has stopped", file=sys.stderr, flush=True)
+                    os._exit(3)
 
 
 _watchdog = _Watchdog()
@@ -368,11 +383,11 @@ _watchdog = _Watchdog()
 
 async def recv(sub: Subscription, what: str):
     """Next item of a lockstep input; a peer silent for STALL_S is an error that names what was awaited."""
-    _watchdog.arm(what)
+    _watchdog.arm(sub, what)
     try:
         item = await sub.recv_timeout(STALL_S)
     finally:
-        _watchdog.disarm()
+        _watchdog.disarm(sub)
     if item is None:
         raise Stalled(f"no {what} for {STALL_S:.0f} s: a peer has stopped")
     return item
@@ -397,21 +412,55 @@ def main_for(name: str, doc: str, body) -> None:
     run(name, parser(name, doc).parse_args(), body)
 
 
+class Member(NamedTuple):
+    """One service of a process: its name, its parsed command line, its body, and whether it is an observer."""
+    name: str
+    args: argparse.Namespace
+    body: Callable
+    observer: bool = False
+
+
 def run(name: str, args, body, observer: bool = False) -> None:
     """Open the node, run `body(shell)` and end the process: exit with the code `body` returns (0 for None); a bad
     option, address or credential is one line and exit 2, a stalled peer exit 3, a stop 143 (Ctrl-C: 130 for an
     observer, as every command)."""
-    args.t_main = wall_seconds()  # this service's modules are imported
-    logging.basicConfig(level=logging.INFO, format=f"{name}: %(levelname)s %(message)s")
+    _run(name, [Member(name, args, body, observer)], composed=False)
+
+
+def run_composed(group: str, members: list[Member]) -> None:
+    """Several services in this process (docs/mesh.md, "Composed processes"): one node, joined as identity
+    `group`, and one event loop with a task per service, as `run` ends a process. A service that fails stops the
+    others (a composed process is one failure domain); SIGTERM ends the process at once, unless an observer must
+    close its file first (then it cancels every service)."""
+    if not any(m.observer for m in members):
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _run(group, members, composed=True)
+
+
+def _run(proc: str, members: list[Member], composed: bool) -> None:
+    for m in members:
+        m.args.t_main = wall_seconds()  # this service's modules are imported
+    logging.basicConfig(level=logging.INFO, format=f"{proc}: %(levelname)s %(message)s")
+    observer = all(m.observer for m in members)
+
+    async def one(node, m: Member):
+        shell = Shell(m.name, m.args, node, m.observer, composed)
+        try:
+            return await m.body(shell)
+        except Exception as exc:
+            node.status(m.args.run, m.name, "error", f"{type(exc).__name__}: {exc}")
+            raise
 
     async def amain():
-        async with Node(config_from_args(args, name), name=name) as node:
-            shell = Shell(name, args, node, observer)
+        async with Node(config_from_args(members[0].args, proc), name=proc) as node:
+            if not composed:
+                return await one(node, members[0])
             try:
-                return await body(shell)
-            except Exception as exc:
-                node.status(args.run, name, "error", f"{type(exc).__name__}: {exc}")
-                raise
+                async with asyncio.TaskGroup() as tg:
+                    tasks = [tg.create_task(one(node, m)) for m in members]
+            except BaseExceptionGroup as group:  # the first service's error is the process's
+                raise group.exceptions[0] from None
+            return next((c for c in (t.result() for t in tasks) if c), 0)
 
     try:
         code = run_service(amain)
@@ -422,10 +471,10 @@ def run(name: str, args, body, observer: bool = False) -> None:
         sys.stderr.flush()
         os._exit(130 if observer else 143)
     except (UsageError, SecurityError) as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
+        print(f"{proc}: error: {exc}", file=sys.stderr)
         raise SystemExit(2)
     except Stalled as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
+        print(f"{proc}: error: {exc}", file=sys.stderr)
         raise SystemExit(3)
     # The session is closed and every output written: skip the interpreter's teardown (torch's and zenoh's
     # threads take up to a second to wind down, the run's critical path at the end).
@@ -434,4 +483,4 @@ def run(name: str, args, body, observer: bool = False) -> None:
     os._exit(code or 0)
 
 
-__all__ = ["Shell", "main_for", "run", "add_run_args", "recv", "recv_valid", "wall_seconds", "SERVICES"]
+__all__ = ["Shell", "Member", "main_for", "run", "run_composed", "add_run_args", "recv", "recv_valid", "wall_seconds", "SERVICES"]
