@@ -3,7 +3,9 @@
 Modes (both processes use the same one): bridge = deque (services.mesh.Node: wake the loop only when the
 consumer waits) | naive (call_soon_threadsafe(queue.put_nowait) per sample) | blocking (zenoh FifoChannel
 recv() in a plain loop, no asyncio: the floor), each with transport lowlatency on and off.
-Usage: python bench/bench_hop.py [-n ROUND_TRIPS]
+`--in-process`: instead, the round trip between two services composed in one process on one session (local
+delivery, one event loop), with a session each in one process, and between two processes.
+Usage: python bench/bench_hop.py [-n ROUND_TRIPS] [--in-process]
 """
 from __future__ import annotations
 
@@ -130,6 +132,50 @@ def measure(bridge: str, lowlatency: bool, n: int, burst: int = 1) -> list[int]:
             shutil.rmtree(d, ignore_errors=True)
 
 
+def one_session(n: int) -> list[int]:
+    """Ping-pong inside one process on one session and one event loop (composed services, docs/mesh.md): each put
+    is delivered to the other task's subscription inside the put (Node.subscribe(direct=True))."""
+    async def run():
+        async with Node(build_config([], []), name="both") as node:
+            pub_ping, pub_pong = node.publisher(PING), node.publisher(PONG)
+            sub_ping, sub_pong = node.subscribe(PING, direct=True), node.subscribe(PONG, direct=True)
+
+            async def pong():
+                for _ in range(n):
+                    item = await sub_ping.recv()
+                    pub_pong.put(reply(item.msg.seq), item.t_ns)
+
+            task = asyncio.ensure_future(pong())
+            out = []
+            for seq in range(n):
+                t0 = time.perf_counter_ns()
+                pub_ping.put(pose(seq), t0)
+                assert (await sub_pong.recv()).msg.seq == seq
+                out.append(time.perf_counter_ns() - t0)
+            await task
+            return out
+
+    return asyncio.run(run())
+
+
+def two_sessions(n: int) -> list[int]:
+    """Ping-pong inside one process between two sessions (one per identity) on a unix socket, a thread each with
+    blocking reads: what composing without sharing a session would give."""
+    import threading
+
+    d = tempfile.mkdtemp(prefix="rlb-", dir="/tmp")
+    a, b = f"unixsock-stream/{d}/ping.sock", f"unixsock-stream/{d}/pong.sock"
+    out: list[int] = []
+    th = threading.Thread(target=blocking_side, args=("pong", build_config([b], [a]), n, []))
+    th.start()
+    try:
+        blocking_side("ping", build_config([a], []), n, out)
+    finally:
+        th.join(10)
+        shutil.rmtree(d, ignore_errors=True)
+    return out
+
+
 class _Bytes:
     def __init__(self, b):
         self.b = b
@@ -188,9 +234,14 @@ def main():
     p.add_argument("--listen", action="append", default=[])
     p.add_argument("--connect", action="append", default=[])
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--in-process", action="store_true",
+                   help="instead: inside one process, one session against two, against two processes")
     a = p.parse_args()
     if a.role:
         side(a.role, a.bridge, bool(a.lowlatency), a.listen, a.connect, a.n)
+        return
+    if a.in_process:
+        in_process(a.n, a.repeat)
         return
     warm = a.n // 10
     print(f"ping-pong between two processes, unix sockets, Pose/Cmd JSON ({len(m.encode(pose(0)))} B), "
@@ -220,6 +271,22 @@ def main():
     print("bursts of 10 (10 puts, then 10 replies), lowlatency on, us per message (best; all runs):")
     for b, runs in bursts.items():
         print(f"  {b:<7} {min(runs):6.1f}   ({' '.join(f'{r:.0f}' for r in runs)})")
+
+
+def in_process(n: int, repeat: int) -> None:
+    """The round trip between two composed services: one session (local delivery) or a session each, against two
+    processes (blocking reads, low latency), interleaved; medians of the runs' means."""
+    warm = n // 10
+    ways = {"one process, one session (composed)": one_session, "one process, two sessions": two_sessions,
+            "two processes": lambda k: measure("blocking", True, k)}
+    res: dict = {w: [] for w in ways}
+    for _ in range(repeat):
+        for w, fn in ways.items():
+            res[w].append(statistics.fmean(fn(n + warm)[warm:]) / 1e3)
+    print(f"ping-pong, Pose/Cmd JSON, {n} round trips after {warm} warm-up, median of {repeat} interleaved runs, "
+          f"load avg {os.getloadavg()[0]:.1f}:")
+    for w, runs in res.items():
+        print(f"  {w:<38} {statistics.median(runs):7.1f} us/round trip   ({' '.join(f'{r:.0f}' for r in runs)})")
 
 
 if __name__ == "__main__":

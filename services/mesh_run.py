@@ -170,9 +170,12 @@ class Run:
                         self._on_status(item.msg, progress, item.key)
                     await self._await_reports(inputs)
                 except ChildFailed as exc:
-                    last = self.reports.get(exc.name, {}).get("error", "")
+                    members = self.procs.get(exc.name, (exc.name,))
+                    last = "; ".join(e for m in members if (e := self.reports.get(m, {}).get("error", "")))
                     self._fault(exc.name, f"lost ({describe(exc.returncode)}): the flight is stopped")
-                    raise MeshError(f"{exc}" + (f"\nits last error: {last}" if last else ""),
+                    hosted = f" (the process of {', '.join(members)})" if exc.name in self.groups else ""
+                    said = str(exc).replace(f"service {exc.name!r}", f"service {exc.name!r}{hosted}", 1)
+                    raise MeshError(said + (f"\nits last error: {last}" if last else ""),
                                     self.partial("aborted", failed=exc.name)) from None
                 finally:
                     waiting.cancel()

@@ -4,14 +4,16 @@ The option is a preset, several presets joined by ',', or a table {process name:
 - "auto" (the default): in sim clock the aircraft is composed (the fastest correct grouping, measured in
   docs/performance.md); at 1x every service keeps a process of its own (isolation for the failsafes);
 - "separate": one process per service;
-- "aircraft": the plant and the onboard; "station": the ground and the logger.
+- "aircraft": the plant and the onboard; "station": the ground and the logger; "flight": the ground, the onboard
+  and the plant (every lockstep hop local).
 A group hosts two or more of the run's services, and a service is in at most one group. Pure: names in, groups out.
 """
 from __future__ import annotations
 
 from services import graph
 
-PRESETS = {"aircraft": ("plant", "onboard"), "station": ("ground", "logger")}
+PRESETS = {"aircraft": ("plant", "onboard"), "station": ("ground", "logger"),
+           "flight": ("ground", "onboard", "plant")}
 AUTO, SEPARATE = "auto", "separate"
 RESERVED = ("launcher", *graph.SERVICES, *graph.OBSERVERS)  # identities of their own: not a group's name
 

@@ -69,11 +69,15 @@ def test_end_to_end_short_runs(tmp_path, scenario):
 def lossy_runs(tmp_path_factory):
     tree = {"scenario": "circle", "controller": "rct", "duration": 12.0, "seed": 3, "link": LOSSY}
     runs = []
-    for i, spawn in enumerate(("auto", "exec")):  # forked from the fork server (sim clock's default), then exec'd
+    # Forked from the fork server (sim clock's default) with the aircraft in one process, then exec'd one process
+    # per service: the tests below hold both equal to the in-process loop and their streams equal to each other.
+    for i, (spawn, procs) in enumerate((("auto", "aircraft"), ("exec", "separate"))):
         out = str(tmp_path_factory.mktemp(f"mesh{i}"))
-        summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out, "spawn": spawn}), out, quiet=True)
+        summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out, "spawn": spawn, "processes": procs}),
+                                   out, quiet=True)
         runs.append((out, summary, series))
     assert [set(s["spawn"].values()) for _, s, _ in runs] == [{"fork"}, {"exec"}]
+    assert runs[0][1]["processes"]["aircraft"] == ["onboard", "plant"] and "aircraft" not in runs[1][1]["processes"]
     return tree, runs
 
 
@@ -87,7 +91,7 @@ def test_mesh_equals_in_process_to_1e_9(lossy_runs):
     assert ref_summary["link"]["up"]["dropped"] > 0 and ref_summary["link"]["down"]["duplicated"] > 0
 
 
-def test_two_runs_with_one_seed_give_identical_message_streams(lossy_runs):  # one forked, one exec'd
+def test_two_runs_with_one_seed_give_identical_message_streams(lossy_runs):  # one forked and composed, one not
     _, runs = lossy_runs
     a, b = (data_stream(os.path.join(out, "run.mcap")) for out, _, _ in runs)
     assert set(a) >= {"heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref", "air/ref/lost"}

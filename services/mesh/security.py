@@ -89,7 +89,8 @@ def make_credentials(out: str, groups: dict | None = None) -> str:
     """Fresh random credentials for every identity in `<out>/auth/` (0700 dir, 0600 files); returns the dir.
     `groups` (name -> members): the run's composed processes, an identity each (docs/mesh.md)."""
     auth = _private_dir(os.path.join(out, AUTH_DIR))
-    ids = {n: {"password": secrets.token_hex(16), "zid": _zid()} for n in identities()}
+    away = {m for members in (groups or {}).values() for m in members}  # composed: their process's identity
+    ids = {n: {"password": secrets.token_hex(16), "zid": _zid()} for n in identities() if n not in away}
     for g, members in (groups or {}).items():
         ids[g] = {"password": secrets.token_hex(16), "zid": _zid(), "members": list(members)}
     _write_private(os.path.join(auth, IDENTITIES), json.dumps(ids, indent=1))
@@ -242,6 +243,7 @@ def settings(me: str, run: str, *, auth_dir: str | None = None, tls_dir: str | N
         out.update(_usrpwd(me, auth_dir, connect, subjects))
     if tls_dir:
         out.update(_tls(me, tls_dir, subjects))
+    subjects = {n: m for n, m in subjects.items() if m}  # an identity with no credential joins nowhere
     out["access_control"] = acl(me, run, subjects, groups)
     out["scouting/gossip/enabled"] = False  # explicit endpoints only: never connect to a peer someone gossiped
     return out
