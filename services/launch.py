@@ -175,7 +175,46 @@ def prepare_out(out: str, mesh: bool) -> None:
         raise usage.UsageError(f"--out {out!r}: cannot write there ({outputs.describe(exc)})") from None
 
 
+TORCH_CONTROLLERS = ("rct", "rct-da", "ilc")  # their ground imports torch (a guess from the flag: wrong costs time)
+
+
+def early_fork_server(args):
+    """The fork server, started before the launcher's own imports (about half a second here) so that its imports
+    (the services', and torch for a ground that needs it) run beside them on another core; None where the run
+    would not fork its services (in process, at 1x, an external vehicle). The mesh run uses it or closes it."""
+    if args.in_process or args.clock == "wall" or args.vehicle is not None:
+        return None
+    import tempfile
+
+    from services.mesh import forkserver
+
+    # What run_mesh sets a moment later: the zygote and the services it forks must not inherit an ignored SIGINT.
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    preload = [f"services.{n}.service" for n in ("logger", "ground", "onboard", "plant")]
+    if args.controller in TORCH_CONTROLLERS:
+        preload.append("torch")
+    fd, err_log = tempfile.mkstemp(prefix="rotorlink-forkserver-", suffix=".err.log")
+    os.close(fd)
+    return forkserver.ForkServer(preload, err_log)
+
+
 def fly(args) -> int:
+    server = early_fork_server(args)
+    log = server.err_log if server is not None else None
+    try:
+        return _fly(args, server)
+    finally:
+        if server is not None:  # a run that did not use it (or has ended): nothing is left behind
+            server.close()
+            if server.err_log == log:  # not moved into a run directory
+                _remove(log)
+
+
+def _fly(args, server) -> int:
     with usage.sigint_after():  # the heavy imports, a Ctrl-C among them held until they are done
         from services import outputs
 
@@ -210,7 +249,7 @@ def fly(args) -> int:
             summary, series = run(opts)
         else:
             try:
-                summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live)
+                summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live, fork_server=server)
             except MeshError as exc:
                 problems = outputs.write_run(out, exc.summary)
                 print(f"error: {exc}", file=sys.stderr)
@@ -226,6 +265,13 @@ def fly(args) -> int:
     if problems or summary.get("status", "completed") != "completed":
         return EXIT_SERVICE_LOST
     return EXIT_OK
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def mavlink_preflight(args, opts, out: str):

@@ -63,9 +63,10 @@ def service_names(logger: bool, mavlink: bool = False) -> list[str]:
 
 
 def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None = None, live: str | None = None,
-             secure: bool = True):
+             secure: bool = True, fork_server=None):
     """Fly `opts` on the mesh; `live` ([HOST:]PORT) also serves the flight to Foxglove (services/viewer).
-    `secure`: per-run credentials and access control (services/mesh/security.py); off only for comparisons."""
+    `secure`: per-run credentials and access control (services/mesh/security.py); off only for comparisons.
+    `fork_server`: one already started (services/launch.py), used if the services are forked, closed in any case."""
     os.makedirs(out, exist_ok=True)
     run_id = run_id or f"r{uuid.uuid4().hex[:12]}"
     if threading.current_thread() is threading.main_thread():
@@ -73,6 +74,7 @@ def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None
         # of a shell without job control).
         signal.signal(signal.SIGINT, signal.default_int_handler)
     run = Run(opts, os.path.abspath(out), run_id, quiet, live, secure)
+    run.fork_server = fork_server
     try:
         with security.RunDirLock(out):
             return asyncio.run(run.fly())
@@ -103,6 +105,7 @@ class Run:
         self.clock = WallClock()
         self._fault_pub = None
         self.progress: Progress | None = None  # from the flight's start
+        self.fork_server = None  # one started before the run (services/launch.py)
 
     def key(self, suffix: str) -> str:
         return messages.key(self.run_id, suffix)
@@ -113,7 +116,8 @@ class Run:
         with open(options_path, "w") as f:
             json.dump(opts.to_tree(), f, indent=1)
         topo = unix_mesh(out, ["launcher", *viewer_hook.names(self.live), *self.procs])
-        sup = self.sup = Supervisor(out, grace=1.0, spawn=opts.spawn_mode, preload=self._preload())
+        sup = self.sup = Supervisor(out, grace=1.0, spawn=opts.spawn_mode, preload=self._preload(),
+                                    server=self.fork_server)
         self.statuses = StatusReader(self.run_id, [*self.names, *viewer_hook.names(self.live)],
                                      max_count=max_announced(opts))
         t0 = self.t0 = wall_seconds()

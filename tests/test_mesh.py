@@ -158,7 +158,7 @@ def interrupt_a_run(out: str, module: str | None, clock: str = "sim", flushes: i
             pids = processes_mentioning(out)
             if module:
                 victims = [p for p in pids if _is_service(p, module)]
-            elif len(pids) >= 5:  # the launcher and its four services
+            elif len(pids) >= 1 + len(_processes(clock)):  # the launcher and the services' processes
                 victims = pids
             time.sleep(0.2)
         log = os.path.join(out, "run.mcap")
@@ -179,11 +179,23 @@ def interrupt_a_run(out: str, module: str | None, clock: str = "sim", flushes: i
 
 
 def _is_service(pid: int, module: str) -> bool:
+    """The process of `module` (services.<name>), its own or the composed one that hosts it (docs/mesh.md)."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return module.encode() in f.read()
+            argv = f.read().decode(errors="replace").split("\0")
     except OSError:
         return False
+    if "services.mesh.host" in argv and "--members" in argv:
+        return module.rsplit(".", 1)[-1] in argv[argv.index("--members") + 1].split(",")
+    return module in argv
+
+
+def _processes(clock: str) -> list:
+    from services import processes
+    from services.mesh_run import service_names
+
+    names = service_names(True)
+    return processes.layout(names, build({"scenario": "circle", "mode": "mesh", "clock": clock}).process_groups(names))
 
 
 def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):

@@ -13,14 +13,18 @@ import pytest
 from tests.helpers import outsider
 from services import graph
 from services.mesh import security
-from services.mesh_run import MeshError, run_mesh
+from services import processes
+from services.mesh_run import MeshError, run_mesh, service_names
 from services.options import build
 
 # 200 s: a few seconds of wall time, so the attacks land while the run is live. PD: what is attacked is the mesh,
 # not the compensator, and PD's ground starts without torch.
 OPTS = {"scenario": "circle", "controller": "pd", "duration": 200.0, "mode": "mesh",
         "link": {"delay": 0.1, "loss": 2.0}}
-LISTENERS = ["launcher", *graph.SERVICES]
+# Every process of the run listens: the services' own, or the composed one that hosts several (sim clock's
+# default composes, docs/mesh.md), whose identity owns what its services own.
+PROCESSES = [p for p, _ in processes.layout(service_names(True), build(OPTS).process_groups(graph.SERVICES))]
+LISTENERS = ["launcher", *PROCESSES]
 
 
 def data_stream(path):
@@ -41,7 +45,8 @@ def clean(tmp_path_factory):
     return out, summary, series
 
 
-AS_WHO = {"launcher": "ground", "logger": "plant", "ground": "logger", "onboard": "ground", "plant": "viewer"}
+AS_WHO = {"launcher": "ground", "logger": "plant", "ground": "logger", "onboard": "ground", "plant": "viewer",
+          "aircraft": "ground", "flight": "logger", "station": "plant"}
 
 
 def attack_one(out: str, run: str, name: str, found: dict) -> None:
@@ -58,8 +63,8 @@ def attack_one(out: str, run: str, name: str, found: dict) -> None:
                 found.setdefault("admitted", []).append((label, name))
             except Exception:
                 found.setdefault("refused", []).append((label, name))
-        if name == "plant":  # the plant opened its link to the onboard: claim the onboard's zenoh id as well
-            zid = security.load_credentials(os.path.join(out, security.AUTH_DIR))["onboard"]["zid"]
+        if name == PROCESSES[-1]:  # the pace-maker opened its link to the process before it: claim that one's id
+            zid = security.load_credentials(os.path.join(out, security.AUTH_DIR))[PROCESSES[-2]]["zid"]
             try:
                 spoof = outsider.Forger(outsider.outsider_config(ep, user=user, password=password, zid=zid,
                                                                  timeout_ms=500), run, user)

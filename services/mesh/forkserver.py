@@ -21,6 +21,7 @@ import importlib
 import json
 import os
 import select
+import shutil
 import signal
 import socket
 import subprocess
@@ -66,6 +67,7 @@ class ForkServer:
                 start_new_session=True, preexec_fn=lambda: set_pdeathsig(parent))
         if err is not None:
             err.close()
+        self.err_log = err_log
         self._codes: dict[int, int] = {}
         self._pids: list[int] = []
         self._lock = threading.Lock()
@@ -142,6 +144,17 @@ class ForkServer:
                 self._sock.close()
                 self.proc.kill()  # it may be importing still; it has nothing to finish
                 self.proc.wait()
+
+
+    def keep_log(self, path: str) -> None:
+        """Move the zygote's stderr log to `path` (one started before its run directory was known wrote it
+        elsewhere); nothing if it is there already or cannot be moved."""
+        if self.err_log and os.path.abspath(self.err_log) != os.path.abspath(path):
+            try:
+                shutil.move(self.err_log, path)
+                self.err_log = path
+            except OSError:
+                pass
 
 
 class ForkedProc:

@@ -93,7 +93,9 @@ class Supervisor:
     """Start the children from one thread, which outlives them: their death signal follows that thread."""
 
     def __init__(self, run_dir: str | os.PathLike, *, grace: float = 3.0, spawn: str = "exec",
-                 preload: Sequence[str] = ()):
+                 preload: Sequence[str] = (), server: ForkServer | None = None):
+        """`server`: a fork server started before (services/launch.py starts one before its own imports); its
+        children are forked from it, and it is closed with the rest."""
         if spawn not in SPAWNS:
             raise ValueError(f"spawn: unknown {spawn!r}; choose one of {', '.join(SPAWNS)}")
         self.run_dir = os.fspath(run_dir)
@@ -102,7 +104,7 @@ class Supervisor:
         self.children: dict[str, Child] = {}
         self.forced: list[str] = []  # children that outlived SIGTERM by `grace` and were SIGKILLed
         os.makedirs(self.run_dir, exist_ok=True)
-        self._server: ForkServer | None = None  # started by the first fork (a run that aborts before pays nothing)
+        self._server = server  # else started by the first fork (a run that aborts before pays nothing)
 
     def start(self, name: str, module: str, args: Sequence[str] = (), *, env: dict | None = None,
               cwd: str | None = None, restart: bool = False, cpus: set[int] | None = None) -> Child:
@@ -231,6 +233,7 @@ class Supervisor:
                 c.err.join()  # its last lines are in the log (or on stderr) before the launcher reads them
         if self._server is not None:
             self._server.close()  # nothing left to fork; a restart starts another
+            self._server.keep_log(os.path.join(self.run_dir, "forkserver.err.log"))
 
     def status(self) -> dict[str, str]:
         return {n: ("running" if c.proc.poll() is None else describe(c.proc.returncode))
