@@ -15,7 +15,7 @@ run's CPU per process. Medians of the rounds.
    fork server (`--set spawn=fork`, sim clock's default) and exec'd one by one (`spawn=exec`), interleaved:
    wall and CPU of every process, side by side.
 
-    .venv/bin/python bench/bench_startup.py [--repeat N] [--root DIR ...] [--spawn]
+    .venv/bin/python bench/bench_startup.py [--repeat N] [--root DIR ...] [--processes GROUPING ...] [--spawn]
 
 With --root (more than once), the same rounds also run the code of each DIR (e.g. an export of the commit
 before a change: `git archive main | tar -x -C DIR`), interleaved with this checkout's, for a paired comparison.
@@ -55,7 +55,13 @@ def mesh_run(args: list[str], root: str = ROOT) -> dict:
             s = json.load(f)
     plant = s["services"]["plant"]
     return {"first_tick": plant["phases"]["ready"] - t0, "wall": wall, "loop": s["loop_wall_s"], "cpu": cpu,
-            "per_process": {name: v.get("cpu_s") for name, v in s["services"].items()}}
+            "per_process": per_process(s)}
+
+
+def per_process(summary: dict) -> dict:
+    """CPU s per process: a composed one's services each report the process's, so it is counted once."""
+    procs = summary.get("processes") or {n: [n] for n in summary["services"]}
+    return {p: summary["services"].get(members[0], {}).get("cpu_s") for p, members in procs.items()}
 
 
 RCT = ["circle", "--controller", "rct", "--duration", "2"]
@@ -76,7 +82,7 @@ def report(name: str, torch: list, rct: list, pd: list) -> None:
           f"process {med([r['cpu'] for r in pd]):.2f} s")
     split = {n: med([r["per_process"][n] for r in pd]) for n in pd[0]["per_process"]
              if pd[0]["per_process"][n] is not None}
-    print("  PD, CPU s per service (its start-up included):", ", ".join(f"{k} {v:.2f}" for k, v in split.items()),
+    print("  PD, CPU s per process (its start-up included):", ", ".join(f"{k} {v:.2f}" for k, v in split.items()),
           f"; the launcher and the rest: {med([r['cpu'] for r in pd]) - sum(split.values()):.2f}")
 
 
@@ -102,25 +108,30 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--root", action="append", default=[], help="also measure the code in this directory")
     ap.add_argument("--spawn", action="store_true", help="fork against exec (4. above) instead")
+    ap.add_argument("--processes", action="append", default=[],
+                    help="this checkout also with this grouping of the services (--processes, docs/mesh.md)")
     a = ap.parse_args()
     if a.spawn:
         spawn_modes(a.repeat)
         return 0
-    roots = [ROOT, *(os.path.abspath(r) for r in a.root)]
-    for root in roots:  # the warm-up round
-        mesh_run(RCT, root), mesh_run(PD, root)
+    # (label, root, extra arguments): this checkout as it is, with each grouping asked for, and each --root
+    cases = [("this checkout", ROOT, []), *((f"this checkout, --processes {g}", ROOT, ["--processes", g])
+                                            for g in a.processes),
+             *((os.path.abspath(r), os.path.abspath(r), []) for r in a.root)]
+    for _, root, extra in cases:  # the warm-up round
+        mesh_run(RCT + extra, root), mesh_run(PD + extra, root)
     torch = []
-    rct, pd = {r: [] for r in roots}, {r: [] for r in roots}
+    rct, pd = {c[0]: [] for c in cases}, {c[0]: [] for c in cases}
     for _ in range(a.repeat):
         torch.append(timed([sys.executable, "-c", "import torch"]))
-        for root in roots:
-            rct[root].append(mesh_run(RCT, root))
-            pd[root].append(mesh_run(PD, root))
+        for label, root, extra in cases:
+            rct[label].append(mesh_run(RCT + extra, root))
+            pd[label].append(mesh_run(PD + extra, root))
     t_torch = float(np.median([w for _, w, _ in torch]))
     print(f"start-up, median of {a.repeat} interleaved rounds (wall s, from the launch of the process):")
     print(f"  python -c 'import torch': {t_torch:.2f} s, CPU {float(np.median([c for _, _, c in torch])):.2f} s")
-    for root in roots:
-        report("this checkout" if root == ROOT else root, torch, rct[root], pd[root])
+    for label, _, _ in cases:
+        report(label, torch, rct[label], pd[label])
     return 0
 
 

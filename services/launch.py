@@ -185,13 +185,12 @@ def early_fork_server(args):
     if args.in_process or args.clock == "wall" or args.vehicle is not None:
         return None
     import tempfile
+    import threading
 
     from services.mesh import forkserver
 
-    # What run_mesh sets a moment later: the zygote and the services it forks must not inherit an ignored SIGINT.
-    import threading
-
     if threading.current_thread() is threading.main_thread():
+        # What run_mesh sets a moment later: the zygote and the services it forks must not inherit an ignored SIGINT.
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
     preload = [f"services.{n}.service" for n in ("logger", "ground", "onboard", "plant")]

@@ -73,8 +73,7 @@ def run_mesh(opts: RunOptions, out: str, quiet: bool = False, run_id: str | None
         # Ctrl-C stops the run cleanly even when the launcher was started with SIGINT ignored (a background job
         # of a shell without job control).
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    run = Run(opts, os.path.abspath(out), run_id, quiet, live, secure)
-    run.fork_server = fork_server
+    run = Run(opts, os.path.abspath(out), run_id, quiet, live, secure, fork_server)
     try:
         with security.RunDirLock(out):
             return asyncio.run(run.fly())
@@ -88,7 +87,7 @@ class Run:
     """One mesh run's launcher state: reports, faults, respawns."""
 
     def __init__(self, opts: RunOptions, out: str, run_id: str, quiet: bool, live: str | None = None,
-                 secure: bool = True):
+                 secure: bool = True, fork_server=None):
         self.opts, self.out, self.run_id, self.quiet, self.live, self.secure = opts, out, run_id, quiet, live, secure
         self.names = service_names(opts.logger, bool(opts.mavlink.endpoint))
         self.groups = opts.process_groups(self.names)  # composed processes: name -> services (docs/mesh.md)
@@ -105,7 +104,7 @@ class Run:
         self.clock = WallClock()
         self._fault_pub = None
         self.progress: Progress | None = None  # from the flight's start
-        self.fork_server = None  # one started before the run (services/launch.py)
+        self.fork_server = fork_server  # one started before the run (services/launch.py), or None
 
     def key(self, suffix: str) -> str:
         return messages.key(self.run_id, suffix)

@@ -31,10 +31,9 @@ import numpy as np
 
 from services import graph, messages, reports
 from services.clock import SimClock, WallClock, epoch_in, to_ns, wall_seconds
-from services.mesh import placement
+from services.mesh import placement, security
 from services.mesh.node import BLOCK, DROP, Node, Pub, Subscription, run_service
 from services.mesh.tap import TapSender
-from services.mesh import security
 from services.mesh.security import SecurityError
 from services.mesh.zconfig import add_zenoh_args, config_from_args
 from services.options import OptionError, build
