@@ -130,7 +130,8 @@ def test_a_double_ctrl_c_on_the_mesh_is_exit_130_a_summary_and_no_sockets(tmp_pa
     out = tmp_path / "run"
     proc = launcher(out, "--duration", "60")
     deadline = time.monotonic() + 60
-    while not list((out / "sock").glob("plant.sock")) and time.monotonic() < deadline:  # the mesh is up
+    up = ("plant.sock", "aircraft.sock")  # the pace-maker's process: its own or the composed aircraft (sim clock)
+    while not [p for n in up for p in (out / "sock").glob(n)] and time.monotonic() < deadline:  # the mesh is up
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     time.sleep(0.05)

@@ -45,8 +45,8 @@ def clean(tmp_path_factory):
     return out, summary, series
 
 
-AS_WHO = {"launcher": "ground", "logger": "plant", "ground": "logger", "onboard": "ground", "plant": "viewer",
-          "aircraft": "ground", "flight": "logger", "station": "plant"}
+AS_WHO = {"launcher": "ground", "logger": "plant" if "plant" in PROCESSES else "viewer", "ground": "logger",
+          "onboard": "ground", "plant": "viewer", "aircraft": "ground", "flight": "logger", "station": "viewer"}
 
 
 def attack_one(out: str, run: str, name: str, found: dict) -> None:

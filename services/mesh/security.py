@@ -229,7 +229,12 @@ def settings(me: str, run: str, *, auth_dir: str | None = None, tls_dir: str | N
     neither credentials nor certificates are given: an open mesh, as before)."""
     if not (auth_dir or tls_dir):
         return {}
-    groups = composed(auth_dir) if auth_dir else {}
+    try:
+        groups = composed(auth_dir) if auth_dir else {}
+    except SecurityError:
+        if me in identities():
+            raise
+        groups = {}  # not an identity, nor a group one could read of: unknown
     known = [*identities(), *groups]
     if me not in known:
         raise SecurityError(f"unknown identity {me!r}: expected one of {known}")
