@@ -33,6 +33,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default runs/<scenario>-<controller>-<time>/)")
     p.add_argument("--in-process", action="store_true", help="run the cores in one process (reference loop)")
     p.add_argument("--clock", help="sim (virtual time, lockstep, default) or wall (1x real time); mesh only")
+    p.add_argument("--processes", help="mesh: which services share a process: auto (default: the aircraft "
+                   "composed in sim clock, one each at 1x), separate, aircraft, station, or a [processes] table "
+                   "in --config (docs/mesh.md)")
     p.add_argument("--config", help="TOML file with any of the options below")
     p.add_argument("--link-config", help="TOML file with the [link] table only (netem-style parameters)")
     p.add_argument("--no-logger", action="store_true", help="mesh: do not record the run to MCAP")
@@ -67,7 +70,7 @@ def tree_from_args(args) -> dict:
     if args.link_config:
         tree = merge(tree, {"link": load_toml(args.link_config, "--link-config")})
     tree["scenario"] = args.scenario
-    for name in ("controller", "seed", "duration", "out", "clock"):
+    for name in ("controller", "seed", "duration", "out", "clock", "processes"):
         value = getattr(args, name)
         if value is not None:
             tree[name] = value
@@ -172,7 +175,45 @@ def prepare_out(out: str, mesh: bool) -> None:
         raise usage.UsageError(f"--out {out!r}: cannot write there ({outputs.describe(exc)})") from None
 
 
+TORCH_CONTROLLERS = ("rct", "rct-da", "ilc")  # their ground imports torch (a guess from the flag: wrong costs time)
+
+
+def early_fork_server(args):
+    """The fork server, started before the launcher's own imports (about half a second here) so that its imports
+    (the services', and torch for a ground that needs it) run beside them on another core; None where the run
+    would not fork its services (in process, at 1x, an external vehicle). The mesh run uses it or closes it."""
+    if args.in_process or args.clock == "wall" or args.vehicle is not None:
+        return None
+    import tempfile
+    import threading
+
+    from services.mesh import forkserver
+
+    if threading.current_thread() is threading.main_thread():
+        # What run_mesh sets a moment later: the zygote and the services it forks must not inherit an ignored SIGINT.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    preload = [f"services.{n}.service" for n in ("logger", "ground", "onboard", "plant")]
+    if args.controller in TORCH_CONTROLLERS:
+        preload.append("torch")
+    fd, err_log = tempfile.mkstemp(prefix="rotorlink-forkserver-", suffix=".err.log")
+    os.close(fd)
+    return forkserver.ForkServer(preload, err_log)
+
+
 def fly(args) -> int:
+    server = early_fork_server(args)
+    log = server.err_log if server is not None else None
+    try:
+        return _fly(args, server)
+    finally:
+        if server is not None:  # a run that did not use it (or has ended): nothing is left behind
+            server.close()
+            if server.err_log == log:  # not moved into a run directory
+                _remove(log)
+
+
+def _fly(args, server) -> int:
     with usage.sigint_after():  # the heavy imports, a Ctrl-C among them held until they are done
         from services import outputs
 
@@ -207,7 +248,7 @@ def fly(args) -> int:
             summary, series = run(opts)
         else:
             try:
-                summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live)
+                summary, series = run_mesh(opts, out, quiet=args.quiet, live=args.live, fork_server=server)
             except MeshError as exc:
                 problems = outputs.write_run(out, exc.summary)
                 print(f"error: {exc}", file=sys.stderr)
@@ -223,6 +264,13 @@ def fly(args) -> int:
     if problems or summary.get("status", "completed") != "completed":
         return EXIT_SERVICE_LOST
     return EXIT_OK
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def mavlink_preflight(args, opts, out: str):

@@ -69,11 +69,15 @@ def test_end_to_end_short_runs(tmp_path, scenario):
 def lossy_runs(tmp_path_factory):
     tree = {"scenario": "circle", "controller": "rct", "duration": 12.0, "seed": 3, "link": LOSSY}
     runs = []
-    for i, spawn in enumerate(("auto", "exec")):  # forked from the fork server (sim clock's default), then exec'd
+    # Forked from the fork server (sim clock's default) with the aircraft in one process, then exec'd one process
+    # per service: the tests below hold both equal to the in-process loop and their streams equal to each other.
+    for i, (spawn, procs) in enumerate((("auto", "aircraft"), ("exec", "separate"))):
         out = str(tmp_path_factory.mktemp(f"mesh{i}"))
-        summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out, "spawn": spawn}), out, quiet=True)
+        summary, series = run_mesh(build({**tree, "mode": "mesh", "out": out, "spawn": spawn, "processes": procs}),
+                                   out, quiet=True)
         runs.append((out, summary, series))
     assert [set(s["spawn"].values()) for _, s, _ in runs] == [{"fork"}, {"exec"}]
+    assert runs[0][1]["processes"]["aircraft"] == ["onboard", "plant"] and "aircraft" not in runs[1][1]["processes"]
     return tree, runs
 
 
@@ -87,7 +91,7 @@ def test_mesh_equals_in_process_to_1e_9(lossy_runs):
     assert ref_summary["link"]["up"]["dropped"] > 0 and ref_summary["link"]["down"]["duplicated"] > 0
 
 
-def test_two_runs_with_one_seed_give_identical_message_streams(lossy_runs):  # one forked, one exec'd
+def test_two_runs_with_one_seed_give_identical_message_streams(lossy_runs):  # one forked and composed, one not
     _, runs = lossy_runs
     a, b = (data_stream(os.path.join(out, "run.mcap")) for out, _, _ in runs)
     assert set(a) >= {"heli/pose", "heli/cmd", "air/gps", "ground/gps", "ground/ref", "air/ref", "air/ref/lost"}
@@ -154,7 +158,7 @@ def interrupt_a_run(out: str, module: str | None, clock: str = "sim", flushes: i
             pids = processes_mentioning(out)
             if module:
                 victims = [p for p in pids if _is_service(p, module)]
-            elif len(pids) >= 5:  # the launcher and its four services
+            elif len(pids) >= 1 + len(_processes(clock)):  # the launcher and the services' processes
                 victims = pids
             time.sleep(0.2)
         log = os.path.join(out, "run.mcap")
@@ -175,11 +179,23 @@ def interrupt_a_run(out: str, module: str | None, clock: str = "sim", flushes: i
 
 
 def _is_service(pid: int, module: str) -> bool:
+    """The process of `module` (services.<name>), its own or the composed one that hosts it (docs/mesh.md)."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return module.encode() in f.read()
+            argv = f.read().decode(errors="replace").split("\0")
     except OSError:
         return False
+    if "services.mesh.host" in argv and "--members" in argv:
+        return module.rsplit(".", 1)[-1] in argv[argv.index("--members") + 1].split(",")
+    return module in argv
+
+
+def _processes(clock: str) -> list:
+    from services import processes
+    from services.mesh_run import service_names
+
+    names = service_names(True)
+    return processes.layout(names, build({"scenario": "circle", "mode": "mesh", "clock": clock}).process_groups(names))
 
 
 def test_a_killed_service_stops_the_run_with_a_clear_error(tmp_path):
