@@ -40,12 +40,14 @@ def links() -> dict:
 
 
 def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturbance: str,
-             oracle: bool = False) -> dict:
+             oracle: bool = False, sets: dict | None = None, label: str | None = None) -> dict:
+    """One cell; `sets` more options (key: value), `label` the method's name in the rows (a variant of it)."""
     import services
 
     keywords = {"controller": method, "delay": delay, "seed": seed, "duration": PERIOD * laps,
                 "disturbance_model": disturbance}
-    sets = {"circle.period": PERIOD, **links()[link]}
+    extra = sets or {}
+    sets = {"circle.period": PERIOD, **links()[link], **extra}
     if disturbance == PLUGIN:
         sets["plugin.disturbance.period"] = PERIOD
     f = services.fly("circle", set=sets, **keywords)
@@ -57,7 +59,7 @@ def fly_cell(method: str, delay: float, link: str, seed: int, laps: int, disturb
         m = (t >= j * PERIOD) & (t < (j + 1) * PERIOD)
         per_lap.append([float(np.max(np.abs(ex[m]))) * 100, float(np.max(np.abs(ey[m]))) * 100])
     trips = [x for x in f.summary["faults"] if x["source"] == "down link" and x["what"].startswith("silent")]
-    row = {"method": method, "delay": delay, "link": link, "seed": seed, "disturbance": disturbance,
+    row = {"method": label or method, "delay": delay, "link": link, "seed": seed, "disturbance": disturbance,
            "lap_max_cm": per_lap, "trips": len(trips), "trips_from_lap_3": sum(x["t"] >= 2 * PERIOD for x in trips)}
     if disturbance == ORACLE and oracle:
         row["disturbance"] = "wind-field+turbulence oracle"
@@ -203,6 +205,8 @@ def main(argv=None) -> int:
     ap.add_argument("--disturbance", default=WIND)
     ap.add_argument("--vibration", action="store_true", help="the paper's vibration instead of the wind field")
     ap.add_argument("--oracle", action="store_true", help="wind-field+turbulence's oracle: the turbulence alone")
+    ap.add_argument("--set", action="append", default=[], help="key=json value for every cell, e.g. ilc.gradient=true")
+    ap.add_argument("--label", default=None, help="the method's name in the rows (a variant flown with --set)")
     ap.add_argument("-j", type=int, default=1, help="flights at a time (2 at most on this machine, under the lock)")
     ap.add_argument("--json", required=True, help="results file, added to by every piece")
     ap.add_argument("--report", action="store_true", help="only print the table from --json")
@@ -212,7 +216,8 @@ def main(argv=None) -> int:
     rows = json.load(open(a.json)) if os.path.exists(a.json) else []
     if not a.report:
         dist = "vibration" if a.vibration else ORACLE if a.oracle else a.disturbance
-        jobs = [(method, delay, link, seed, a.laps, dist, a.oracle) for method in a.methods.split(",")
+        sets = {k: json.loads(v) for k, v in (x.split("=", 1) for x in a.set)}
+        jobs = [(method, delay, link, seed, a.laps, dist, a.oracle, sets, a.label) for method in a.methods.split(",")
                 for delay in (float(d) for d in a.delays.split(",")) for link in a.links.split(",")
                 for seed in (int(s) for s in a.seeds.split(","))]
         from multiprocessing import Pool

@@ -68,11 +68,22 @@ def main(argv=None) -> int:
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--set", action="append", default=[], help="key=json value, e.g. ilc.gain=0.6")
     ap.add_argument("--tag", default="", help="added to the figure's name")
+    ap.add_argument("--true-gradient", action="store_true", help="with ilc.gradient: the field's true gradient on "
+                    "the path in place of the one estimated from the passes (what the law could do at best)")
     ap.add_argument("--out", default="/tmp")
     a = ap.parse_args(argv)
     import services
 
     sets = {"circle.period": PERIOD, **{k: json.loads(v) for k, v in (s.split("=", 1) for s in a.set)}}
+    if a.true_gradient:
+        from services.ground.ilc import ILC
+
+        field, path, _ = field_and_loop(a.seed)
+
+        def true(self, b, fresh, now):
+            self.S[b] = gradient(field, path, b * self.phase.bin_s)
+
+        ILC._gradient = true
     f = services.fly("circle", controller="ilc", delay=a.delay, seed=a.seed, duration=PERIOD * LAPS,
                      disturbance_model="wind-field", set=sets)
     s, ilc = f.series, f.summary["rct"]["ilc"]
@@ -92,6 +103,15 @@ def main(argv=None) -> int:
     sat = (np.abs(s["lat"].to_numpy()) >= 0.0959) | (np.abs(s["lon"].to_numpy()) >= 0.0959)
     print(f"  cyclic at its limit in {np.count_nonzero(sat)} samples; rho {ilc['rho']}, K's share "
           f"{ilc['repeat_weight']}; events {ilc['events']}; margin {ilc['margin']}")
+    if "gradient" in ilc["map"]:  # the gradient the ground estimated against the field's on the path
+        ph = np.asarray(ilc["map"]["phase_s"])
+        est = np.asarray(ilc["map"]["gradient"])
+        true = np.array([gradient(field, path, p) for p in ph])
+        for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)):
+            r = np.corrcoef(est[:, i, j], true[:, i, j])[0, 1]
+            print(f"  gradient {'xy'[i]}{'xy'[j]}: estimated rms {np.sqrt(np.mean(est[:, i, j] ** 2)):.2f}, true rms "
+                  f"{np.sqrt(np.mean(true[:, i, j] ** 2)):.2f}, correlation {r:.2f}, rms error "
+                  f"{np.sqrt(np.mean((est[:, i, j] - true[:, i, j]) ** 2)):.2f} m/s^2 per m")
     lap_of = (t // PERIOD).astype(int)
     for j in range(LAPS):
         m = lap_of == j

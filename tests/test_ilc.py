@@ -239,3 +239,61 @@ def test_a_dead_link_trips_the_failsafe_once_the_buffered_preview_runs_out(outag
     trips = [f["t"] for f in summary["faults"] if f["source"] == "down link" and f["what"].startswith("silent")]
     assert len(trips) == 1, summary["faults"]
     assert 3.3 <= trips[0] - DEAD[0] <= 3.7, trips
+
+
+GRADIENT = {**TREE, "ilc": {**TREE["ilc"], "gradient": True}}
+S_TRUE = np.array([[1.5, -0.5], [0.3, 2.0]])  # m/s^2 per m: a field's gradient, as stiff as the loop in places
+
+
+def _compliance(ilc, signal):
+    """signal (n, 2) through the loop's compliance G_F, circular over the pass, from the loop model's response at
+    every frequency of the pass (not ILC's cut taps)."""
+    n, m = ilc.phase.n, ilc.model
+    w = 2 * np.pi * np.arange(n // 2 + 1) / ilc.period
+    out = np.empty_like(signal)
+    for a in (0, 1):
+        g = [np.linalg.solve(np.exp(1j * x * m.dt) * np.eye(len(m.z)) - m.Phi, m._force[:, a])[6 + a] for x in w]
+        out[:, a] = np.fft.irfft(np.fft.rfft(signal[:, a]) * np.array(g), n=n)
+    return out
+
+
+def _two_passes(ilc, s):
+    """The pass before and this one at every bin, the error differing by a smooth wave that turns (both axes),
+    the rebuilt disturbance moved by it through the gradient s as the loop would: dd = G_F (s de)."""
+    n, t = ilc.phase.n, 20.0
+    ph = 2 * np.pi * np.arange(n) / n
+    de = 0.05 * np.column_stack([np.sin(ph) + 0.5 * np.cos(3 * ph), np.cos(2 * ph) - 0.4 * np.sin(ph)])
+    ilc.ts[:], ilc.ts0[:] = t, t - ilc.period
+    ilc.E0[:], ilc.E[:] = 0.02, 0.02 + de
+    ilc.D0[:], ilc.D[:] = 0.1, 0.1 + _compliance(ilc, de @ s.T)
+    return np.ones(n, bool), t
+
+
+def test_the_fields_gradient_is_estimated_from_how_the_disturbance_moved_with_the_error():
+    """Two passes whose errors differ, and whose rebuilt disturbance differs as a field with gradient S_TRUE moves
+    it through the loop: each bin's estimate is S_TRUE (the error's own level and the disturbance on the path, the
+    same in both passes, tell nothing). A disturbance that did not move with the error gives no gradient."""
+    for s in (S_TRUE, np.zeros((2, 2))):
+        ilc = make_ground(build(GRADIENT)).rct
+        fresh, t = _two_passes(ilc, s)
+        for b in range(0, ilc.phase.n, 7):
+            ilc._gradient(b, fresh, t)
+            assert np.allclose(ilc.S[b], s, atol=0.05), (b, ilc.S[b])
+
+
+def test_with_the_gradient_the_learning_inverts_the_loop_the_field_makes():
+    """The loop from C to the error with the field's gradient S is (1 - G_F S)^-1 G. With S known, one update's
+    step (before the gain and Q) is G's inverse of (1 - G_F S) e: flown, it would move the error by e. The step
+    without the gradient is G's inverse of e alone, 1 / (1 - G_F S) times too large where S pushes away."""
+    ilc = make_ground(build(GRADIENT)).rct
+    n = ilc.phase.n
+    ilc.S[:] = S_TRUE
+    ph = 2 * np.pi * np.arange(n) / n
+    ilc.E[:] = 0.03 * np.column_stack([np.sin(ph), np.cos(ph)])
+    fresh = np.ones(n, bool)
+    half = (len(ilc.taps) - 1) // 2
+    want = ilc.E - _compliance(ilc, ilc.E @ S_TRUE.T)
+    for b in (0, 30, 61):
+        got = ilc._through_gradient(b, half, fresh)[half]
+        assert np.allclose(got, want[b], atol=2e-4), (b, got, want[b])
+    assert np.max(np.abs(want - ilc.E)) > 0.01  # the gradient moves it by more than a centimetre

@@ -36,18 +36,21 @@ import numpy as np
 from services.clock import from_ns
 from services.link.clock_model import make_clock
 
-from .ilc_config import ILCConfig, design_law, period_of
+from .ilc_config import ILCConfig, compliance_taps, design_law, period_of
 from .rct_da import RCTDA, GroundCoreDA
 
 GAP_BINS = 20  # fixes lost in a row up to this many: their bins of the map are filled by a line (a hole is a spike)
 REVISIT_S = 10.0  # a cell of the position map left this long ago is visited again (a new pass)
-STATE_VERSION = 2
+STATE_VERSION = 3
 LOCAL_S = 2.0  # s each side of a bin over which the loop's gain is measured from the pass before
 LOCAL_DC = 1e-3  # m: a smaller change of the compensation flown tells nothing of the loop's gain
 LOCAL_MIN = 0.05  # the lowest share of the gain a bin falls to
 DECIDE = 0.2  # the repeat test is first made this far into the first pass over the map
 HOLE_S = 0.25  # s: a fix flown on a preview sample older than this was flown across lost samples (a hole)
 RECOVER_S = 1.0  # s after a hole whose fixes still carry the loop's response to it (the position loop's 1/kp)
+GRADIENT_S = 2.0  # s each side of a bin over which the field's gradient is taken as constant, to estimate it
+GRADIENT_DE = 1e-3  # m: the ridge's scale, a change of error smaller than this tells little of the gradient
+GRADIENT_MAX = 5.0  # m/s^2 per m: the largest entry of the estimated gradient (the wind field's peak about 3)
 
 
 class PhaseMap:
@@ -118,6 +121,9 @@ class ILC(RCTDA):
             self.E0, self.C0 = np.zeros((n, 2)), np.zeros((n, 2))  # the pass before's
             self.ts, self.ts0 = np.full(n, -np.inf), np.full(n, -np.inf)  # when each bin of them was taken
             self.gb = np.ones(n)  # the learning's share of `gain` at each bin (_local_gain)
+            self.D, self.D0 = np.full((n, 2), np.nan), np.full((n, 2), np.nan)  # the rebuilt d, as E and E0 (m)
+            self.S = np.zeros((n, 2, 2))  # the field's gradient estimated at each bin (m/s^2 per m; gradient)
+            self.hf = compliance_taps(self.model, self.phase.bin_s, n)  # the loop's compliance G_F over bins
             self.seen = np.zeros(n, bool)
             self.space = None
         else:
@@ -235,7 +241,7 @@ class ILC(RCTDA):
         if self._t_map is None:
             self._t_map = t + self.period * (1.0 + c.k_after)
         if t > self._hole_until:  # across a hole, what was flown is not K but an extrapolation: not learnt from
-            self._keep(b, t, e, self._ca)
+            self._keep(b, t, e, self._ca, d)
         half = (len(self.taps) - 1) // 2
         until = t - half * self.phase.bin_s
         if self._frontier is None:
@@ -246,11 +252,13 @@ class ILC(RCTDA):
         if steps > 0:
             self._frontier += steps * self.phase.bin_s
 
-    def _keep(self, b: int, t: float, e, ca) -> None:
-        """This pass's error e and compensation flown ca (m) at bin b, from a fix of time t (s)."""
+    def _keep(self, b: int, t: float, e, ca, d=None) -> None:
+        """This pass's error e, compensation flown ca and rebuilt disturbance d (m; None: not rebuilt) at bin b,
+        from a fix of time t (s)."""
         if t - self.ts[b] > 0.5 * self.period:  # the first fix of this pass at the bin: the last pass's moves back
-            self.E0[b], self.C0[b], self.ts0[b] = self.E[b], self.C[b], self.ts[b]
+            self.E0[b], self.C0[b], self.D0[b], self.ts0[b] = self.E[b], self.C[b], self.D[b], self.ts[b]
         self.E[b], self.C[b], self.ts[b] = e, ca, t
+        self.D[b] = np.nan if d is None else d
 
     def also(self, fix, t_fix: float, e) -> None:
         """A fix the ground core did not learn from (it takes the freshest per sample: one that came late, after a
@@ -286,12 +294,47 @@ class ILC(RCTDA):
         fresh = now - self.ts < 0.5 * self.period
         # A bin without a fix this pass (loss, an outage, not learnt from) counts as no error there.
         err = np.where(fresh[idx, None], self.E[idx], 0.0)
-        self._local_gain(b, fresh, now)
-        # Each bin's share weighs its error before the filter, not the step after it: a share that changes from
-        # one bin to the next then moves K smoothly, where a step scaled bin by bin put a jump in K at each change.
-        step = self.taps @ (self.gb[idx, None] * err)
+        if self.ilc.gradient:
+            self._gradient(b, fresh, now)
+            step = self.taps @ self._through_gradient(b, half, fresh)
+        else:
+            self._local_gain(b, fresh, now)
+            # Each bin's share weighs its error before the filter, not the step after it: a share that changes from
+            # one bin to the next then moves K smoothly, where a step scaled bin by bin put a jump in K at each
+            # change.
+            step = self.taps @ (self.gb[idx, None] * err)
         base = self.C[b] if fresh[b] else self.K[b]
         self.K[b] = np.clip(base + step, -self.ilc.max_output, self.ilc.max_output)
+
+    def _through_gradient(self, b: int, half: int, fresh: np.ndarray) -> np.ndarray:
+        """This pass's error over the bins b +- half, through (1 - G_F S): with the field's gradient S the loop
+        from C to the error is (1 - G_F S)^-1 G, so G's inverse (the taps) after this is the loop's inverse. G_F
+        is causal: the error from len(hf) bins before the window on enters it."""
+        n, lf = self.phase.n, self.hf.shape[1]
+        ext = (b + np.arange(-half - lf + 1, half + 1)) % n
+        err = np.where(fresh[ext, None], self.E[ext], 0.0)
+        force = np.einsum("kij,kj->ki", self.S[ext], err)
+        moved = np.column_stack([np.convolve(force[:, a], self.hf[a])[lf - 1:lf + 2 * half] for a in (0, 1)])
+        return err[lf - 1:] - moved
+
+    def _gradient(self, b: int, fresh: np.ndarray, now: float) -> None:
+        """The field's gradient S at bin b, from this pass against the one before over GRADIENT_S each side: the
+        rebuilt disturbance moves with the error as dd = G_F (S de) (d = -G_F f, the force f = f_path - S e off
+        the path), so each row of S is a ridge fit of dd on G_F de, drawn to the bin's last estimate."""
+        n, lf = self.phase.n, self.hf.shape[1]
+        w = int(round(GRADIENT_S / self.phase.bin_s))
+        ext = (b + np.arange(-w - lf + 1, w + 1)) % n
+        both = fresh[ext] & (now - self.ts0[ext] < 1.5 * self.period)
+        de = np.where(both[:, None], self.E[ext] - self.E0[ext], 0.0)
+        dd = (self.D - self.D0)[ext[lf - 1:]]
+        rows = both[lf - 1:] & np.isfinite(dd).all(axis=1)
+        if np.count_nonzero(rows) < w:
+            return
+        ridge = np.count_nonzero(rows) * (GRADIENT_DE * abs(self.hf[0].sum())) ** 2
+        for a in (0, 1):
+            phi = np.column_stack([np.convolve(de[:, k], self.hf[a])[lf - 1:lf + 2 * w] for k in (0, 1)])[rows]
+            s = np.linalg.solve(phi.T @ phi + ridge * np.eye(2), phi.T @ dd[rows, a] + ridge * self.S[b, a])
+            self.S[b, a] = np.clip(s, -GRADIENT_MAX, GRADIENT_MAX)
 
     def _local_gain(self, b: int, fresh: np.ndarray, now: float) -> None:
         """The learning's own share of `gain` at bin b: the model's loop gain over the one measured there, the
@@ -407,7 +450,7 @@ class ILC(RCTDA):
         if self.period is not None:
             self._resumed.update(int(t // self.period) for t in (t_fix, self._settle_until))
 
-    ARRAYS = ("M", "K", "E", "C", "E0", "C0", "ts", "ts0", "gb", "seen")
+    ARRAYS = ("M", "K", "E", "C", "E0", "C0", "ts", "ts0", "gb", "seen", "D", "D0", "S")
 
     def map_state(self) -> dict:
         """What a respawned ground needs to resume with the learnt maps (plain numbers and lists)."""
@@ -440,7 +483,7 @@ class ILC(RCTDA):
         arrays = {}
         for a in (self.ARRAYS if self.phase else ()):
             v = np.asarray(state["arrays"].get(a), dtype=bool if a == "seen" else float)
-            if v.shape != getattr(self, a).shape or (a not in ("ts", "ts0", "seen") and not np.isfinite(v).all()):
+            if v.shape != getattr(self, a).shape or (a not in ("ts", "ts0", "seen", "D", "D0") and not np.isfinite(v).all()):
                 raise ValueError(f"ilc map: {a} not {getattr(self, a).shape} finite numbers")
             arrays[a] = v
         for a, v in arrays.items():
@@ -474,6 +517,8 @@ class ILC(RCTDA):
             ilc["map"] = {"phase_s": [round(i * self.phase.bin_s, 6) for i in range(self.phase.n)],
                           "m": np.round(self.M, 7).tolist(), "k": np.round(self.K, 7).tolist(),
                           "gain": np.round(self.gb, 4).tolist()}
+            if self.ilc.gradient:  # the field's gradient as estimated, [[xx, xy], [yx, yy]] per bin
+                ilc["map"]["gradient"] = np.round(self.S, 4).tolist()
         else:
             ilc["map"] = {"cells": [[k[0] * self.space.cell, k[1] * self.space.cell, *v[0].round(7).tolist()]
                                     for k, v in self.space.cells.items() if v[0] is not None]}

@@ -55,6 +55,10 @@ class ILCConfig:
         a whole pass has shown that the force repeats (K is known a pass ahead; the network's feedback is not, so
         where it is flown there is no lead). The onboard's buffer then holds this much of the future: a loss burst
         shorter than it does not trip the failsafe; a dead link still does, once the buffer runs out.
+    gradient: the learning's model of the loop includes the field's gradient along the path, estimated bin by bin
+        from how the rebuilt disturbance changed with the error from one pass to the next (docs/ilc.md, "The
+        field's gradient in the loop model"); each bin's error then goes through (1 - G_F S) before the filter, in
+        place of the measured share of the gain.
     """
 
     gain: float = 0.8
@@ -75,13 +79,18 @@ class ILCConfig:
     residual_share: float = 1.0
     max_output: float = 1.0
     preview_lead: float = 3.0
+    gradient: bool = False
 
     def __post_init__(self):
         if self.on_diverge not in ("stop", "leak"):
             raise ValueError(f"on_diverge must be stop or leak, got {self.on_diverge!r}")
-        check_numbers(self, skip=("on_diverge",))
+        if not isinstance(self.gradient, (bool, np.bool_)):
+            raise ValueError(f"gradient must be true or false, got {self.gradient!r}")
+        check_numbers(self, skip=("on_diverge", "gradient"))
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "gradient":
+                continue
             if f.name == "lead":
                 ok, need = v >= 0 or v == -1, ">= 0 s or -1 (chosen from the loop model)"
             elif f.name in _NON_NEGATIVE:
@@ -135,6 +144,21 @@ def learning_taps(config, lead_s: float, w, g, n: int, bin_s: float) -> np.ndarr
     dist = np.minimum(big, n - big)
     half = int(min(dist.max(), (n - 1) // 2))
     return np.concatenate([h[n - half:], h[:half + 1]]) if half else h[:1]
+
+
+def compliance_taps(model, bin_s: float, n: int) -> np.ndarray:
+    """(2, L): per axis, the causal taps over bins of the loop's compliance G_F (m of position per m/s^2 of a
+    force along that axis), from its response at the pass's frequencies (cut where they fall below 1e-4 of the
+    largest; the loop forgets a force within a few seconds)."""
+    w = frequencies(bin_s, n * bin_s)
+    taps = []
+    for axis in (0, 1):
+        resp = [np.linalg.solve(np.exp(1j * x * model.dt) * np.eye(len(model.z)) - model.Phi,
+                                model._force[:, axis])[6 + axis] for x in w]
+        taps.append(np.fft.irfft(np.array(resp), n=n))
+    h = np.array(taps)
+    big = np.nonzero(np.max(np.abs(h), axis=0) >= 1e-4 * np.max(np.abs(h)))[0]
+    return h[:, :int(big[big < n // 2].max()) + 1]
 
 
 def design_law(config: ILCConfig, model, bin_s: float, period: float) -> tuple[float, float, np.ndarray]:
