@@ -221,8 +221,8 @@ def test_a_loss_shorter_than_the_preview_lead_is_flown_through_on_the_buffered_m
     for up to 3 s after the last one arrived), then on the last one's rates across the play times lost, and the
     failsafe, the only thing that fades K out, stays quiet. Sent only the playout delay ahead, the failsafe
     tripped 0.5 s into the outage and faded K out."""
-    (summary, series), (_, ref) = outages
-    assert summary["rct"]["ilc"]["preview_lead_s"] == 3.0
+    (summary, series), (ref_summary, ref) = outages
+    assert ref_summary["rct"]["ilc"]["preview_lead_s"] == 3.0  # (the cut flight's starts again after the failsafe)
     assert not [f for f in summary["faults"] if f["source"] == "down link" and f["t"] < DEAD[0]]
     t = ref["t"]
     held = (t >= SHORT[0] - 1.0) & (t < SHORT[0] + 2.9)
@@ -297,3 +297,16 @@ def test_with_the_gradient_the_learning_inverts_the_loop_the_field_makes():
         got = ilc._through_gradient(b, half, fresh)[half]
         assert np.allclose(got, want[b], atol=2e-4), (b, got, want[b])
     assert np.max(np.abs(want - ilc.E)) > 0.01  # the gradient moves it by more than a centimetre
+
+
+def test_after_a_dead_link_longer_than_the_lead_the_new_samples_are_flown_at_once():
+    """The down link dead for 8 s, more than the lead holds: the failsafe trips. Once it is back, the samples sent
+    the lead ahead would be due 3 s later, and the onboard would fly its last old sample extrapolated along a line
+    until then (2.0 m off this circle; 1.4 m after a respawn that took 8 s at 1x). A fix flown in the failsafe
+    starts the lead again from 0, so the error after the link is back is within that before the cut."""
+    summary, series = run_inprocess(build({**ALONE, "duration": 30.0,
+                                           "link": {"delay": 1.0, "down": {"outages": [(16.0, 24.0)]}}}))
+    assert [f["what"].split(":")[0] for f in summary["faults"]][:1] == ["silent for 0.52 s"]
+    t, err = series["t"], np.hypot(series["x_d"] - series["x"], series["y_d"] - series["y"])
+    before, after = (np.max(err[(t >= a) & (t < b)]) for a, b in ((10.0, 16.0), (24.0, 30.0)))
+    assert after <= before, (before, after)  # 12.8 against 19.4 cm; with the lead kept, 203 cm

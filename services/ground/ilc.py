@@ -51,6 +51,9 @@ RECOVER_S = 1.0  # s after a hole whose fixes still carry the loop's response to
 GRADIENT_S = 2.0  # s each side of a bin over which the field's gradient is taken as constant, to estimate it
 GRADIENT_DE = 1e-3  # m: the ridge's scale, a change of error smaller than this tells little of the gradient
 GRADIENT_MAX = 5.0  # m/s^2 per m: the largest entry of the estimated gradient (the wind field's peak about 3)
+GRADIENT_KEEP = 0.0  # how much of a bin's earlier evidence on the gradient each pass keeps
+GRADIENT_SHRINK = 1.0  # how much of the estimated gradient's effect the learning takes
+GRADIENT_LIN = 0.0  # m: a pair of passes this far off the path weighs half (the field is not linear so far); 0 = all
 
 
 class PhaseMap:
@@ -123,6 +126,7 @@ class ILC(RCTDA):
             self.gb = np.ones(n)  # the learning's share of `gain` at each bin (_local_gain)
             self.D, self.D0 = np.full((n, 2), np.nan), np.full((n, 2), np.nan)  # the rebuilt d, as E and E0 (m)
             self.S = np.zeros((n, 2, 2))  # the field's gradient estimated at each bin (m/s^2 per m; gradient)
+            self.SA, self.Sr = np.zeros((n, 2, 2, 2)), np.zeros((n, 2, 2))  # its normal equations, per axis
             self.hf = compliance_taps(self.model, self.phase.bin_s, n)  # the loop's compliance G_F over bins
             self.seen = np.zeros(n, bool)
             self.space = None
@@ -260,6 +264,7 @@ class ILC(RCTDA):
         self.E[b], self.C[b], self.ts[b] = e, ca, t
         self.D[b] = np.nan if d is None else d
 
+
     def also(self, fix, t_fix: float, e) -> None:
         """A fix the ground core did not learn from (it takes the freshest per sample: one that came late, after a
         fresher one, or with another in the same sample period): its error and compensation flown go into K's
@@ -315,7 +320,7 @@ class ILC(RCTDA):
         err = np.where(fresh[ext, None], self.E[ext], 0.0)
         force = np.einsum("kij,kj->ki", self.S[ext], err)
         moved = np.column_stack([np.convolve(force[:, a], self.hf[a])[lf - 1:lf + 2 * half] for a in (0, 1)])
-        return err[lf - 1:] - moved
+        return err[lf - 1:] - GRADIENT_SHRINK * moved
 
     def _gradient(self, b: int, fresh: np.ndarray, now: float) -> None:
         """The field's gradient S at bin b, from this pass against the one before over GRADIENT_S each side: the
@@ -331,9 +336,20 @@ class ILC(RCTDA):
         if np.count_nonzero(rows) < w:
             return
         ridge = np.count_nonzero(rows) * (GRADIENT_DE * abs(self.hf[0].sum())) ** 2
+        if GRADIENT_LIN > 0:
+            off = np.maximum(np.abs(self.E[ext]).max(axis=1), np.abs(self.E0[ext]).max(axis=1))[lf - 1:]
+            wt = (1.0 / (1.0 + (off / GRADIENT_LIN) ** 2))[rows]
+        else:
+            wt = np.ones(np.count_nonzero(rows))
         for a in (0, 1):
             phi = np.column_stack([np.convolve(de[:, k], self.hf[a])[lf - 1:lf + 2 * w] for k in (0, 1)])[rows]
-            s = np.linalg.solve(phi.T @ phi + ridge * np.eye(2), phi.T @ dd[rows, a] + ridge * self.S[b, a])
+            if GRADIENT_KEEP > 0:
+                self.SA[b, a] = GRADIENT_KEEP * self.SA[b, a] + (phi.T * wt) @ phi
+                self.Sr[b, a] = GRADIENT_KEEP * self.Sr[b, a] + (phi.T * wt) @ dd[rows, a]
+                s = np.linalg.solve(self.SA[b, a] + ridge * np.eye(2), self.Sr[b, a])
+            else:
+                s = np.linalg.solve((phi.T * wt) @ phi + ridge * np.eye(2),
+                                    (phi.T * wt) @ dd[rows, a] + ridge * self.S[b, a])
             self.S[b, a] = np.clip(s, -GRADIENT_MAX, GRADIENT_MAX)
 
     def _local_gain(self, b: int, fresh: np.ndarray, now: float) -> None:
@@ -400,6 +416,11 @@ class ILC(RCTDA):
             self._hole_until = t_fix + RECOVER_S
         if self._respawned and self._t_model is None:
             self._resume_model(fix, t_fix)
+        if not learn:
+            # A fix flown in the failsafe: the onboard's buffer ran dry. Samples sent the lead ahead would leave it
+            # flying its last old sample, extrapolated along a line, until they are due (1.4 m off a 15 s circle
+            # after a respawn that took 8 s): the lead starts again from 0 (_lead), as at the start.
+            self.preview_lead = 0.0
         if self.ilc.net_weight == 0:  # no network: only the loop model and the maps learn
             self.predicted(fix, t_fix, e, edot, t_at, learn)
             return
@@ -450,7 +471,7 @@ class ILC(RCTDA):
         if self.period is not None:
             self._resumed.update(int(t // self.period) for t in (t_fix, self._settle_until))
 
-    ARRAYS = ("M", "K", "E", "C", "E0", "C0", "ts", "ts0", "gb", "seen", "D", "D0", "S")
+    ARRAYS = ("M", "K", "E", "C", "E0", "C0", "ts", "ts0", "gb", "seen", "D", "D0", "S", "SA", "Sr")
 
     def map_state(self) -> dict:
         """What a respawned ground needs to resume with the learnt maps (plain numbers and lists)."""
