@@ -51,9 +51,8 @@ RECOVER_S = 1.0  # s after a hole whose fixes still carry the loop's response to
 GRADIENT_S = 2.0  # s each side of a bin over which the field's gradient is taken as constant, to estimate it
 GRADIENT_DE = 1e-3  # m: the ridge's scale, a change of error smaller than this tells little of the gradient
 GRADIENT_MAX = 5.0  # m/s^2 per m: the largest entry of the estimated gradient (the wind field's peak about 3)
-GRADIENT_KEEP = 0.0  # how much of a bin's earlier evidence on the gradient each pass keeps
-GRADIENT_SHRINK = 1.0  # how much of the estimated gradient's effect the learning takes
-GRADIENT_LIN = 0.0  # m: a pair of passes this far off the path weighs half (the field is not linear so far); 0 = all
+GRADIENT_KEEP = 0.5  # how much of a bin's evidence on the gradient from the passes before each pass keeps
+GRADIENT_LIN = 0.03  # m: a pair of passes this far off the path weighs half (the field is not linear that far)
 
 
 class PhaseMap:
@@ -320,12 +319,13 @@ class ILC(RCTDA):
         err = np.where(fresh[ext, None], self.E[ext], 0.0)
         force = np.einsum("kij,kj->ki", self.S[ext], err)
         moved = np.column_stack([np.convolve(force[:, a], self.hf[a])[lf - 1:lf + 2 * half] for a in (0, 1)])
-        return err[lf - 1:] - GRADIENT_SHRINK * moved
+        return err[lf - 1:] - moved
 
     def _gradient(self, b: int, fresh: np.ndarray, now: float) -> None:
         """The field's gradient S at bin b, from this pass against the one before over GRADIENT_S each side: the
         rebuilt disturbance moves with the error as dd = G_F (S de) (d = -G_F f, the force f = f_path - S e off
-        the path), so each row of S is a ridge fit of dd on G_F de, drawn to the bin's last estimate."""
+        the path), so each row of S is a ridge fit of dd on G_F de. The evidence of the passes before is kept at
+        GRADIENT_KEEP a pass, and a pair of passes far off the path weighs less (its secant is not the tangent)."""
         n, lf = self.phase.n, self.hf.shape[1]
         w = int(round(GRADIENT_S / self.phase.bin_s))
         ext = (b + np.arange(-w - lf + 1, w + 1)) % n
@@ -336,20 +336,13 @@ class ILC(RCTDA):
         if np.count_nonzero(rows) < w:
             return
         ridge = np.count_nonzero(rows) * (GRADIENT_DE * abs(self.hf[0].sum())) ** 2
-        if GRADIENT_LIN > 0:
-            off = np.maximum(np.abs(self.E[ext]).max(axis=1), np.abs(self.E0[ext]).max(axis=1))[lf - 1:]
-            wt = (1.0 / (1.0 + (off / GRADIENT_LIN) ** 2))[rows]
-        else:
-            wt = np.ones(np.count_nonzero(rows))
+        off = np.maximum(np.abs(self.E[ext]).max(axis=1), np.abs(self.E0[ext]).max(axis=1))[lf - 1:]
+        wt = (1.0 / (1.0 + (off / GRADIENT_LIN) ** 2))[rows]  # a secant far off the path is not the tangent on it
         for a in (0, 1):
             phi = np.column_stack([np.convolve(de[:, k], self.hf[a])[lf - 1:lf + 2 * w] for k in (0, 1)])[rows]
-            if GRADIENT_KEEP > 0:
-                self.SA[b, a] = GRADIENT_KEEP * self.SA[b, a] + (phi.T * wt) @ phi
-                self.Sr[b, a] = GRADIENT_KEEP * self.Sr[b, a] + (phi.T * wt) @ dd[rows, a]
-                s = np.linalg.solve(self.SA[b, a] + ridge * np.eye(2), self.Sr[b, a])
-            else:
-                s = np.linalg.solve((phi.T * wt) @ phi + ridge * np.eye(2),
-                                    (phi.T * wt) @ dd[rows, a] + ridge * self.S[b, a])
+            self.SA[b, a] = GRADIENT_KEEP * self.SA[b, a] + (phi.T * wt) @ phi
+            self.Sr[b, a] = GRADIENT_KEEP * self.Sr[b, a] + (phi.T * wt) @ dd[rows, a]
+            s = np.linalg.solve(self.SA[b, a] + ridge * np.eye(2), self.Sr[b, a])
             self.S[b, a] = np.clip(s, -GRADIENT_MAX, GRADIENT_MAX)
 
     def _local_gain(self, b: int, fresh: np.ndarray, now: float) -> None:
