@@ -40,9 +40,14 @@ def test_ilc_mesh_equals_in_process_to_1e_9(tmp_path, reference):
 
 # 15 s laps: with 10 s laps rct-da's network alone (which a fresh ground has) flies as well as the learnt map.
 LAP = 15.0
-KILL_AT = 32.0  # s of the run, in the third lap: the map is flown from about 17 s; killed after this checkpoint
-DURATION = 4 * LAP  # the respawn and the compensation back in the third lap (8 s in practice), the fourth whole
+# s of the run, in the fifth lap: the map is flown from about 17 s and has learnt from three passes by then, where
+# it is worth twice the previewed path flown without it (a kill in the third lap, at 32 s: 1.26 x in a loaded run).
+KILL_AT = 62.0
+DURATION = 6 * LAP  # the respawn and the compensation back in the fifth lap (7 s in practice), the sixth whole
+# q_sigma 0.4 s: on these laps the learnt map then halves the rms error of the previewed path flown without it
+# (3.3 against 7.3 cm in lap 4, in process), where with 0.2 s it took off 15 % in four laps.
 RESPAWN = {**TREE, "circle": {"period": LAP}, "plugin": {"disturbance": {"period": LAP}}, "link": {"delay": 1.0},
+           "ilc": {**TREE["ilc"], "q_sigma": 0.4},
            "watchdog": {"misses_per_1000": 50.0}}  # two flights side by side: judged on the resume, not deadlines
 
 
@@ -92,11 +97,10 @@ def _fly_and_kill(out, fresh: bool):
     return proc.returncode, "".join(err), summary, dict(np.load(os.path.join(out, "timeseries.npz")))
 
 
-# The 1x respawn pair passed 1 of 4 runs when written (the delay estimate was not in the checkpoint, and the
-# pair tripped the deadline watchdog on a loaded machine), 3 of 3 since the estimate is checkpointed and the
-# aircraft fly at real-time priority, and 6 of 6 with the preview lead. Its first run inside a whole suite
-# failed: beside the other 1x flights the ground without its checkpoint was not worse (12.65 -> 12.80 cm). So
-# make test still leaves it out (about 65 s of 1x flight); ROTORLINK_MANUAL=1 runs it (docs/ilc.md, "Respawn").
+# The 1x respawn pair killed at 32 s and compared the max error until this round: its counterfactual was not sharp
+# (a fresh ground 12.65 -> 12.80 cm once in a whole suite). Killed at 62 s and compared in rms, with a busy second
+# core: resumed 0.90-0.92 x the lap before, fresh 1.66-5.2 x (docs/ilc.md, "Respawn"). It takes about 100 s of
+# wall, so make test leaves it out; ROTORLINK_MANUAL=1 runs it.
 manual = pytest.mark.skipif(not os.environ.get("ROTORLINK_MANUAL"), reason="1x respawn pair: ROTORLINK_MANUAL=1")
 
 
@@ -110,9 +114,10 @@ def respawns(tmp_path_factory):
 
 
 def _laps(summary: dict, series: dict) -> tuple[float, float]:
-    """The max error (m, horizontal) of the lap before the kill, and of the next whole lap of the path once the
-    down link has the compensation back in full (in the first seconds after that, the respawned ground flies its
-    map before its delay estimate has settled: docs/ilc.md, "Respawn")."""
+    """The rms error (m, horizontal) of the lap before the kill, and of the next whole lap of the path once the
+    down link has the compensation back in full. The rms, not the max: a ground without its map flies the
+    previewed path with no compensation, whose max on these laps is within a few % of the map's (12.8 against
+    12.4 cm), its rms twice it (docs/ilc.md, "Respawn")."""
     faults = summary["faults"]
     t_kill = next(f["t"] for f in faults if f["source"] == "ground" and "SIGKILL" in f["what"])
     t_back = next(f["t"] for f in faults if f["t"] > t_kill and f["what"] == "compensation restored")
@@ -120,10 +125,10 @@ def _laps(summary: dict, series: dict) -> tuple[float, float]:
     t, error = series["t"], np.hypot(series["x_d"] - series["x"], series["y_d"] - series["y"])
     assert lap + LAP <= t[-1] + 0.05, f"the compensation came back at {t_back} s: no whole lap after it"
 
-    def worst(a: float, b: float) -> float:
-        return float(np.max(error[(t >= a) & (t < b)]))
+    def rms(a: float, b: float) -> float:
+        return float(np.sqrt(np.mean(error[(t >= a) & (t < b)] ** 2)))
 
-    return worst(t_kill - LAP, t_kill), worst(lap, lap + LAP)
+    return rms(t_kill - LAP, t_kill), rms(lap, lap + LAP)
 
 
 @manual
@@ -134,7 +139,7 @@ def test_a_respawned_ground_resumes_with_its_learnt_map(respawns):
     assert summary["respawns"] == {"ground": 1}
     assert any(f["source"] == "ground" and "restored from its checkpoint" in f["what"] for f in summary["faults"])
     before, after = _laps(summary, series)
-    print(f"resumed: max error the lap before {before * 100:.2f} cm, the lap after {after * 100:.2f} cm")
+    print(f"resumed: rms error the lap before {before * 100:.2f} cm, the lap after {after * 100:.2f} cm")
     assert after <= 1.1 * before, (before, after)
 
 
@@ -147,5 +152,6 @@ def test_a_ground_respawned_without_its_checkpoint_is_clearly_worse(respawns):
     assert any(f["source"] == "ground" and "no checkpoint, network new" in f["what"] for f in summary["faults"])
     before, after = _laps(summary, series)
     resumed = _laps(*respawns["resumed"][2:])[1]
-    print(f"fresh: max error the lap before {before * 100:.2f} cm, the lap after {after * 100:.2f} cm")
+    print(f"fresh: rms error the lap before {before * 100:.2f} cm, the lap after {after * 100:.2f} cm, resumed "
+          f"{resumed * 100:.2f}")
     assert after >= 1.2 * before and after >= 1.2 * resumed, (before, after, resumed)
