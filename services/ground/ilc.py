@@ -15,7 +15,9 @@ than the playout delay, so that the onboard's buffer outlasts a burst of loss (d
 What limits it is a force that depends on where the helicopter is: a wind field's gradient can be as stiff as the
 position loop, so the loop the learning sees is up to many times softer than the model's in places. Each bin's share
 of the gain is the model's loop gain over the one measured there from the pass before, and it weighs the error
-before the filter (so K stays smooth).
+before the filter (so K stays smooth). With `gradient` the loop model includes the field's gradient S instead,
+estimated per bin from the passes: the error goes through (1 - G_F S) before the filter (off: it does not pay yet,
+docs/ilc.md).
 
 rct-da's network, the feedback across the round trip, learns what does not repeat: the rebuilt disturbance d less
 its map over the phase, M. A repeat test weighs the two: rho, the rms of d less the map of the passes before over
@@ -262,7 +264,6 @@ class ILC(RCTDA):
             self.E0[b], self.C0[b], self.D0[b], self.ts0[b] = self.E[b], self.C[b], self.D[b], self.ts[b]
         self.E[b], self.C[b], self.ts[b] = e, ca, t
         self.D[b] = np.nan if d is None else d
-
 
     def also(self, fix, t_fix: float, e) -> None:
         """A fix the ground core did not learn from (it takes the freshest per sample: one that came late, after a
