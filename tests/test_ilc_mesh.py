@@ -99,8 +99,8 @@ def _fly_and_kill(out, fresh: bool):
 
 # The 1x respawn pair killed at 32 s and compared the max error until this round: its counterfactual was not sharp
 # (a fresh ground 12.65 -> 12.80 cm once in a whole suite). Killed at 62 s and compared in rms, with a busy second
-# core: resumed 0.90-0.92 x the lap before, fresh 1.66-5.2 x (docs/ilc.md, "Respawn"). It takes about 100 s of
-# wall, so make test leaves it out; ROTORLINK_MANUAL=1 runs it.
+# core, five runs: resumed 0.91-0.94 x the lap before, fresh 1.66-1.93 x (docs/ilc.md, "Respawn"). It takes about
+# 105 s of wall, so make test leaves it out; ROTORLINK_MANUAL=1 runs it.
 manual = pytest.mark.skipif(not os.environ.get("ROTORLINK_MANUAL"), reason="1x respawn pair: ROTORLINK_MANUAL=1")
 
 
