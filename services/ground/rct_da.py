@@ -60,6 +60,7 @@ class LoopPredictor:
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
     preview_lead = 0.0  # s the next output is sent ahead beyond the playout delay (ilc's, for what it knows ahead)
+    LATE_PATH = False  # config.late_path applies (rct-da's own; pi-smith and ilc send the path as before)
 
     def __init__(self, config: RCTDAConfig, design, kp: float, dt: float):
         self.config = config
@@ -234,6 +235,7 @@ class RCTDA(LoopPredictor):
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
     SKILL = True  # scale by the prediction's skill when config.skill_scale (ilc weighs its network its own way)
+    LATE_PATH = True
 
     def __init__(self, config: RCTDAConfig, seed: int, net_config, design, kp: float, dt: float):
         from .rct import RCT
@@ -249,8 +251,11 @@ class RCTDA(LoopPredictor):
         self.skill_on = c.skill_scale and self.SKILL
         self.skill = np.full(2, c.skill_start)  # g per axis
         self.skill_min = self.skill.copy()
-        self._dh = np.full(2, (c.skill_start - 1.0) * SKILL_FLOOR_M ** 2)  # E[d d_hat] (m^2): g starts there
+        # E[d d_hat] (m^2); with skill_warmup 0 (the old law) g starts at skill_start through it
+        self._dh = np.full(2, 0.0 if c.skill_warmup > 0 else (c.skill_start - 1.0) * SKILL_FLOOR_M ** 2)
         self._hh = np.zeros(2)  # E[d_hat^2] (m^2)
+        self._weight = 0.0  # of the moments so far (1 - exp(-scored time / skill_tau))
+        self._scored_s = 0.0  # s of scored predictions
         self._t_scored = None
         self._planned: deque = deque()  # (play time, d_hat): the disturbance each sample sent was flown against
 
@@ -286,7 +291,15 @@ class RCTDA(LoopPredictor):
             self._dh += a * (self.d_fix * d_hat - self._dh)
             self._hh += a * (d_hat * d_hat - self._hh)
             f = SKILL_FLOOR_M ** 2
-            self.skill = np.clip((self._dh + f) / (self._hh + f), 0.0, 1.0)
+            warmup = self.config.skill_warmup
+            if warmup > 0:  # the moments as averages of the scores so far; skill_start fades out over warmup
+                self._weight += a * (1.0 - self._weight)
+                self._scored_s += t_fix - self._t_scored
+                g = np.clip((self._dh / self._weight + f) / (self._hh / self._weight + f), 0.0, 1.0)
+                prior = math.exp(-self._scored_s / warmup)
+                self.skill = prior * self.config.skill_start + (1.0 - prior) * g
+            else:
+                self.skill = np.clip((self._dh + f) / (self._hh + f), 0.0, 1.0)
             self.skill_min = np.minimum(self.skill_min, self.skill)
         self._t_scored = t_fix
 
@@ -412,6 +425,17 @@ class GroundCoreDA:
         step = 0.5 * self.period
         return min(max(target, self.playout_s - step), self.playout_s + step)
 
+    def _on_arrival(self, t_at: float, t_rx: float, xd, vd):
+        """The path sample for t_at (position xd, m; velocity vd, m/s) as sent when it is expected to arrive at
+        t_rx > t_at: the onboard flies it from arrival along its rate by t - t_at, so it is the path's state at
+        t_rx carried back along the path's rate then, which lands on the path at arrival (a ramp's end is not
+        overshot by the sample's lateness)."""
+        if t_rx <= t_at:
+            return xd[0], xd[1], vd[0], vd[1]
+        (x, y, _), (vx, vy, _), _ = self.path.sample(t_rx)
+        back = t_rx - t_at
+        return x - vx * back, y - vy * back, vx, vy
+
     def tick(self, k: int) -> Ref:
         self.watch.step(k * self.dt, self._fresh)
         t_g_ns = self.clock.ground_ns(to_ns(k * self.dt))
@@ -436,6 +460,8 @@ class GroundCoreDA:
         self._fresh = False
         cn, rate = self.rct.output(t_at, (xd, yd), (vxd, vyd), (axd, ayd), self.period)
         at_ns = to_ns(t_at) if self.rct.config.preview else -1
+        if at_ns >= 0 and self.rct.LATE_PATH and self.rct.config.late_path and est.ready:
+            xd, yd, vxd, vyd = self._on_arrival(t_at, now + est.direction("down")[0], (xd, yd), (vxd, vyd))
         self.rct.remember(t_g_ns, t_at if at_ns >= 0 else -1.0, (xd, yd), (vxd, vyd))
         msg = Ref(stamp_ns=t_g_ns, seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
                   cn_x=float(cn[0]), cn_y=float(cn[1]), cn_dot_x=float(rate[0]), cn_dot_y=float(rate[1]),

@@ -32,8 +32,14 @@ class RCTDAConfig:
         g = E[d d_hat] / E[d_hat^2] clipped to [0, 1] (d rebuilt from the fixes, d_hat what was predicted for that
         time); a prediction with no skill is not flown (rct-da then flies PD on the previewed path).
     skill_tau (s): time constant of the exponentially weighted moments behind g.
-    skill_start: g before any prediction is scored, in [0, 1] (1: trusted until shown wrong; 0: flown only as
-        far as shown right, for a disturbance known to be gusty); its weight decays over skill_tau.
+    skill_start: g before any prediction is scored, in [0, 1] (0: the prediction is flown only once scored
+        right; 1: trusted until shown wrong).
+    skill_warmup (s): how fast skill_start gives way to the scores: its weight is exp(-s / skill_warmup) after s
+        seconds of scored predictions, and the moments are normalised by their weight so far; 0 = the law before
+        issue 19's start fix (skill_start is then the moments' starting point and decays over skill_tau).
+    late_path: a path sample the ground expects to arrive after its play time (while the playout delay is still
+        growing) is sent so that the onboard's extrapolation along its rate lands on the path when it arrives,
+        not along the rate across a corner of the path.
     """
 
     lr: float = 0.3
@@ -58,7 +64,9 @@ class RCTDAConfig:
     jitter_init: float = 0.05
     skill_scale: bool = True
     skill_tau: float = 20.0  # s
-    skill_start: float = 1.0
+    skill_start: float = 0.0
+    skill_warmup: float = 3.0  # s
+    late_path: bool = True
 
     def __post_init__(self):
         for f in fields(self):
@@ -69,7 +77,7 @@ class RCTDAConfig:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
-            if f.name in ("lowpass_tau", "leak", "playout_margin", "playout_sigmas", "skill_start"):
+            if f.name in ("lowpass_tau", "leak", "playout_margin", "playout_sigmas", "skill_start", "skill_warmup"):
                 if v < 0:
                     raise ValueError(f"{f.name} must be >= 0, got {v!r}")
             elif v <= 0:
