@@ -13,6 +13,14 @@ turbulence circles at 0.5, 1 and 3 s each way, seeds 1 and 2.
     PYTHONPATH=. .venv/bin/python bench/bench_rct_da.py --skill [--duration S] [--set KEY=VALUE ...]
 
 (--set: an [rct_da] option for the new rct-da, e.g. --set skill_tau=10.)
+
+`--start` flies PD, rct-da before issue 19's start fixes (skill_start 1, skill_warmup 0, late_path and
+own_clock_start off) and rct-da with the defaults, on the worst benchmark cells of each class (the step, the
+circle, the figure-eight and the laps, with gusts, the wind field, GPS noise or the lossy link) and on the
+vibration circle at 0, 1 and 3 s each way, and prints the max error per axis (whole run, cm) and the ratio of
+the worse axis to PD's.
+
+    PYTHONPATH=. .venv/bin/python bench/bench_rct_da.py --start
 """
 import os
 import sys
@@ -109,7 +117,66 @@ def skill(duration: float | None, sets: dict):
           f"of {len(SKILL_CELLS)}; {time.perf_counter() - t0:.0f} s on 2 workers")
 
 
+LOSSY = {"jitter": 0.2, "loss_model": "gemodel", "ge_p": 2.5, "ge_r": 22.5}  # the benchmark's lossy link
+GPS = {"gps_std": 0.02, "gps_latency": 0.1}
+LAPS = {"scenario": "circle", "duration": 600.0, "circle": {"period": 100.0}}
+START_CELLS = {  # name: (path options, disturbance, delay each way (s), seed, link, sensors)
+    "step, wind-field, 3 s": ({"scenario": "step"}, "wind-field", 3.0, 2, {}, {}),
+    "step, wind-field, lossy, 2 s": ({"scenario": "step"}, "wind-field", 2.0, 2, LOSSY, {}),
+    "step, turbulence, 2 s": ({"scenario": "step"}, "turbulence", 2.0, 1, {}, {}),
+    "step, vibration, 3 s": ({"scenario": "step"}, "vibration", 3.0, 2, {}, {}),
+    "step, vibration, 5 s": ({"scenario": "step"}, "vibration", 5.0, 2, {}, {}),
+    "circle, turbulence, gps, 2 s": ({"scenario": "circle"}, "turbulence", 2.0, 1, {}, GPS),
+    "circle, turbulence, 2 s": ({"scenario": "circle"}, "turbulence", 2.0, 1, {}, {}),
+    "circle, wind-field, 3 s": ({"scenario": "circle"}, "wind-field", 3.0, 1, {}, {}),
+    "circle, wind-field+turbulence, 2 s": ({"scenario": "circle"}, "wind-field+turbulence", 2.0, 1, {}, {}),
+    "figure8, wind-field, 2 s": ({"scenario": "figure8"}, "wind-field", 2.0, 1, {}, {}),
+    "laps, wind-field, 2 s": (LAPS, "wind-field", 2.0, 2, {}, {}),
+    "circle, vibration, lossy, 0 s": ({"scenario": "circle"}, "vibration", 0.0, 1, LOSSY, {}),
+    "circle, vibration, 0 s": ({"scenario": "circle"}, "vibration", 0.0, 1, {}, {}),
+    "circle, vibration, 1 s": ({"scenario": "circle"}, "vibration", 1.0, 1, {}, {}),
+    "circle, vibration, 3 s": ({"scenario": "circle"}, "vibration", 3.0, 1, {}, {}),
+}
+BEFORE = {"skill_start": 1.0, "skill_warmup": 0.0, "late_path": False, "own_clock_start": False}
+START_METHODS = {"pd": {"controller": "pd"}, "rct-da before": {"controller": "rct-da", "rct_da": BEFORE},
+                 "rct-da": {"controller": "rct-da"}}
+
+
+def fly_start(job):
+    name, method = job
+    path, disturbance, delay, seed, link, sensors = START_CELLS[name]
+    configure_torch()
+    tree = {**path, "disturbance_model": disturbance, "seed": seed, "link": {**link, "delay": delay},
+            "sensors": sensors, **START_METHODS[method]}
+    e = run(build(tree))[0]["error_cm"]
+    return e["x"]["max"], e["y"]["max"]
+
+
+def start():
+    from multiprocessing import Pool
+
+    jobs = [(cell, m) for cell in START_CELLS for m in START_METHODS]
+    t0 = time.perf_counter()
+    with Pool(2) as pool:
+        out = dict(zip(jobs, pool.map(fly_start, jobs, chunksize=1)))
+    print("max error x / y over the whole run (cm); in brackets the worse axis's ratio to PD's")
+    print(f"{'cell':<36} | {'pd':>15} | {'rct-da before':>22} | {'rct-da':>22}")
+    worse = dict.fromkeys(START_METHODS, 0)
+    for cell in START_CELLS:
+        px, py = out[(cell, "pd")]
+        cols = [f"{px:6.2f} / {py:6.2f}"]
+        for m in list(START_METHODS)[1:]:
+            x, y = out[(cell, m)]
+            worse[m] += x > px or y > py
+            cols.append(f"{x:6.2f} / {y:6.2f} ({max(x / px, y / py):4.2f})")
+        print(f"{cell:<36} | " + " | ".join(f"{c:>15}" for c in cols))
+    print(f"cells worse than PD (x or y): rct-da before {worse['rct-da before']}, rct-da {worse['rct-da']} of "
+          f"{len(START_CELLS)}; {time.perf_counter() - t0:.0f} s on 2 workers")
+
+
 def main():
+    if "--start" in sys.argv:
+        return start()
     if "--skill" in sys.argv:
         args = sys.argv[1:]
         i = args.index("--duration") if "--duration" in args else None

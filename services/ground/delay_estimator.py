@@ -138,6 +138,11 @@ class DelayEstimator:
         return self.samples >= 4
 
     @property
+    def exchanged(self) -> bool:
+        """A fix has echoed a path message: both directions measured, so the offset is more than its prior."""
+        return self._last_down >= 0
+
+    @property
     def offset(self) -> float:
         return float(self.x[0])
 

@@ -102,7 +102,7 @@ class ILC(RCTDA):
     """rct-da's learner with the maps of the module's docstring. `ilc` its ILCConfig; the rest as RCTDA."""
 
     SKILL = False  # the repeat test weighs its network (rct_da.skill_scale is rct-da's alone)
-    LATE_PATH = False  # rct_da.late_path is rct-da's alone: ilc sends its path as before
+    OWN_START = False  # rct_da.late_path and own_clock_start are rct-da's alone: ilc flies its start as before
 
     def __init__(self, ilc: ILCConfig, path, config, seed: int, net_config, design, kp: float, dt: float,
                  sample_dt: float):

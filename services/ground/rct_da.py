@@ -60,7 +60,7 @@ class LoopPredictor:
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
     preview_lead = 0.0  # s the next output is sent ahead beyond the playout delay (ilc's, for what it knows ahead)
-    LATE_PATH = False  # config.late_path applies (rct-da's own; pi-smith and ilc send the path as before)
+    OWN_START = False  # config.late_path and own_clock_start apply (rct-da's own; pi-smith and ilc fly as before)
 
     def __init__(self, config: RCTDAConfig, design, kp: float, dt: float):
         self.config = config
@@ -235,7 +235,7 @@ class RCTDA(LoopPredictor):
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
     SKILL = True  # scale by the prediction's skill when config.skill_scale (ilc weighs its network its own way)
-    LATE_PATH = True
+    OWN_START = True
 
     def __init__(self, config: RCTDAConfig, seed: int, net_config, design, kp: float, dt: float):
         from .rct import RCT
@@ -256,6 +256,7 @@ class RCTDA(LoopPredictor):
         self._hh = np.zeros(2)  # E[d_hat^2] (m^2)
         self._weight = 0.0  # of the moments so far (1 - exp(-scored time / skill_tau))
         self._scored_s = 0.0  # s of scored predictions
+        self._warm = False  # the warm-up is over (skill_min is the lowest g since)
         self._t_scored = None
         self._planned: deque = deque()  # (play time, d_hat): the disturbance each sample sent was flown against
 
@@ -298,9 +299,12 @@ class RCTDA(LoopPredictor):
                 g = np.clip((self._dh / self._weight + f) / (self._hh / self._weight + f), 0.0, 1.0)
                 prior = math.exp(-self._scored_s / warmup)
                 self.skill = prior * self.config.skill_start + (1.0 - prior) * g
+                if self._scored_s >= 3 * warmup:  # the lowest g the scores gave, once the start has faded
+                    self.skill_min = np.minimum(self.skill_min, self.skill) if self._warm else self.skill.copy()
+                    self._warm = True
             else:
                 self.skill = np.clip((self._dh + f) / (self._hh + f), 0.0, 1.0)
-            self.skill_min = np.minimum(self.skill_min, self.skill)
+                self.skill_min = np.minimum(self.skill_min, self.skill)
         self._t_scored = t_fix
 
     def output(self, t_at: float, xd, vd, ad, period: float) -> tuple[np.ndarray, np.ndarray]:
@@ -439,12 +443,20 @@ class GroundCoreDA:
     def tick(self, k: int) -> Ref:
         self.watch.step(k * self.dt, self._fresh)
         t_g_ns = self.clock.ground_ns(to_ns(k * self.dt))
-        now = self.estimator.heli_time(t_g_ns)
+        est = self.estimator
+        c = self.rct.config
+        own = self.rct.OWN_START
+        # Until a fix echoes a path message the estimator has only the up delay, which it splits into the clocks'
+        # offset and a delay (half each): a preview timed by that guess is flown late, or thrown away as older
+        # than what flies. Until then the preview is timed as PD's path is: by the tick, the mission's time.
+        if own and c.own_clock_start and not est.exchanged:
+            now = k * self.dt
+        else:
+            now = est.heli_time(t_g_ns)
         self.playout_s = self.playout_delay()
         t_at = now + self.playout_s + self.rct.preview_lead
-        est = self.estimator
         # When the C_N sent now will be flown: at t_at with the preview, on arrival without it.
-        t_fly = t_at if self.rct.config.preview or not est.ready else now + max(est.direction("down")[0], 0.0)
+        t_fly = t_at if c.preview or not est.ready else now + max(est.direction("down")[0], 0.0)
         (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t_at)
         if self._fresh:
             fix = self._fix
@@ -459,8 +471,8 @@ class GroundCoreDA:
             self.rct.fade(self.period)
         self._fresh = False
         cn, rate = self.rct.output(t_at, (xd, yd), (vxd, vyd), (axd, ayd), self.period)
-        at_ns = to_ns(t_at) if self.rct.config.preview else -1
-        if at_ns >= 0 and self.rct.LATE_PATH and self.rct.config.late_path and est.ready:
+        at_ns = to_ns(t_at) if c.preview else -1
+        if at_ns >= 0 and own and c.late_path and est.ready:
             xd, yd, vxd, vyd = self._on_arrival(t_at, now + est.direction("down")[0], (xd, yd), (vxd, vyd))
         self.rct.remember(t_g_ns, t_at if at_ns >= 0 else -1.0, (xd, yd), (vxd, vyd))
         msg = Ref(stamp_ns=t_g_ns, seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,

@@ -40,6 +40,9 @@ class RCTDAConfig:
     late_path: a path sample the ground expects to arrive after its play time (while the playout delay is still
         growing) is sent so that the onboard's extrapolation along its rate lands on the path when it arrives,
         not along the rate across a corner of the path.
+    own_clock_start: until a fix has echoed a path message (the delay estimator has both directions), time the
+        preview by the ground's tick, the mission's time (as PD's ground samples its path), not by the
+        estimator's guess of the clocks' offset from the up delay alone (half of it).
     """
 
     lr: float = 0.3
@@ -67,6 +70,7 @@ class RCTDAConfig:
     skill_start: float = 0.0
     skill_warmup: float = 3.0  # s
     late_path: bool = True
+    own_clock_start: bool = True
 
     def __post_init__(self):
         for f in fields(self):
