@@ -32,8 +32,8 @@ class RCTDAConfig:
         g = E[d d_hat] / E[d_hat^2] clipped to [0, 1] (d rebuilt from the fixes, d_hat what was predicted for that
         time); a prediction with no skill is not flown (rct-da then flies PD on the previewed path).
     skill_tau (s): time constant of the exponentially weighted moments behind g.
-    skill_start: g before any prediction is scored, in [0, 1] (0: the prediction is flown only once scored
-        right; 1: trusted until shown wrong).
+    skill_start: g before any prediction is scored, in [0, 1]: 0 flies the prediction only once it is scored
+        right, 1 trusts it until it is shown wrong.
     skill_warmup (s): how fast skill_start gives way to the scores: its weight is exp(-s / skill_warmup) after s
         seconds of scored predictions, and the moments are normalised by their weight so far; 0 = the law before
         issue 19's start fix (skill_start is then the moments' starting point and decays over skill_tau).
@@ -68,7 +68,7 @@ class RCTDAConfig:
     skill_scale: bool = True
     skill_tau: float = 20.0  # s
     skill_start: float = 0.0
-    skill_warmup: float = 3.0  # s
+    skill_warmup: float = 3.0
     late_path: bool = True
     own_clock_start: bool = True
 
