@@ -254,7 +254,7 @@ class RCTDA(LoopPredictor):
         # E[d d_hat] (m^2); with skill_warmup 0 (the old law) g starts at skill_start through it
         self._dh = np.full(2, 0.0 if c.skill_warmup > 0 else (c.skill_start - 1.0) * SKILL_FLOOR_M ** 2)
         self._hh = np.zeros(2)  # E[d_hat^2] (m^2)
-        self._weight = 0.0  # of the moments so far (1 - exp(-scored time / skill_tau))
+        self._moments_weight = 0.0  # of the moments so far (1 - exp(-scored time / skill_tau))
         self._scored_s = 0.0  # s of scored predictions
         self._warm = False  # the warm-up is over (skill_min is the lowest g since)
         self._t_scored = None
@@ -294,9 +294,10 @@ class RCTDA(LoopPredictor):
             f = SKILL_FLOOR_M ** 2
             warmup = self.config.skill_warmup
             if warmup > 0:  # the moments as averages of the scores so far; skill_start fades out over warmup
-                self._weight += a * (1.0 - self._weight)
+                self._moments_weight += a * (1.0 - self._moments_weight)
                 self._scored_s += t_fix - self._t_scored
-                g = np.clip((self._dh / self._weight + f) / (self._hh / self._weight + f), 0.0, 1.0)
+                w = self._moments_weight
+                g = np.clip((self._dh / w + f) / (self._hh / w + f), 0.0, 1.0)
                 prior = math.exp(-self._scored_s / warmup)
                 self.skill = prior * self.config.skill_start + (1.0 - prior) * g
                 if self._scored_s >= 3 * warmup:  # the lowest g the scores gave, once the start has faded
