@@ -60,6 +60,7 @@ class LoopPredictor:
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
     preview_lead = 0.0  # s the next output is sent ahead beyond the playout delay (ilc's, for what it knows ahead)
+    OWN_START = False  # config.late_path and own_clock_start apply (rct-da's own; pi-smith and ilc fly as before)
 
     def __init__(self, config: RCTDAConfig, design, kp: float, dt: float):
         self.config = config
@@ -234,6 +235,7 @@ class RCTDA(LoopPredictor):
     the onboard's linear design (services/onboard/linear.py), kp the onboard's position gain (1/s), dt (s)."""
 
     SKILL = True  # scale by the prediction's skill when config.skill_scale (ilc weighs its network its own way)
+    OWN_START = True
 
     def __init__(self, config: RCTDAConfig, seed: int, net_config, design, kp: float, dt: float):
         from .rct import RCT
@@ -249,8 +251,12 @@ class RCTDA(LoopPredictor):
         self.skill_on = c.skill_scale and self.SKILL
         self.skill = np.full(2, c.skill_start)  # g per axis
         self.skill_min = self.skill.copy()
-        self._dh = np.full(2, (c.skill_start - 1.0) * SKILL_FLOOR_M ** 2)  # E[d d_hat] (m^2): g starts there
+        # E[d d_hat] (m^2); with skill_warmup 0 (the old law) g starts at skill_start through it
+        self._dh = np.full(2, 0.0 if c.skill_warmup > 0 else (c.skill_start - 1.0) * SKILL_FLOOR_M ** 2)
         self._hh = np.zeros(2)  # E[d_hat^2] (m^2)
+        self._moments_weight = 0.0  # of the moments so far (1 - exp(-scored time / skill_tau))
+        self._scored_s = 0.0  # s of scored predictions
+        self._warm = False  # the warm-up is over (skill_min is the lowest g since)
         self._t_scored = None
         self._planned: deque = deque()  # (play time, d_hat): the disturbance each sample sent was flown against
 
@@ -286,8 +292,20 @@ class RCTDA(LoopPredictor):
             self._dh += a * (self.d_fix * d_hat - self._dh)
             self._hh += a * (d_hat * d_hat - self._hh)
             f = SKILL_FLOOR_M ** 2
-            self.skill = np.clip((self._dh + f) / (self._hh + f), 0.0, 1.0)
-            self.skill_min = np.minimum(self.skill_min, self.skill)
+            warmup = self.config.skill_warmup
+            if warmup > 0:  # the moments as averages of the scores so far; skill_start fades out over warmup
+                self._moments_weight += a * (1.0 - self._moments_weight)
+                self._scored_s += t_fix - self._t_scored
+                w = self._moments_weight
+                g = np.clip((self._dh / w + f) / (self._hh / w + f), 0.0, 1.0)
+                prior = math.exp(-self._scored_s / warmup)
+                self.skill = prior * self.config.skill_start + (1.0 - prior) * g
+                if self._scored_s >= 3 * warmup:  # the lowest g the scores gave, once the start has faded
+                    self.skill_min = np.minimum(self.skill_min, self.skill) if self._warm else self.skill.copy()
+                    self._warm = True
+            else:
+                self.skill = np.clip((self._dh + f) / (self._hh + f), 0.0, 1.0)
+                self.skill_min = np.minimum(self.skill_min, self.skill)
         self._t_scored = t_fix
 
     def output(self, t_at: float, xd, vd, ad, period: float) -> tuple[np.ndarray, np.ndarray]:
@@ -412,15 +430,34 @@ class GroundCoreDA:
         step = 0.5 * self.period
         return min(max(target, self.playout_s - step), self.playout_s + step)
 
+    def _on_arrival(self, t_at: float, t_rx: float, xd, vd):
+        """The path sample for t_at (position xd, m; velocity vd, m/s) as sent when it is expected to arrive at
+        t_rx > t_at: the onboard flies it from arrival along its rate by t - t_at, so it is the path's state at
+        t_rx carried back along the path's rate then, which lands on the path at arrival (a ramp's end is not
+        overshot by the sample's lateness)."""
+        if t_rx <= t_at:
+            return xd[0], xd[1], vd[0], vd[1]
+        (x, y, _), (vx, vy, _), _ = self.path.sample(t_rx)
+        back = t_rx - t_at
+        return x - vx * back, y - vy * back, vx, vy
+
     def tick(self, k: int) -> Ref:
         self.watch.step(k * self.dt, self._fresh)
         t_g_ns = self.clock.ground_ns(to_ns(k * self.dt))
-        now = self.estimator.heli_time(t_g_ns)
+        est = self.estimator
+        c = self.rct.config
+        own = self.rct.OWN_START
+        # Until a fix echoes a path message the estimator has only the up delay, which it splits into the clocks'
+        # offset and a delay (half each): a preview timed by that guess is flown late, or thrown away as older
+        # than what flies. Until then the preview is timed as PD's path is: by the tick, the mission's time.
+        if own and c.own_clock_start and not est.exchanged:
+            now = k * self.dt
+        else:
+            now = est.heli_time(t_g_ns)
         self.playout_s = self.playout_delay()
         t_at = now + self.playout_s + self.rct.preview_lead
-        est = self.estimator
         # When the C_N sent now will be flown: at t_at with the preview, on arrival without it.
-        t_fly = t_at if self.rct.config.preview or not est.ready else now + max(est.direction("down")[0], 0.0)
+        t_fly = t_at if c.preview or not est.ready else now + max(est.direction("down")[0], 0.0)
         (xd, yd, zd), (vxd, vyd, _), (axd, ayd, _) = self.path.sample(t_at)
         if self._fresh:
             fix = self._fix
@@ -435,7 +472,9 @@ class GroundCoreDA:
             self.rct.fade(self.period)
         self._fresh = False
         cn, rate = self.rct.output(t_at, (xd, yd), (vxd, vyd), (axd, ayd), self.period)
-        at_ns = to_ns(t_at) if self.rct.config.preview else -1
+        at_ns = to_ns(t_at) if c.preview else -1
+        if at_ns >= 0 and own and c.late_path and est.ready:
+            xd, yd, vxd, vyd = self._on_arrival(t_at, now + est.direction("down")[0], (xd, yd), (vxd, vyd))
         self.rct.remember(t_g_ns, t_at if at_ns >= 0 else -1.0, (xd, yd), (vxd, vyd))
         msg = Ref(stamp_ns=t_g_ns, seq=self._seq, x_d=xd, y_d=yd, z_d=zd, vx_d=vxd, vy_d=vyd,
                   cn_x=float(cn[0]), cn_y=float(cn[1]), cn_dot_x=float(rate[0]), cn_dot_y=float(rate[1]),
