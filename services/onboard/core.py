@@ -168,10 +168,7 @@ class OnboardCore:
             (x, y, z), (vx, vy, vz), age, (cn_x, cn_y) = (
                 ((pose.x, pose.y, pose.z), world_velocity(s), 0, (f.cn_x, f.cn_y)) if self.sensing is None
                 else self.sensing.fix(pose.stamp_ns))  # the receiver's fix, noisy and late
-            gps = Gps(stamp_ns=pose.stamp_ns, seq=self._gps_seq, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz,
-                      cn_x=cn_x, cn_y=cn_y, comp=w, ref_stamp_ns=ref_stamp,
-                      rx_ref_stamp_ns=self._rx[0], rx_ref_ns=self._rx[1], age_ns=age)
-            self._gps_seq += 1
+            gps = self._fix(pose.stamp_ns, x, y, z, vx, vy, vz, cn_x, cn_y, w, ref_stamp, age)
         return cmd, gps
 
     def _tick_fused(self, k: int, pose: Pose):
@@ -186,11 +183,15 @@ class OnboardCore:
         self.cn = (cn_x, cn_y)
         if k % self.gps_every:
             return cmd, None
-        gps = Gps(stamp_ns=stamp, seq=self._gps_seq, x=pose.x, y=pose.y, z=pose.z, vx=vn, vy=ve, vz=vd,
-                  cn_x=cn_x, cn_y=cn_y, comp=1.0, ref_stamp_ns=self._ref_stamp, rx_ref_stamp_ns=self._rx[0],
-                  rx_ref_ns=self._rx[1], age_ns=0)
+        return cmd, self._fix(stamp, pose.x, pose.y, pose.z, vn, ve, vd, cn_x, cn_y, 1.0, self._ref_stamp, 0)
+
+    def _fix(self, stamp, x, y, z, vx, vy, vz, cn_x, cn_y, comp, ref_stamp, age) -> Gps:
+        """The GPS report of this tick (both ticks' one definition): the next in sequence, echoing the last path
+        message to arrive."""
+        gps = Gps(stamp_ns=stamp, seq=self._gps_seq, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz, cn_x=cn_x, cn_y=cn_y,
+                  comp=comp, ref_stamp_ns=ref_stamp, rx_ref_stamp_ns=self._rx[0], rx_ref_ns=self._rx[1], age_ns=age)
         self._gps_seq += 1
-        return cmd, gps
+        return gps
 
     def _blend_mission(self, t: float, w: float) -> None:
         """Fly w x the ground's reference + (1 - w) x the mission on PD (no compensation)."""
