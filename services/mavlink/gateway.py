@@ -55,17 +55,22 @@ async def body(shell):
     end_at = None
     loop = asyncio.get_running_loop()
     while end_at is None or loop.time() < end_at:
+        # In sim clock one poll can bring seconds of run time: a fix or path message is taken before the poses
+        # after its stamp, so each stream is stamped at the run time it belongs to, not at the poll's end.
+        fixes = [i.msg for i in subs[graph.GPS_SENT].drain() if _valid(shell, i, Gps)]
+        refs = [i.msg for i in subs[graph.REF].drain() if _valid(shell, i, Ref)]
         for item in subs[graph.POSE].drain():
             if _valid(shell, item, Pose):
+                stamp = item.msg.stamp_ns
+                fixes = _take_until(fixes, stamp, core.on_fix)
+                refs = _take_until(refs, stamp, core.on_ref)
                 core.on_pose(item.msg)
-                t = max(t, item.msg.stamp_ns * 1e-9)
+                t = max(t, stamp * 1e-9)
                 core.tick(t)
-        for item in subs[graph.GPS_SENT].drain():
-            if _valid(shell, item, Gps):
-                core.on_fix(item.msg)
-        for item in subs[graph.REF].drain():
-            if _valid(shell, item, Ref):
-                core.on_ref(item.msg)
+        for fix in fixes:
+            core.on_fix(fix)
+        for ref in refs:
+            core.on_ref(ref)
         for sub in faults:
             for item in sub.drain():
                 if _valid(shell, item, Fault):
@@ -89,6 +94,15 @@ async def body(shell):
                             "sent": core.wire.mav.total_packets_sent, "statustexts": core.faults_sent,
                             "gcs": core.gcs_report(), "rejected": dict(rejected)}})
     await shell.confirmed()
+
+
+def _take_until(msgs: list, stamp_ns: int, take) -> list:
+    """Hand `take` the messages (in arrival order) up to the first stamped after stamp_ns; the rest."""
+    i = 0
+    while i < len(msgs) and msgs[i].stamp_ns <= stamp_ns:
+        take(msgs[i])
+        i += 1
+    return msgs[i:] if i else msgs
 
 
 async def _serve_until_started(shell, core: VehicleCore, port: Port) -> None:
